@@ -1,0 +1,243 @@
+"""Every hyperparameter and threshold, in one place, with the paper's defaults.
+
+The paper's table (supplementary, "Hyper-parameters"): radii R = [0.5, 0.75] m,
+camera height h = 1.5 m, success threshold d = 0.25 m, K = 20 samples,
+adjacency distance theta = 3.5 m, obstruction distance tau = 0.05 m, top-k = 20
+related objects, hfov 120 degrees, 1280x1280 images, 512x512 image prompts.
+Other graph-construction values follow ConceptGraphs / 3D-Mem.
+
+A config is built from defaults, then a JSON or TOML file, then ``--set
+section.field=value`` overrides (values parsed as JSON, else kept as text).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+
+@dataclass
+class PerceptionConfig:
+    plugin: str = "gt"
+    """Perception plugin name (registry or entry point ``msgnav_replay.perception``)."""
+    min_mask_pixels: int = 60
+    """Detections with fewer mask pixels are dropped."""
+    seed: int = 0
+    """Seed of the plugin's noise."""
+    miss_rate: float = 0.0
+    """gt plugin: probability that a visible instance is not detected in a frame."""
+    confusion_rate: float = 0.0
+    """gt plugin: probability that a detection gets a similar category's label."""
+    mask_morphology_px: int = 0
+    """gt plugin: erode (negative) or dilate (positive) masks by this many pixels."""
+    depth_noise_std: float = 0.0
+    """gt plugin: std of multiplicative depth noise (fraction of depth)."""
+    pose_drift_std: float = 0.0
+    """gt plugin: std of the per-frame translation drift added to poses (m)."""
+    weights_dir: str | None = None
+    """yolo-world plugin: folder holding the YOLO-World, SAM and CLIP weights."""
+
+
+@dataclass
+class GraphConfig:
+    variant: Literal["m3dsg", "node-only", "text"] = "m3dsg"
+    """M3DSG (image edges), node-only (no edges) or text (ConceptGraphs-style text relations); paper Table 4."""
+    adjacency_distance: float = 3.5
+    """theta: objects seen together with centres closer than this get an edge (m)."""
+    voxel_size: float = 0.05
+    """Voxel size of object point clouds and of the overlap test (m)."""
+    depth_min: float = 0.1
+    depth_max: float = 8.0
+    """Depth range kept when lifting masks (m)."""
+    dbscan_eps: float = 0.1
+    dbscan_min_points: int = 10
+    """DBSCAN denoising of each detection's points (the largest cluster is kept)."""
+    min_points: int = 10
+    """Detections with fewer points after denoising are dropped."""
+    match_overlap: float = 0.25
+    """Minimum fraction of a detection's points within one voxel of an object's points to match it."""
+    match_semantic_weight: float = 1.0
+    """Weight of category/feature similarity in the match score (score = overlap + weight * similarity)."""
+    merge_interval: int = 20
+    """Every this many frames, merge global objects that overlap strongly and agree in category."""
+    merge_overlap: float = 0.5
+    min_detections: int = 2
+    """Objects detected fewer times are dropped at a periodic merge once they are old enough."""
+    max_object_points: int = 5000
+    """Points kept per object (voxel down-sampled further if needed)."""
+
+
+@dataclass
+class KSSConfig:
+    enabled: bool = True
+    """Key Subgraph Selection; off sends the full graph (``--no-kss``)."""
+    top_k: int = 20
+    """|O_rel|: related objects the focus step selects."""
+    max_images: int = 8
+    """Cap on key images per query."""
+
+
+@dataclass
+class PromptConfig:
+    templates_dir: str | None = None
+    """A folder of templates that replaces or overrides the bundled ones (by file name)."""
+    image_size: int = 512
+    """Image prompt resolution (square, pixels)."""
+    jpeg_quality: int = 90
+    overlay_ids: bool = False
+    """Draw object ids on prompt images."""
+
+
+@dataclass
+class VLMConfig:
+    model: str = "local/semantic"
+    api_base: str | None = None
+    temperature: float = 0.0
+    top_p: float = 1.0
+    max_tokens: int = 256
+    seed: int | None = 0
+    timeout_s: float = 60.0
+    max_retries: int = 4
+    """Retries after rate limits, 5xx, timeouts and dropped connections."""
+    backoff_s: float = 1.0
+    """First backoff; doubled each retry, with jitter."""
+    max_concurrency: int = 4
+    repair_retries: int = 1
+    """Re-asks that tell the model what was wrong with an invalid answer."""
+    cache_policy: Literal["read-write", "read-only", "refresh", "off"] = "read-write"
+    cache_dir: str | None = None
+    """Default: $MSGNAV_CACHE_DIR, else ``cache/``."""
+
+
+@dataclass
+class ReasoningConfig:
+    avu: bool = True
+    """Adaptive Vocabulary Update."""
+    clr: bool = True
+    """Closed-Loop Reasoning: decision memory in later prompts."""
+    verify: bool = True
+    """Task-completion verification before a target ends the subtask."""
+    verify_steps: int = 3
+    """Views of this many last steps go into the verification prompt."""
+    max_frontier_images: int = 8
+    max_current_views: int = 7
+
+
+@dataclass
+class NavigationConfig:
+    occupancy_resolution: float = 0.1
+    """Cell size of the explored-area grid (m)."""
+    obstacle_height_min: float = 0.15
+    obstacle_height_max: float = 1.8
+    """Points in this height band above the floor are obstacles (m)."""
+    frontier_min_cells: int = 5
+    """Frontier clusters smaller than this are dropped."""
+    explore_step_budget: int | None = None
+    """Steps per subtask in explore mode; None = max(50, 2 * sqrt(scene area))."""
+
+
+@dataclass
+class VVDConfig:
+    enabled: bool = True
+    """Visibility-based Viewpoint Decision; off stops at the nearest traversable point (``--no-vvd``)."""
+    radii: tuple[float, ...] = (0.5, 0.75)
+    """R: candidate circle radii around the target centroid (m)."""
+    num_angles: int = 20
+    """K: candidates per circle."""
+    camera_height: float = 1.5
+    """h: camera height of candidates (m)."""
+    obstruction_distance: float = 0.05
+    """tau: a ray is blocked where it passes closer than this to a scene point (m)."""
+    max_target_points: int = 1000
+    """Target points scored (seeded sub-sample)."""
+    seed: int = 0
+
+
+@dataclass
+class MSGNavConfig:
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    kss: KSSConfig = field(default_factory=KSSConfig)
+    prompts: PromptConfig = field(default_factory=PromptConfig)
+    vlm: VLMConfig = field(default_factory=VLMConfig)
+    reasoning: ReasoningConfig = field(default_factory=ReasoningConfig)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    vvd: VVDConfig = field(default_factory=VVDConfig)
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class ConfigError(ValueError):
+    """A bad config file or override, naming the key."""
+
+
+def _set_path(config: MSGNavConfig, dotted: str, value: Any, *, source: str) -> None:
+    target: Any = config
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        if not dataclasses.is_dataclass(target) or not hasattr(target, part):
+            raise ConfigError(f"{source}: unknown config section '{part}' in '{dotted}'")
+        target = getattr(target, part)
+    name = parts[-1]
+    fields = {f.name: f for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target) else {}
+    if name not in fields or dataclasses.is_dataclass(getattr(target, name)):
+        raise ConfigError(f"{source}: unknown config key '{dotted}'")
+    current = getattr(target, name)
+    if isinstance(current, tuple) and isinstance(value, list):
+        value = tuple(value)
+    elif isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    elif current is not None and value is not None and not isinstance(value, type(current)):
+        raise ConfigError(
+            f"{source}: '{dotted}' expects {type(current).__name__}, got {type(value).__name__} ({value!r})"
+        )
+    setattr(target, name, value)
+
+
+def _apply_nested(config: MSGNavConfig, raw: dict, *, source: str, prefix: str = "") -> None:
+    for key, value in raw.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict):
+            _apply_nested(config, value, source=source, prefix=dotted + ".")
+        else:
+            _set_path(config, dotted, value, source=source)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``key=value`` -> (key, value parsed as JSON, else the raw text)."""
+    if "=" not in text:
+        raise ConfigError(f"--set '{text}': expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        return key.strip(), json.loads(raw)
+    except json.JSONDecodeError:
+        return key.strip(), raw
+
+
+def load_config(file: str | Path | None = None, overrides: tuple[str, ...] | list[str] = ()) -> MSGNavConfig:
+    """Defaults, then ``file`` (JSON or TOML, nested by section), then ``key=value`` overrides."""
+    config = MSGNavConfig()
+    if file is not None:
+        path = Path(file)
+        try:
+            raw = tomllib.loads(path.read_text()) if path.suffix == ".toml" else json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise ConfigError(f"{path}: cannot read config ({error})") from None
+        _apply_nested(config, raw, source=str(path))
+    for text in overrides:
+        key, value = parse_override(text)
+        _set_path(config, key, value, source=f"--set {text}")
+    return config
+
+
+def config_from_dict(raw: dict) -> MSGNavConfig:
+    """Rebuild a config written by :meth:`MSGNavConfig.to_dict` (e.g. from a run's manifest)."""
+    config = MSGNavConfig()
+    _apply_nested(config, raw, source="config")
+    return config

@@ -1,0 +1,22 @@
+"""Stage 1: the dataset format v1 (DESIGN.md section 3): reading, validation, synthesis."""
+
+from ._reader import Dataset, Scene, parse_episode, read_dataset_info, read_image, resolve_inside
+from ._types import (
+    DatasetError,
+    DatasetInfo,
+    Episode,
+    Frame,
+    FrameRecord,
+    Goal,
+    GoalType,
+    NavMap,
+    ObjectRecord,
+    Station,
+    Subtask,
+)
+
+__all__ = [
+    "Dataset", "DatasetError", "DatasetInfo", "Episode", "Frame", "FrameRecord", "Goal", "GoalType", "NavMap",
+    "ObjectRecord", "Scene", "Station", "Subtask", "parse_episode", "read_dataset_info", "read_image",
+    "resolve_inside",
+]

@@ -1,0 +1,343 @@
+"""Reading a dataset (DESIGN.md section 3).
+
+Tables and episodes are read when a dataset or scene is opened; images are
+read only when a frame is loaded, so a scene with thousands of frames costs
+its metadata, not its pixels. Every failure is a :class:`DatasetError` naming
+the file, row and field. The full check of a dataset is ``validate_dataset``.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+
+from . import _schema as schema
+from ._types import (
+    DatasetError,
+    DatasetInfo,
+    Episode,
+    Frame,
+    FrameRecord,
+    Goal,
+    NavMap,
+    ObjectRecord,
+    Station,
+    Subtask,
+)
+
+
+def resolve_inside(root: Path, relative: str, *, file: str | Path, row: int | None, field: str) -> Path:
+    """The path ``root / relative``, refused if it is absolute or, symlinks resolved, leaves ``root``."""
+    if not isinstance(relative, str) or not relative:
+        raise DatasetError(file, "path must be a non-empty string", row=row, field=field)
+    if Path(relative).is_absolute():
+        raise DatasetError(file, f"absolute path '{relative}' is not allowed", row=row, field=field)
+    candidate = (root / relative).resolve()
+    if not candidate.is_relative_to(root.resolve()):
+        raise DatasetError(file, f"path '{relative}' escapes {root}", row=row, field=field)
+    return candidate
+
+
+def read_dataset_info(root: Path) -> DatasetInfo:
+    """Parse and check ``dataset.json``."""
+    path = root / schema.DATASET_JSON
+    if not path.is_file():
+        raise DatasetError(path, "missing (not a msgnav-replay dataset folder?)")
+    try:
+        raw = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise DatasetError(path, f"not valid JSON ({error})") from None
+    if not isinstance(raw, dict):
+        raise DatasetError(path, "must hold a JSON object")
+    _check_fields(raw, schema.DATASET_FIELDS, file=path, row=None)
+    if raw["format"] != schema.FORMAT_NAME:
+        raise DatasetError(path, f"expected '{schema.FORMAT_NAME}', got '{raw['format']}'", field="format")
+    if raw["version"] != schema.FORMAT_VERSION:
+        raise DatasetError(
+            path, f"unsupported version {raw['version']} (this tool reads {schema.FORMAT_VERSION})", field="version"
+        )
+    if not all(isinstance(s, str) and s for s in raw["scenes"]):
+        raise DatasetError(path, "must be a list of scene ids", field="scenes")
+    if raw["success_distance"] <= 0:
+        raise DatasetError(path, "must be positive", field="success_distance")
+    return DatasetInfo(
+        name=raw["name"],
+        success_distance=float(raw["success_distance"]),
+        scenes=tuple(raw["scenes"]),
+        camera_height=float(raw.get("camera_height", schema.DEFAULT_CAMERA_HEIGHT)),
+        license=raw.get("license"),
+        source=raw.get("source"),
+    )
+
+
+def _check_fields(raw: dict, fields: dict, *, file: str | Path, row: int | None, prefix: str = "") -> None:
+    for name, (types, required) in fields.items():
+        if name not in raw:
+            if required:
+                raise DatasetError(file, "missing", row=row, field=prefix + name)
+            continue
+        value = raw[name]
+        if isinstance(value, bool) or not isinstance(value, types):
+            expected = " or ".join(t.__name__ for t in types)
+            raise DatasetError(file, f"expected {expected}, got {type(value).__name__}", row=row, field=prefix + name)
+
+
+def _vector3(value: object, *, file: str | Path, row: int, field: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64) if isinstance(value, list) else None
+    if array is None or array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise DatasetError(file, f"expected 3 finite numbers, got {value!r}", row=row, field=field)
+    return array
+
+
+def parse_goal(raw: object, *, file: str | Path, row: int, field: str) -> Goal:
+    """A goal dict -> :class:`Goal`; its payload field must be present for its type."""
+    if not isinstance(raw, dict):
+        raise DatasetError(file, "expected an object", row=row, field=field)
+    goal_type = raw.get("type")
+    if goal_type not in schema.GOAL_TYPES:
+        raise DatasetError(
+            file, f"unknown goal type {goal_type!r} (expected one of {', '.join(schema.GOAL_TYPES)})",
+            row=row, field=f"{field}.type",
+        )
+    for name in {"category", schema.GOAL_PAYLOAD_FIELD[goal_type]}:
+        if not isinstance(raw.get(name), str) or not raw[name]:
+            raise DatasetError(file, "missing or not a non-empty string", row=row, field=f"{field}.{name}")
+    return Goal(type=goal_type, category=raw["category"], text=raw.get("text"), image=raw.get("image"))
+
+
+def parse_episode(raw: object, *, file: str | Path, row: int) -> Episode:
+    """One line of ``episodes.jsonl`` (already JSON-decoded) -> :class:`Episode`.
+
+    Checks structure and types; cross-references (stations, targets, files)
+    are checked by the validator, which knows the scenes."""
+    if not isinstance(raw, dict):
+        raise DatasetError(file, "expected a JSON object", row=row)
+    _check_fields(raw, schema.EPISODE_FIELDS, file=file, row=row)
+    if not raw["subtasks"]:
+        raise DatasetError(file, "an episode needs at least one subtask", row=row, field="subtasks")
+    subtasks = []
+    for index, sub in enumerate(raw["subtasks"]):
+        prefix = f"subtasks[{index}]."
+        if not isinstance(sub, dict):
+            raise DatasetError(file, "expected an object", row=row, field=prefix.rstrip("."))
+        _check_fields(sub, schema.SUBTASK_FIELDS, file=file, row=row, prefix=prefix)
+        goal = parse_goal(sub["goal"], file=file, row=row, field=prefix + "goal")
+        if not sub["target_ids"] or not all(isinstance(t, int) and not isinstance(t, bool) for t in sub["target_ids"]):
+            raise DatasetError(file, "expected a non-empty list of integers", row=row, field=prefix + "target_ids")
+        if not sub["viewpoints"]:
+            raise DatasetError(file, "expected at least one viewpoint", row=row, field=prefix + "viewpoints")
+        viewpoints = np.stack(
+            [_vector3(v, file=file, row=row, field=f"{prefix}viewpoints[{i}]") for i, v in enumerate(sub["viewpoints"])]
+        )
+        route = sub.get("route")
+        if route is not None:
+            if not route or not all(isinstance(s, int) and not isinstance(s, bool) for s in route):
+                raise DatasetError(file, "expected a non-empty list of station ids", row=row, field=prefix + "route")
+            route = tuple(route)
+        subtasks.append(Subtask(goal=goal, target_ids=tuple(sub["target_ids"]), viewpoints=viewpoints, route=route))
+    return Episode(
+        episode_id=raw["episode_id"], scene=raw["scene"], start_station=raw["start_station"], subtasks=tuple(subtasks)
+    )
+
+
+def read_episodes(root: Path) -> list[Episode]:
+    path = root / schema.EPISODES_JSONL
+    if not path.is_file():
+        raise DatasetError(path, "missing")
+    episodes = []
+    for row, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            raise DatasetError(path, "empty line", row=row)
+        try:
+            raw = json.loads(line)
+        except json.JSONDecodeError as error:
+            raise DatasetError(path, f"not valid JSON ({error.msg})", row=row) from None
+        episodes.append(parse_episode(raw, file=path, row=row))
+    return episodes
+
+
+def read_table(path: Path, expected: "schema.pa.Schema"):
+    """A parquet table, with every column of ``expected`` present and of its type."""
+    if not path.is_file():
+        raise DatasetError(path, "missing")
+    try:
+        table = pq.read_table(path)
+    except Exception as error:  # pyarrow raises several unrelated types for a corrupt file
+        raise DatasetError(path, f"unreadable parquet ({error})") from None
+    for column in expected:
+        if column.name not in table.schema.names:
+            raise DatasetError(path, "missing column", field=column.name)
+        actual = table.schema.field(column.name).type
+        if not _compatible(actual, column.type):
+            raise DatasetError(path, f"expected type {column.type}, got {actual}", field=column.name)
+    return table
+
+
+def _compatible(actual, expected) -> bool:
+    """Equal types, where a fixed-size list also accepts a variable list of the same values (length checked per row)."""
+    if actual == expected:
+        return True
+    import pyarrow as pa
+
+    if pa.types.is_fixed_size_list(expected) and (pa.types.is_list(actual) or pa.types.is_large_list(actual)):
+        return actual.value_type == expected.value_type
+    return False
+
+
+def read_navmap(path: Path) -> NavMap:
+    if not path.is_file():
+        raise DatasetError(path, "missing")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {name: npz[name] for name in npz.files}
+    except Exception as error:
+        raise DatasetError(path, f"unreadable npz ({error})") from None
+    for name, (kind, ndim) in schema.NAVMAP_ARRAYS.items():
+        if name not in arrays:
+            raise DatasetError(path, "missing array", field=name)
+        if arrays[name].dtype.kind != kind or arrays[name].ndim != ndim:
+            raise DatasetError(
+                path, f"expected dtype kind '{kind}' with {ndim} dims, got {arrays[name].dtype} {arrays[name].shape}",
+                field=name,
+            )
+    if arrays["origin"].shape != (2,):
+        raise DatasetError(path, "expected 2 values (x, z)", field="origin")
+    if not float(arrays["resolution"]) > 0:
+        raise DatasetError(path, "must be positive", field="resolution")
+    return NavMap(
+        navigable=arrays["navigable"].astype(bool),
+        origin=arrays["origin"].astype(np.float64),
+        resolution=float(arrays["resolution"]),
+        floor_y=float(arrays["floor_y"]),
+    )
+
+
+def read_image(path: Path, *, kind: str) -> np.ndarray:
+    """kind 'rgb' -> uint8 [H, W, 3] RGB; 'depth' / 'instances' -> uint16 [H, W] as stored."""
+    flags = cv2.IMREAD_COLOR if kind == "rgb" else cv2.IMREAD_UNCHANGED
+    image = cv2.imread(str(path), flags) if path.is_file() else None
+    if image is None:
+        raise DatasetError(path, "missing or unreadable image", field=kind)
+    if kind == "rgb":
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.dtype != np.uint16 or image.ndim != 2:
+        raise DatasetError(path, f"expected a single-channel uint16 image, got {image.dtype} {image.shape}", field=kind)
+    return image
+
+
+class Scene:
+    """One scene folder: stations, frame metadata, ground-truth objects and nav map."""
+
+    def __init__(self, root: Path, scene_id: str):
+        self.scene_id = scene_id
+        self.root = root / schema.SCENES_DIR / scene_id
+        if not self.root.is_dir():
+            raise DatasetError(self.root, "scene folder missing", field="scenes")
+
+    @cached_property
+    def stations(self) -> dict[int, Station]:
+        path = self.root / schema.STATIONS_PARQUET
+        rows = read_table(path, schema.STATIONS_SCHEMA).to_pylist()
+        stations = {}
+        for row, item in enumerate(rows, start=1):
+            position = _vector3(item["position"], file=path, row=row, field="position")
+            stations[item["station_id"]] = Station(item["station_id"], position, tuple(item["neighbors"] or ()))
+        return stations
+
+    @cached_property
+    def frames(self) -> dict[int, FrameRecord]:
+        path = self.root / schema.FRAMES_PARQUET
+        table = read_table(path, schema.FRAMES_SCHEMA)
+        frames = {}
+        for row, item in enumerate(table.to_pylist(), start=1):
+            pose = np.asarray(item["pose"], dtype=np.float64)
+            if pose.shape != (16,) or not np.all(np.isfinite(pose)):
+                raise DatasetError(path, "expected 16 finite numbers", row=row, field="pose")
+            frames[item["frame_id"]] = FrameRecord(
+                frame_id=item["frame_id"], station_id=item["station_id"], rgb=item["rgb"], depth=item["depth"],
+                instances=item["instances"], pose=pose.reshape(4, 4), fx=item["fx"], fy=item["fy"], cx=item["cx"],
+                cy=item["cy"], width=item["width"], height=item["height"], depth_scale=item["depth_scale"],
+            )
+        return frames
+
+    @cached_property
+    def frames_by_station(self) -> dict[int, list[FrameRecord]]:
+        """Frames of each station in frame-id order."""
+        by_station: dict[int, list[FrameRecord]] = {}
+        for frame_id in sorted(self.frames):
+            record = self.frames[frame_id]
+            by_station.setdefault(record.station_id, []).append(record)
+        return by_station
+
+    @cached_property
+    def objects(self) -> dict[int, ObjectRecord]:
+        """Ground-truth instances; empty when the scene has no objects.parquet."""
+        path = self.root / schema.OBJECTS_PARQUET
+        if not path.exists():
+            return {}
+        objects = {}
+        for row, item in enumerate(read_table(path, schema.OBJECTS_SCHEMA).to_pylist(), start=1):
+            objects[item["instance_id"]] = ObjectRecord(
+                instance_id=item["instance_id"], category=item["category"], room=item["room"],
+                center=_vector3(item["center"], file=path, row=row, field="center"),
+                bbox_min=_vector3(item["bbox_min"], file=path, row=row, field="bbox_min"),
+                bbox_max=_vector3(item["bbox_max"], file=path, row=row, field="bbox_max"),
+                description=item["description"],
+            )
+        return objects
+
+    @cached_property
+    def navmap(self) -> NavMap:
+        return read_navmap(self.root / schema.NAVMAP_NPZ)
+
+    def path_of(self, relative: str, *, field: str, row: int | None = None) -> Path:
+        return resolve_inside(self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field)
+
+    def load_frame(self, record: FrameRecord | int) -> Frame:
+        """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
+        if not isinstance(record, FrameRecord):
+            record = self.frames[record]
+        rgb = read_image(self.path_of(record.rgb, field="rgb"), kind="rgb")
+        depth = None
+        if record.depth_scale > 0:
+            raw = read_image(self.path_of(record.depth, field="depth"), kind="depth")
+            depth = raw.astype(np.float32) / np.float32(record.depth_scale)
+        instances = None
+        if record.instances:
+            instances = read_image(self.path_of(record.instances, field="instances"), kind="instances")
+        return Frame(record=record, rgb=rgb, depth=depth, instances=instances)
+
+
+class Dataset:
+    """A dataset folder: ``dataset.json``, ``episodes.jsonl`` and its scenes (opened on first use)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(self.root, "dataset folder not found")
+        self.info = read_dataset_info(self.root)
+        self._scenes: dict[str, Scene] = {}
+
+    @cached_property
+    def episodes(self) -> list[Episode]:
+        return read_episodes(self.root)
+
+    def scene(self, scene_id: str) -> Scene:
+        if scene_id not in self.info.scenes:
+            raise DatasetError(self.root / schema.DATASET_JSON, f"unknown scene '{scene_id}'", field="scenes")
+        if scene_id not in self._scenes:
+            self._scenes[scene_id] = Scene(self.root, scene_id)
+        return self._scenes[scene_id]
+
+    def goal_image_path(self, goal: Goal) -> Path:
+        """The image of an image goal, inside the dataset folder."""
+        return resolve_inside(self.root, goal.image or "", file=self.root / schema.EPISODES_JSONL, row=None,
+                              field="goal.image")
+
+    def load_goal_image(self, goal: Goal) -> np.ndarray:
+        return read_image(self.goal_image_path(goal), kind="rgb")

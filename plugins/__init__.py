@@ -1,0 +1,1 @@
+"""Plugins that are not core: embedded local VLM providers and perception back-ends."""

@@ -1,0 +1,1 @@
+"""Embedded local VLM providers (litellm custom providers)."""

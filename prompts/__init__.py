@@ -1,0 +1,1 @@
+"""Bundled Jinja prompt templates (installed as msgnav_replay.prompts)."""
