@@ -5,7 +5,11 @@ from __future__ import annotations
 import click
 
 from .. import __version__
+from ._cache import cache
 from ._datasets import datasets
+from ._eval import compare, eval_command, report, score
+from ._graph import graph
+from ._prompts import prompts
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -14,7 +18,8 @@ def main() -> None:
     """Offline, deterministic evaluation of MSGNav-style zero-shot navigation agents on recorded RGB-D data."""
 
 
-main.add_command(datasets)
+for command in (eval_command, score, report, compare, datasets, graph, prompts, cache):
+    main.add_command(command)
 
 
 def entrypoint() -> None:
