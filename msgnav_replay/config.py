@@ -40,6 +40,20 @@ class PerceptionConfig:
     """gt plugin: std of the per-frame translation drift added to poses (m)."""
     weights_dir: str | None = None
     """yolo-world plugin: folder holding the YOLO-World, SAM and CLIP weights."""
+    yolo_world_weights: str = "yolov8l-worldv2.pt"
+    """yolo-world plugin: YOLO-World checkpoint file name inside ``weights_dir``."""
+    sam_weights: str = "sam_vit_h_4b8939.pth"
+    """yolo-world plugin: Segment Anything checkpoint file name inside ``weights_dir``."""
+    sam_model_type: str = "vit_h"
+    """yolo-world plugin: SAM architecture of ``sam_weights`` (vit_h, vit_l, vit_b)."""
+    clip_model: str = "ViT-H-14"
+    """yolo-world plugin: open_clip architecture of ``clip_weights``."""
+    clip_weights: str = "open_clip_vit_h_14_laion2b.bin"
+    """yolo-world plugin: open_clip checkpoint file name inside ``weights_dir``."""
+    detection_confidence: float = 0.1
+    """yolo-world plugin: boxes scoring below this are dropped."""
+    device: str = "cpu"
+    """yolo-world plugin: torch device of the models."""
 
 
 @dataclass
@@ -53,6 +67,9 @@ class GraphConfig:
     depth_min: float = 0.1
     depth_max: float = 8.0
     """Depth range kept when lifting masks (m)."""
+    lift_stride: int | None = None
+    """Pixel stride when lifting masks; None = the largest stride whose pixel footprint at the frame's median
+    depth is at most half a voxel (so down-sampling loses nothing while far fewer pixels are lifted)."""
     dbscan_eps: float = 0.1
     dbscan_min_points: int = 10
     """DBSCAN denoising of each detection's points (the largest cluster is kept)."""
@@ -62,13 +79,21 @@ class GraphConfig:
     """Minimum fraction of a detection's points within one voxel of an object's points to match it."""
     match_semantic_weight: float = 1.0
     """Weight of category/feature similarity in the match score (score = overlap + weight * similarity)."""
+    match_threshold: float = 0.8
+    """Minimum match score; with the defaults a same-category detection needs overlap >= match_overlap and one
+    labelled with another category needs overlap >= 0.8."""
     merge_interval: int = 20
     """Every this many frames, merge global objects that overlap strongly and agree in category."""
     merge_overlap: float = 0.5
+    """Periodic merge: minimum overlap (either direction) of two same-category objects."""
     min_detections: int = 2
     """Objects detected fewer times are dropped at a periodic merge once they are old enough."""
     max_object_points: int = 5000
     """Points kept per object (voxel down-sampled further if needed)."""
+    text_contact: float = 0.1
+    """Text variant: vertical gap (m) up to which a stacked object is "on" the one below."""
+    text_next_to: float = 0.5
+    """Text variant: footprint gap (m) up to which two objects are "next to" each other (else "near")."""
 
 
 @dataclass
@@ -88,6 +113,7 @@ class PromptConfig:
     image_size: int = 512
     """Image prompt resolution (square, pixels)."""
     jpeg_quality: int = 90
+    """JPEG quality (0-100) of prompt images."""
     overlay_ids: bool = False
     """Draw object ids on prompt images."""
 
@@ -95,20 +121,31 @@ class PromptConfig:
 @dataclass
 class VLMConfig:
     model: str = "local/semantic"
+    """Any model id litellm accepts (``openai/gpt-4o-2024-08-06``, ``dashscope/qwen-vl-max``,
+    ``openai/<name>`` with ``api_base``), or an embedded local provider ``local/<name>``."""
     api_base: str | None = None
+    """Base URL of an OpenAI-compatible server (e.g. ``http://127.0.0.1:8000/v1`` for vLLM or llama.cpp)."""
+    api_key_env: str | None = None
+    """Environment variable holding the API key; default: the provider's usual one (e.g. OPENAI_API_KEY).
+    A server at ``api_base`` needs none."""
     temperature: float = 0.0
     top_p: float = 1.0
     max_tokens: int = 256
     seed: int | None = 0
+    """Generation parameters: they change the output, so they are part of the reply cache key."""
     timeout_s: float = 60.0
+    """Per-request timeout (s); not part of the cache key."""
     max_retries: int = 4
     """Retries after rate limits, 5xx, timeouts and dropped connections."""
     backoff_s: float = 1.0
     """First backoff; doubled each retry, with jitter."""
     max_concurrency: int = 4
+    """Requests in flight at once per client."""
     repair_retries: int = 1
     """Re-asks that tell the model what was wrong with an invalid answer."""
     cache_policy: Literal["read-write", "read-only", "refresh", "off"] = "read-write"
+    """read-write; read-only (a miss is an error: deterministic tests and CI); refresh (ignore hits, store
+    replies); off."""
     cache_dir: str | None = None
     """Default: $MSGNAV_CACHE_DIR, else ``cache/``."""
 
@@ -136,6 +173,14 @@ class NavigationConfig:
     """Points in this height band above the floor are obstacles (m)."""
     frontier_min_cells: int = 5
     """Frontier clusters smaller than this are dropped."""
+    scene_voxel_size: float = 0.05
+    """Voxel of the explored scene point cloud (m); at 0.05 a wall's voxel centres leave no gap a ray can
+    pass through at the VVD's tau = 0.05."""
+    depth_stride: int = 4
+    """Every this many pixels (rows and columns) of a depth image is back-projected into the explored map."""
+    depth_min: float = 0.1
+    depth_max: float = 5.0
+    """Depth range (m) integrated into the explored map; farther readings are left unknown."""
     explore_step_budget: int | None = None
     """Steps per subtask in explore mode; None = max(50, 2 * sqrt(scene area))."""
 

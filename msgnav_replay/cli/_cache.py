@@ -1,11 +1,95 @@
-"""``msgnav-replay cache``."""
+"""``msgnav-replay cache stats|clear|prune``: inspect and manage the VLM reply cache.
+
+The folder is ``--cache-dir``, else $MSGNAV_CACHE_DIR, else ``cache/`` in the current directory.
+``prune`` removes entries by age (``--older-than DAYS``), template and/or model (all given filters must
+match); ``clear`` removes everything.
+"""
 
 from __future__ import annotations
 
+import datetime as dt
+import json
+from dataclasses import asdict
+
 import click
 
+SECONDS_PER_DAY = 86400.0
 
-@click.command()
+cache_dir_option = click.option(
+    "--cache-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Cache folder (default: $MSGNAV_CACHE_DIR, else cache/).",
+)
+
+
+def _open(cache_dir: str | None):
+    from ..reasoning import ReplyCache, resolve_cache_dir
+
+    directory = resolve_cache_dir(cache_dir)
+    if not directory.is_dir():
+        raise click.ClickException(f"no VLM cache at {directory}")
+    return ReplyCache(directory, "read-write")
+
+
+def _when(timestamp: float | None) -> str:
+    if timestamp is None:
+        return "-"
+    return dt.datetime.fromtimestamp(timestamp, tz=dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+@click.group()
 def cache() -> None:
-    """Inspect and manage the VLM reply cache. (not implemented yet)"""
-    raise click.ClickException("not implemented yet")
+    """Inspect and manage the VLM reply cache."""
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
+def stats(cache_dir: str | None, as_json: bool) -> None:
+    """Entries, size, tokens and cost of the cached replies, per template and model."""
+    with _open(cache_dir) as reply_cache:
+        summary = reply_cache.stats()
+    if as_json:
+        click.echo(json.dumps(asdict(summary), indent=2, sort_keys=True))
+        return
+    click.echo(f"cache       {summary.directory}")
+    click.echo(f"entries     {summary.entries}  ({summary.size_bytes / 1e6:.2f} MB)")
+    click.echo(f"tokens      {summary.tokens_in} in, {summary.tokens_out} out")
+    click.echo(f"cost        ${summary.cost_usd:.4f} when first asked")
+    click.echo(f"oldest      {_when(summary.oldest)}")
+    click.echo(f"newest      {_when(summary.newest)}")
+    if summary.unreadable:
+        click.echo(f"unreadable  {summary.unreadable}")
+    for title, counts in (("template", summary.by_template), ("model", summary.by_model)):
+        for name, count in counts.items():
+            click.echo(f"{title:<11} {name}: {count}")
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--yes", is_flag=True, help="Do not ask for confirmation.")
+def clear(cache_dir: str | None, yes: bool) -> None:
+    """Remove every cached reply."""
+    with _open(cache_dir) as reply_cache:
+        if not yes:
+            click.confirm(f"Remove every entry of {reply_cache.directory}?", abort=True)
+        removed = reply_cache.clear()
+    click.echo(f"removed {removed} entries")
+
+
+@cache.command()
+@cache_dir_option
+@click.option(
+    "--older-than", type=click.FloatRange(min=0), default=None, help="Entries older than DAYS."
+)
+@click.option("--template", default=None, help="Entries of this template (e.g. find_target).")
+@click.option("--model", default=None, help="Entries of this model id.")
+def prune(cache_dir: str | None, older_than: float | None, template: str | None, model: str | None) -> None:
+    """Remove the entries matching every given filter (at least one is needed)."""
+    if older_than is None and template is None and model is None:
+        raise click.UsageError("give at least one of --older-than, --template, --model")
+    older_than_s = None if older_than is None else older_than * SECONDS_PER_DAY
+    with _open(cache_dir) as reply_cache:
+        removed = reply_cache.prune(older_than_s=older_than_s, template=template, model=model)
+    click.echo(f"removed {removed} entries")

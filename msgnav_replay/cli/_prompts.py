@@ -1,11 +1,208 @@
-"""``msgnav-replay prompts``."""
+"""``msgnav-replay prompts render``: the prompt engineer's view of one MSGNav question, without calling a model.
+
+The episode's recorded routes are replayed up to a station (earlier subtasks in full, the chosen subtask up to
+and including the station): the station's views go into the scene graph (perception plugin from the config,
+``gt`` by default) and the explored map. Then the chosen template is rendered exactly as the decision step
+would send it: the text is printed, and the images (the JPEG bytes that would be sent, "Image i" =
+``image_<i>.jpg``) are written to the output folder with the prompt text and its variables.
+
+No model is called, so the decision memory is empty, and the inputs that a model's earlier answers would
+give are taken from ground truth unless given: the focus step's related objects (``--related``; default:
+the answer a perfect model would give, the target objects then their nearest neighbours) and the
+verification candidate (``--candidate``; default: the first target object in the graph).
+"""
 
 from __future__ import annotations
 
+import json
+import logging
+from pathlib import Path
+
 import click
 
+from ..config import ConfigError, load_config
+from ..dataset import DatasetError
 
-@click.command()
+TEMPLATES = ("kss_select", "find_target", "explore_frontier", "verify")
+
+
+@click.group()
 def prompts() -> None:
-    """Render prompts without calling a model. (not implemented yet)"""
-    raise click.ClickException("not implemented yet")
+    """Show what MSGNav would send to the VLM (no model is called)."""
+
+
+@prompts.command()
+@click.argument("dataset", type=click.Path(file_okay=False))
+@click.option("--episode", "episode_id", required=True, help="Episode id (episodes.jsonl).")
+@click.option("--subtask", "subtask_index", type=int, default=0, show_default=True, help="Subtask index (0-based).")
+@click.option("--station", "station_id", type=int, required=True, help="A station on the subtask's route.")
+@click.option("--template", "template", type=click.Choice(TEMPLATES), required=True, help="The question to render.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Folder for the images, prompt.txt and variables.json (created).")
+@click.option("--related", default=None, metavar="IDS",
+              help="find_target: comma-separated object ids as the focus step's answer (default: ground truth).")
+@click.option("--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth).")
+@click.option("--config", "config_file", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="JSON or TOML config file (sections as in msgnav_replay/config.py).")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override one setting, e.g. --set prompts.overlay_ids=true (repeatable).")
+def render(dataset: str, episode_id: str, subtask_index: int, station_id: int, template: str, out_dir: str,
+           related: str | None, candidate: int | None, config_file: str | None, overrides: tuple[str, ...]) -> None:
+    """Render TEMPLATE for EPISODE's subtask at STATION of DATASET: print the text, write the images."""
+    from ..perception import PerceptionError
+    from ..reasoning import PromptError
+
+    logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        config = load_config(config_file, overrides)
+        related_ids = _parse_ids(related) if related is not None else None
+        replay = _replay_to_station(dataset, episode_id, subtask_index, station_id, config)
+        prompt = _render(replay, template, related_ids, candidate)
+    except (ConfigError, DatasetError, PerceptionError, PromptError) as error:
+        raise click.ClickException(str(error)) from None
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    for position, image in enumerate(prompt.images, start=1):
+        (folder / f"image_{position:02d}.jpg").write_bytes(image.jpeg)
+    (folder / "prompt.txt").write_text(prompt.text, encoding="utf-8")
+    manifest = {"template": prompt.template, "template_sha256": prompt.template_sha256, "episode": episode_id,
+                "subtask": subtask_index, "station": station_id, "model_called": False,
+                "images": [{"file": f"image_{i:02d}.jpg", "label": image.label, "sha256": image.sha256}
+                           for i, image in enumerate(prompt.images, start=1)],
+                "variables": prompt.context}
+    (folder / "variables.json").write_text(json.dumps(manifest, indent=2, sort_keys=True), encoding="utf-8")
+    click.echo(prompt.text, nl=False)
+    click.echo(f"\n[{len(prompt.images)} image(s) written to {folder}; template {prompt.template} "
+               f"sha256 {prompt.template_sha256[:12]}; no model was called]", err=True)
+
+
+def _parse_ids(text: str) -> list[int]:
+    try:
+        return [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated integers, got '{text}'", param_hint="--related") from None
+
+
+class _Replay:
+    """The state a decision step would see at the station."""
+
+    def __init__(self, dataset, episode, subtask_index, station_id, config):
+        from ..graph import GraphBuilder, match_to_ground_truth
+        from ..navigation import ExploredMap
+        from ..perception import initial_vocabulary, load_perception
+        from ..reasoning import MSGNavAgent, VLMClient
+
+        self.dataset, self.episode, self.config = dataset, episode, config
+        self.subtask = episode.subtasks[subtask_index]
+        self.scene = dataset.scene(episode.scene)
+        perception = load_perception(config.perception.plugin, config.perception, self.scene)
+        self.builder = GraphBuilder(config.graph, perception, initial_vocabulary())
+        self.explored = ExploredMap(self.scene.navmap, config.navigation)
+        self.agent = MSGNavAgent(config, VLMClient(config.vlm, cache=None), self.builder,
+                                 load_frame=self.scene.load_frame)
+        self.frames_seen: list[int] = []
+        self.current_frame_ids: list[int] = []
+        self.route_so_far: list[int] = []
+        self.station_id = station_id
+        self._match = match_to_ground_truth
+
+    def observe(self, station: int) -> list[int]:
+        frame_ids = []
+        for record in self.scene.frames_by_station.get(station, []):
+            if record.frame_id in self.frames_seen:
+                frame_ids.append(record.frame_id)
+                continue
+            frame = self.scene.load_frame(record)
+            self.builder.add_frame(frame)
+            self.explored.integrate(frame)
+            self.frames_seen.append(record.frame_id)
+            frame_ids.append(record.frame_id)
+        return frame_ids
+
+    def recent_frame_ids(self) -> list[int]:
+        """Views of the last ``verify_steps`` distinct stations of the subtask's route so far, oldest first."""
+        stations: list[int] = []
+        for station in reversed(self.route_so_far):
+            if station not in stations:
+                stations.append(station)
+            if len(stations) == self.config.reasoning.verify_steps:
+                break
+        return [r.frame_id for s in reversed(stations) for r in self.scene.frames_by_station.get(s, [])]
+
+    def target_object_ids(self) -> list[int]:
+        matched = self._match(self.builder.graph, self.scene.objects)
+        targets = set(self.subtask.target_ids)
+        return sorted(object_id for object_id, instance in matched.items() if instance in targets)
+
+
+def _replay_to_station(dataset_path: str, episode_id: str, subtask_index: int, station_id: int, config):
+    from ..dataset import Dataset
+
+    data = Dataset(dataset_path)
+    episodes = {e.episode_id: e for e in data.episodes}
+    if episode_id not in episodes:
+        raise click.ClickException(f"{dataset_path}: no episode '{episode_id}' (known: {', '.join(sorted(episodes))})")
+    episode = episodes[episode_id]
+    if not 0 <= subtask_index < len(episode.subtasks):
+        raise click.ClickException(f"episode '{episode_id}' has subtasks 0..{len(episode.subtasks) - 1}, "
+                                   f"not {subtask_index}")
+    replay = _Replay(data, episode, subtask_index, station_id, config)
+    start = episode.start_station
+    for index, subtask in enumerate(episode.subtasks[: subtask_index + 1]):
+        route = list(subtask.route or [start])
+        if route[0] != start:
+            route.insert(0, start)
+        if index == subtask_index:
+            if station_id not in route:
+                raise click.ClickException(f"station {station_id} is not on the route of subtask {subtask_index} "
+                                           f"of '{episode_id}' ({' '.join(map(str, route))})")
+            route = route[: route.index(station_id) + 1]
+        for station in route:
+            replay.current_frame_ids = replay.observe(station)
+        start = route[-1]
+    replay.route_so_far = route
+    return replay
+
+
+def _render(replay: _Replay, template: str, related_ids: list[int] | None, candidate: int | None):
+    from msgnav_plugins.vlm.local_oracle import OracleProvider
+
+    from ..reasoning import StepInputs, compress_graph, full_graph, key_subgraph
+
+    agent, graph, config = replay.agent, replay.builder.graph, replay.config
+    goal = replay.subtask.goal
+    goal_image = replay.dataset.load_goal_image(goal) if goal.type == "image" else None
+    position = replay.scene.stations[replay.station_id].position
+    targets = replay.target_object_ids()
+    inputs = StepInputs(goal=goal, goal_image=goal_image, current_frame_ids=replay.current_frame_ids,
+                        recent_frame_ids=[], frontiers=replay.explored.frontiers(position, replay.frames_seen),
+                        step_index=0)
+    if template == "kss_select":
+        return agent.kss_prompt(inputs)[0]
+    if template == "find_target":
+        if not config.kss.enabled:
+            subgraph = full_graph(graph)
+        else:
+            if related_ids is None:
+                variables = {"objects": compress_graph(graph), "top_k": config.kss.top_k}
+                answer = OracleProvider().complete([], {"template": "kss_select", "variables": variables,
+                                                        "ground_truth": {"target_object_ids": targets}})
+                related_ids = [int(line) for line in answer.splitlines() if line.strip()]
+            subgraph = key_subgraph(graph, related_ids, config.kss.max_images)
+        return agent.find_target_prompt(inputs, subgraph)[0]
+    if template == "explore_frontier":
+        rendered = agent.explore_prompt(inputs)
+        if rendered is None:
+            raise click.ClickException(f"no frontier with an image at station {replay.station_id} "
+                                       f"({len(inputs.frontiers)} frontier(s))")
+        return rendered[0]
+    if candidate is None:
+        if not targets:
+            raise click.ClickException("verify: no target object is in the graph yet; give --candidate ID")
+        candidate = targets[0]
+    if candidate not in graph.objects:
+        raise click.ClickException(f"verify: object {candidate} is not in the graph (ids: "
+                                   f"{', '.join(map(str, sorted(graph.objects)))})")
+    inputs = StepInputs(goal=goal, goal_image=goal_image, current_frame_ids=replay.current_frame_ids,
+                        recent_frame_ids=replay.recent_frame_ids(), frontiers=[], step_index=0)
+    return agent.verify_prompt(candidate, inputs)[0]

@@ -14,9 +14,10 @@ from ._types import (
     Station,
     Subtask,
 )
+from ._validate import ValidationReport, validate_dataset
 
 __all__ = [
     "Dataset", "DatasetError", "DatasetInfo", "Episode", "Frame", "FrameRecord", "Goal", "GoalType", "NavMap",
     "ObjectRecord", "Scene", "Station", "Subtask", "parse_episode", "read_dataset_info", "read_image",
-    "resolve_inside",
+    "resolve_inside", "ValidationReport", "validate_dataset",
 ]

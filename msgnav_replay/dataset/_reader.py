@@ -59,7 +59,9 @@ def read_dataset_info(root: Path) -> DatasetInfo:
         raise DatasetError(path, f"expected '{schema.FORMAT_NAME}', got '{raw['format']}'", field="format")
     if raw["version"] != schema.FORMAT_VERSION:
         raise DatasetError(
-            path, f"unsupported version {raw['version']} (this tool reads {schema.FORMAT_VERSION})", field="version"
+            path,
+            f"unsupported version {raw['version']} (this tool reads {schema.FORMAT_VERSION})",
+            field="version",
         )
     if not all(isinstance(s, str) and s for s in raw["scenes"]):
         raise DatasetError(path, "must be a list of scene ids", field="scenes")
@@ -84,7 +86,9 @@ def _check_fields(raw: dict, fields: dict, *, file: str | Path, row: int | None,
         value = raw[name]
         if isinstance(value, bool) or not isinstance(value, types):
             expected = " or ".join(t.__name__ for t in types)
-            raise DatasetError(file, f"expected {expected}, got {type(value).__name__}", row=row, field=prefix + name)
+            raise DatasetError(
+                file, f"expected {expected}, got {type(value).__name__}", row=row, field=prefix + name
+            )
 
 
 def _vector3(value: object, *, file: str | Path, row: int, field: str) -> np.ndarray:
@@ -101,8 +105,10 @@ def parse_goal(raw: object, *, file: str | Path, row: int, field: str) -> Goal:
     goal_type = raw.get("type")
     if goal_type not in schema.GOAL_TYPES:
         raise DatasetError(
-            file, f"unknown goal type {goal_type!r} (expected one of {', '.join(schema.GOAL_TYPES)})",
-            row=row, field=f"{field}.type",
+            file,
+            f"unknown goal type {goal_type!r} (expected one of {', '.join(schema.GOAL_TYPES)})",
+            row=row,
+            field=f"{field}.type",
         )
     for name in {"category", schema.GOAL_PAYLOAD_FIELD[goal_type]}:
         if not isinstance(raw.get(name), str) or not raw[name]:
@@ -127,41 +133,60 @@ def parse_episode(raw: object, *, file: str | Path, row: int) -> Episode:
             raise DatasetError(file, "expected an object", row=row, field=prefix.rstrip("."))
         _check_fields(sub, schema.SUBTASK_FIELDS, file=file, row=row, prefix=prefix)
         goal = parse_goal(sub["goal"], file=file, row=row, field=prefix + "goal")
-        if not sub["target_ids"] or not all(isinstance(t, int) and not isinstance(t, bool) for t in sub["target_ids"]):
-            raise DatasetError(file, "expected a non-empty list of integers", row=row, field=prefix + "target_ids")
+        if not sub["target_ids"] or not all(
+            isinstance(t, int) and not isinstance(t, bool) for t in sub["target_ids"]
+        ):
+            raise DatasetError(
+                file, "expected a non-empty list of integers", row=row, field=prefix + "target_ids"
+            )
         if not sub["viewpoints"]:
             raise DatasetError(file, "expected at least one viewpoint", row=row, field=prefix + "viewpoints")
         viewpoints = np.stack(
-            [_vector3(v, file=file, row=row, field=f"{prefix}viewpoints[{i}]") for i, v in enumerate(sub["viewpoints"])]
+            [
+                _vector3(v, file=file, row=row, field=f"{prefix}viewpoints[{i}]")
+                for i, v in enumerate(sub["viewpoints"])
+            ]
         )
         route = sub.get("route")
         if route is not None:
             if not route or not all(isinstance(s, int) and not isinstance(s, bool) for s in route):
-                raise DatasetError(file, "expected a non-empty list of station ids", row=row, field=prefix + "route")
+                raise DatasetError(
+                    file, "expected a non-empty list of station ids", row=row, field=prefix + "route"
+                )
             route = tuple(route)
-        subtasks.append(Subtask(goal=goal, target_ids=tuple(sub["target_ids"]), viewpoints=viewpoints, route=route))
+        subtasks.append(
+            Subtask(goal=goal, target_ids=tuple(sub["target_ids"]), viewpoints=viewpoints, route=route)
+        )
     return Episode(
-        episode_id=raw["episode_id"], scene=raw["scene"], start_station=raw["start_station"], subtasks=tuple(subtasks)
+        episode_id=raw["episode_id"],
+        scene=raw["scene"],
+        start_station=raw["start_station"],
+        subtasks=tuple(subtasks),
     )
+
+
+def parse_episode_line(line: str, *, file: str | Path, row: int) -> Episode:
+    """One raw line of ``episodes.jsonl`` (1-based ``row``) -> :class:`Episode`."""
+    if not line.strip():
+        raise DatasetError(file, "empty line", row=row)
+    try:
+        raw = json.loads(line)
+    except json.JSONDecodeError as error:
+        raise DatasetError(file, f"not valid JSON ({error.msg})", row=row) from None
+    return parse_episode(raw, file=file, row=row)
 
 
 def read_episodes(root: Path) -> list[Episode]:
     path = root / schema.EPISODES_JSONL
     if not path.is_file():
         raise DatasetError(path, "missing")
-    episodes = []
-    for row, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            raise DatasetError(path, "empty line", row=row)
-        try:
-            raw = json.loads(line)
-        except json.JSONDecodeError as error:
-            raise DatasetError(path, f"not valid JSON ({error.msg})", row=row) from None
-        episodes.append(parse_episode(raw, file=path, row=row))
-    return episodes
+    return [
+        parse_episode_line(line, file=path, row=row)
+        for row, line in enumerate(path.read_text().splitlines(), 1)
+    ]
 
 
-def read_table(path: Path, expected: "schema.pa.Schema"):
+def read_table(path: Path, expected: schema.pa.Schema):
     """A parquet table, with every column of ``expected`` present and of its type."""
     if not path.is_file():
         raise DatasetError(path, "missing")
@@ -175,11 +200,14 @@ def read_table(path: Path, expected: "schema.pa.Schema"):
         actual = table.schema.field(column.name).type
         if not _compatible(actual, column.type):
             raise DatasetError(path, f"expected type {column.type}, got {actual}", field=column.name)
+        if not column.nullable and table.column(column.name).null_count:
+            first_null = table.column(column.name).is_null().to_pylist().index(True)
+            raise DatasetError(path, "null value in a required column", row=first_null + 1, field=column.name)
     return table
 
 
 def _compatible(actual, expected) -> bool:
-    """Equal types, where a fixed-size list also accepts a variable list of the same values (length checked per row)."""
+    """Equal types; a fixed-size list also accepts a variable list of its values (length checked per row)."""
     if actual == expected:
         return True
     import pyarrow as pa
@@ -187,6 +215,112 @@ def _compatible(actual, expected) -> bool:
     if pa.types.is_fixed_size_list(expected) and (pa.types.is_list(actual) or pa.types.is_large_list(actual)):
         return actual.value_type == expected.value_type
     return False
+
+
+def parse_station(item: dict, *, file: str | Path, row: int) -> Station:
+    """A ``stations.parquet`` row (as from ``Table.to_pylist``) -> :class:`Station`."""
+    position = _vector3(item["position"], file=file, row=row, field="position")
+    return Station(item["station_id"], position, tuple(item["neighbors"] or ()))
+
+
+def pose_errors(pose: np.ndarray, *, file: str | Path, row: int, field: str = "pose") -> list[DatasetError]:
+    """Problems of a 4x4 camera-to-world pose: non-finite, R^T R != I or det R != +1
+    (within ``schema.POSE_TOLERANCE``), last row not [0, 0, 0, 1]."""
+    if not np.all(np.isfinite(pose)):
+        return [DatasetError(file, "pose has non-finite values", row=row, field=field)]
+    errors = []
+    rotation = pose[:3, :3]
+    orthogonality = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if orthogonality > schema.POSE_TOLERANCE:
+        errors.append(
+            DatasetError(
+                file,
+                f"rotation is not orthonormal (max |R^T R - I| = {orthogonality:.2g})",
+                row=row,
+                field=field,
+            )
+        )
+    elif abs(np.linalg.det(rotation) - 1.0) > schema.POSE_TOLERANCE:
+        errors.append(DatasetError(file, "rotation is a reflection (det R = -1)", row=row, field=field))
+    if np.abs(pose[3] - (0.0, 0.0, 0.0, 1.0)).max() > schema.POSE_TOLERANCE:
+        errors.append(
+            DatasetError(file, f"last row must be [0, 0, 0, 1], got {pose[3].tolist()}", row=row, field=field)
+        )
+    return errors
+
+
+def frame_errors(item: dict, *, file: str | Path, row: int) -> list[DatasetError]:
+    """Every problem of one ``frames.parquet`` row: pose (16 finite numbers, rigid), image size
+    (width, height > 0), intrinsics (fx, fy > 0, principal point 0 <= cx <= width, 0 <= cy <= height)
+    and depth_scale (finite, >= 0)."""
+    errors = []
+    pose = np.asarray(item["pose"], dtype=np.float64)
+    if pose.shape != (16,):
+        errors.append(DatasetError(file, f"expected 16 numbers, got {pose.size}", row=row, field="pose"))
+    else:
+        errors += pose_errors(pose.reshape(4, 4), file=file, row=row)
+    for name in ("width", "height"):
+        if item[name] <= 0:
+            errors.append(DatasetError(file, f"must be positive, got {item[name]}", row=row, field=name))
+    for name in ("fx", "fy"):
+        if not (np.isfinite(item[name]) and item[name] > 0):
+            errors.append(
+                DatasetError(
+                    file, f"focal length must be positive and finite, got {item[name]}", row=row, field=name
+                )
+            )
+    for name, size_name in (("cx", "width"), ("cy", "height")):
+        if not (np.isfinite(item[name]) and 0 <= item[name] <= item[size_name]):
+            errors.append(
+                DatasetError(
+                    file,
+                    f"principal point {item[name]} outside the image (0..{size_name} = {item[size_name]})",
+                    row=row,
+                    field=name,
+                )
+            )
+    if not (np.isfinite(item["depth_scale"]) and item["depth_scale"] >= 0):
+        errors.append(
+            DatasetError(
+                file, f"must be finite and >= 0, got {item['depth_scale']}", row=row, field="depth_scale"
+            )
+        )
+    return errors
+
+
+def parse_frame(item: dict, *, file: str | Path, row: int) -> FrameRecord:
+    """A ``frames.parquet`` row -> :class:`FrameRecord`; raises the first of :func:`frame_errors`."""
+    errors = frame_errors(item, file=file, row=row)
+    if errors:
+        raise errors[0]
+    return FrameRecord(
+        frame_id=item["frame_id"],
+        station_id=item["station_id"],
+        rgb=item["rgb"],
+        depth=item["depth"],
+        instances=item["instances"],
+        pose=np.asarray(item["pose"], dtype=np.float64).reshape(4, 4),
+        fx=item["fx"],
+        fy=item["fy"],
+        cx=item["cx"],
+        cy=item["cy"],
+        width=item["width"],
+        height=item["height"],
+        depth_scale=item["depth_scale"],
+    )
+
+
+def parse_object(item: dict, *, file: str | Path, row: int) -> ObjectRecord:
+    """An ``objects.parquet`` row -> :class:`ObjectRecord`."""
+    return ObjectRecord(
+        instance_id=item["instance_id"],
+        category=item["category"],
+        room=item["room"],
+        center=_vector3(item["center"], file=file, row=row, field="center"),
+        bbox_min=_vector3(item["bbox_min"], file=file, row=row, field="bbox_min"),
+        bbox_max=_vector3(item["bbox_max"], file=file, row=row, field="bbox_max"),
+        description=item["description"],
+    )
 
 
 def read_navmap(path: Path) -> NavMap:
@@ -202,7 +336,9 @@ def read_navmap(path: Path) -> NavMap:
             raise DatasetError(path, "missing array", field=name)
         if arrays[name].dtype.kind != kind or arrays[name].ndim != ndim:
             raise DatasetError(
-                path, f"expected dtype kind '{kind}' with {ndim} dims, got {arrays[name].dtype} {arrays[name].shape}",
+                path,
+                f"expected dtype kind '{kind}' with {ndim} dims, "
+                f"got {arrays[name].dtype} {arrays[name].shape}",
                 field=name,
             )
     if arrays["origin"].shape != (2,):
@@ -226,7 +362,9 @@ def read_image(path: Path, *, kind: str) -> np.ndarray:
     if kind == "rgb":
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
     if image.dtype != np.uint16 or image.ndim != 2:
-        raise DatasetError(path, f"expected a single-channel uint16 image, got {image.dtype} {image.shape}", field=kind)
+        raise DatasetError(
+            path, f"expected a single-channel uint16 image, got {image.dtype} {image.shape}", field=kind
+        )
     return image
 
 
@@ -243,27 +381,15 @@ class Scene:
     def stations(self) -> dict[int, Station]:
         path = self.root / schema.STATIONS_PARQUET
         rows = read_table(path, schema.STATIONS_SCHEMA).to_pylist()
-        stations = {}
-        for row, item in enumerate(rows, start=1):
-            position = _vector3(item["position"], file=path, row=row, field="position")
-            stations[item["station_id"]] = Station(item["station_id"], position, tuple(item["neighbors"] or ()))
-        return stations
+        stations = (parse_station(item, file=path, row=row) for row, item in enumerate(rows, start=1))
+        return {station.station_id: station for station in stations}
 
     @cached_property
     def frames(self) -> dict[int, FrameRecord]:
         path = self.root / schema.FRAMES_PARQUET
-        table = read_table(path, schema.FRAMES_SCHEMA)
-        frames = {}
-        for row, item in enumerate(table.to_pylist(), start=1):
-            pose = np.asarray(item["pose"], dtype=np.float64)
-            if pose.shape != (16,) or not np.all(np.isfinite(pose)):
-                raise DatasetError(path, "expected 16 finite numbers", row=row, field="pose")
-            frames[item["frame_id"]] = FrameRecord(
-                frame_id=item["frame_id"], station_id=item["station_id"], rgb=item["rgb"], depth=item["depth"],
-                instances=item["instances"], pose=pose.reshape(4, 4), fx=item["fx"], fy=item["fy"], cx=item["cx"],
-                cy=item["cy"], width=item["width"], height=item["height"], depth_scale=item["depth_scale"],
-            )
-        return frames
+        rows = read_table(path, schema.FRAMES_SCHEMA).to_pylist()
+        records = (parse_frame(item, file=path, row=row) for row, item in enumerate(rows, start=1))
+        return {record.frame_id: record for record in records}
 
     @cached_property
     def frames_by_station(self) -> dict[int, list[FrameRecord]]:
@@ -280,23 +406,18 @@ class Scene:
         path = self.root / schema.OBJECTS_PARQUET
         if not path.exists():
             return {}
-        objects = {}
-        for row, item in enumerate(read_table(path, schema.OBJECTS_SCHEMA).to_pylist(), start=1):
-            objects[item["instance_id"]] = ObjectRecord(
-                instance_id=item["instance_id"], category=item["category"], room=item["room"],
-                center=_vector3(item["center"], file=path, row=row, field="center"),
-                bbox_min=_vector3(item["bbox_min"], file=path, row=row, field="bbox_min"),
-                bbox_max=_vector3(item["bbox_max"], file=path, row=row, field="bbox_max"),
-                description=item["description"],
-            )
-        return objects
+        rows = read_table(path, schema.OBJECTS_SCHEMA).to_pylist()
+        objects = (parse_object(item, file=path, row=row) for row, item in enumerate(rows, start=1))
+        return {record.instance_id: record for record in objects}
 
     @cached_property
     def navmap(self) -> NavMap:
         return read_navmap(self.root / schema.NAVMAP_NPZ)
 
     def path_of(self, relative: str, *, field: str, row: int | None = None) -> Path:
-        return resolve_inside(self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field)
+        return resolve_inside(
+            self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
+        )
 
     def load_frame(self, record: FrameRecord | int) -> Frame:
         """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
@@ -336,8 +457,9 @@ class Dataset:
 
     def goal_image_path(self, goal: Goal) -> Path:
         """The image of an image goal, inside the dataset folder."""
-        return resolve_inside(self.root, goal.image or "", file=self.root / schema.EPISODES_JSONL, row=None,
-                              field="goal.image")
+        return resolve_inside(
+            self.root, goal.image or "", file=self.root / schema.EPISODES_JSONL, row=None, field="goal.image"
+        )
 
     def load_goal_image(self, goal: Goal) -> np.ndarray:
         return read_image(self.goal_image_path(goal), kind="rgb")

@@ -30,6 +30,8 @@ INSTANCES_DIR = "instances"
 
 GOAL_TYPES = ("object", "description", "image")
 DEFAULT_CAMERA_HEIGHT = 1.5
+# A pose is rigid when max |R^T R - I|, |det R - 1| and |last row - [0, 0, 0, 1]| are all within this.
+POSE_TOLERANCE = 1e-4
 
 STATIONS_SCHEMA = pa.schema(
     [

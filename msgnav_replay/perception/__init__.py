@@ -1,1 +1,20 @@
-"""perception stage."""
+"""Stage 2: perception (paper 3.2, Object Update): plugins turn frames into detections; masks are lifted to 3D."""
+
+from ._lifting import backproject, largest_cluster, lift_mask, mask_box, voxel_downsample, voxel_keys
+from ._registry import (
+    BUILTIN_PLUGINS,
+    ENTRY_POINT_GROUP,
+    Perception,
+    PerceptionError,
+    available_perception,
+    load_perception,
+    observe,
+)
+from ._types import Detection
+from ._vocabulary import extend_vocabulary, initial_vocabulary
+
+__all__ = [
+    "BUILTIN_PLUGINS", "ENTRY_POINT_GROUP", "Detection", "Perception", "PerceptionError", "available_perception",
+    "backproject", "extend_vocabulary", "initial_vocabulary", "largest_cluster", "lift_mask", "load_perception",
+    "mask_box", "observe", "voxel_downsample", "voxel_keys",
+]

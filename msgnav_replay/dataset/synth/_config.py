@@ -1,0 +1,74 @@
+"""Settings of the synthetic benchmark generator (every default in one place)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What ``synthesize`` makes: how many scenes and episodes, and how they are recorded."""
+
+    scenes: int = 3
+    """Number of apartments (scene ids s0, s1, ...)."""
+    episodes_per_scene: int = 4
+    """Lifelong episodes per scene."""
+    seed: int = 0
+    """Seed of everything random; the same seed gives byte-identical files."""
+    width: int = 256
+    height: int = 256
+    """Image size of the recorded views (px)."""
+    name: str = "msgnav-synth"
+    """Dataset name written to dataset.json."""
+    hfov_deg: float = 120.0
+    """Horizontal field of view of the recorded views (MSGNav: 120)."""
+    pitch_deg: float = -30.0
+    """Camera pitch, negative looks down (MSGNav: -30)."""
+    views_per_station: int = 7
+    view_step_deg: float = 40.0
+    """MSGNav takes 7 views 40 degrees apart in yaw at every station."""
+    camera_height: float = 1.5
+    """Camera height above the floor (m)."""
+    station_spacing: float = 1.0
+    """Target distance between neighbouring stations on the free floor (m)."""
+    nav_resolution: float = 0.05
+    """Nav-map cell size (m)."""
+    agent_radius: float = 0.18
+    """Obstacles are dilated by this radius on the nav map (m)."""
+    max_depth: float = 10.0
+    """Depth beyond this is stored as 0 (no depth) (m)."""
+    jpeg_quality: int = 88
+    """JPEG quality of RGB views and image goals."""
+    goal_hfov_deg: float = 90.0
+    """Field of view of image-goal pictures."""
+    subtasks_min: int = 3
+    subtasks_max: int = 5
+    """Subtasks per episode, drawn uniformly in [min, max]."""
+    success_distance: float = 0.25
+    """GOAT-like success threshold written to dataset.json (m)."""
+    viewpoint_radius: float = 1.0
+    """Goal viewpoints lie within this distance of the object's footprint (m)."""
+    viewpoint_step: float = 0.1
+    """Spacing of the candidate viewpoint positions (m)."""
+    visible_fraction: float = 0.55
+    """A viewpoint sees the object well if this fraction of its camera-facing surface samples is unoccluded."""
+    surface_samples: int = 96
+    """Surface points sampled per object for the viewpoint visibility test."""
+    station_sight_fraction: float = 0.002
+    """A station sees an object well if it covers this fraction of the pixels of one of its views."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "scenes": self.scenes >= 1,
+            "episodes_per_scene": self.episodes_per_scene >= 1,
+            "width": self.width >= 16,
+            "height": self.height >= 16,
+            "hfov_deg": 10.0 <= self.hfov_deg < 170.0,
+            "views_per_station": self.views_per_station >= 1,
+            "station_spacing": self.station_spacing >= 0.5,
+            "subtasks_min": 1 <= self.subtasks_min <= self.subtasks_max,
+            "jpeg_quality": 1 <= self.jpeg_quality <= 100,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid synth setting(s): {', '.join(bad)}")

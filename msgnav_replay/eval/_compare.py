@@ -1,0 +1,330 @@
+"""Comparing two runs: metric deltas, subtasks whose outcome changed, the first decision that differed.
+
+The view a prompt engineer needs after changing a template or a model: each
+run's metrics are recomputed from its own records (at its own success distance
+unless one is given), subtasks are matched by (episode id, subtask index), and
+for each subtask whose success flipped the two runs' VLM calls are walked in
+order to the first whose parsed decision or raw reply differs.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ._metrics import rescore, summarize
+from ._records import GOAL_TYPES, DecisionRecord, SubtaskResult
+from ._report import html_environment
+from ._runfolder import RunFolder, write_atomic
+
+REPLY_CHARS_SHOWN = 240
+"""Replies longer than this are cut in the text output."""
+
+
+@dataclass(frozen=True)
+class MetricDelta:
+    """One metric in both runs."""
+
+    name: str
+    """Dotted summary path, e.g. ``overall.sr``, ``by_goal_type.image.spl``, ``sr_at_threshold.0.25``."""
+    a: float | None
+    """Value in run A (None when undefined, e.g. SR of an empty goal type)."""
+    b: float | None
+    """Value in run B."""
+
+    @property
+    def delta(self) -> float | None:
+        """b - a; None if either is undefined."""
+        return None if self.a is None or self.b is None else self.b - self.a
+
+
+@dataclass(frozen=True)
+class DecisionDifference:
+    """The first VLM call of a subtask that differs between the runs."""
+
+    index: int
+    """Position of the call among the subtask's calls (0-based)."""
+    reason: str
+    """``decision``, ``raw reply``, ``template``, ``only in A`` or ``only in B``."""
+    a: DecisionRecord | None
+    """The call in run A (None when run A made fewer calls)."""
+    b: DecisionRecord | None
+    """The call in run B."""
+
+    def prompt_diff(self, max_lines: int = 60) -> list[str]:
+        """Unified diff of the two rendered prompts (empty when equal or one call is missing)."""
+        if self.a is None or self.b is None or self.a.text == self.b.text:
+            return []
+        lines = list(
+            difflib.unified_diff(
+                self.a.text.splitlines(), self.b.text.splitlines(), "A", "B", lineterm="", n=2
+            )
+        )
+        return lines[:max_lines] + (
+            [f"... {len(lines) - max_lines} more diff lines"] if len(lines) > max_lines else []
+        )
+
+
+@dataclass(frozen=True)
+class SubtaskChange:
+    """A subtask whose outcome differs between the runs (or that only one run has)."""
+
+    episode_id: str
+    """Episode of the subtask."""
+    subtask_index: int
+    """Subtask index."""
+    a: SubtaskResult | None
+    """Its result in run A, scored at A's success distance."""
+    b: SubtaskResult | None
+    """Its result in run B, scored at B's success distance."""
+    first_difference: DecisionDifference | None
+    """The first VLM call that differed; None if all calls agree (the change is outside the VLM)."""
+
+    @property
+    def kind(self) -> str:
+        """``gained`` (failure -> success), ``lost`` (success -> failure), ``only in A`` or ``only in B``."""
+        if self.a is None:
+            return "only in B"
+        if self.b is None:
+            return "only in A"
+        return "gained" if self.b.success else "lost"
+
+
+@dataclass(frozen=True)
+class RunComparison:
+    """Run B measured against run A."""
+
+    run_a: str
+    """Path of run A."""
+    run_b: str
+    """Path of run B."""
+    success_distance_a: float
+    """Success distance (m) run A was scored at."""
+    success_distance_b: float
+    """Success distance (m) run B was scored at."""
+    metrics: list[MetricDelta]
+    """Metric deltas overall, per goal type, along the threshold sweep and of the VLM totals."""
+    changes: list[SubtaskChange]
+    """Subtasks whose outcome changed, in run A's order, then those only in B."""
+    common_subtasks: int
+    """Subtasks present in both runs."""
+    identical_decisions: int
+    """Common subtasks whose VLM calls all agree (same decisions and replies)."""
+    notes: list[str] = field(default_factory=list)
+    """Caveats, e.g. different success distances."""
+
+
+def first_decision_difference(
+    a: Sequence[DecisionRecord], b: Sequence[DecisionRecord]
+) -> DecisionDifference | None:
+    """The first position i where the calls' templates, parsed decisions or raw replies differ (or one run has
+    no call i); None when the two call sequences agree."""
+    for index in range(max(len(a), len(b))):
+        if index >= len(a):
+            return DecisionDifference(index, "only in B", None, b[index])
+        if index >= len(b):
+            return DecisionDifference(index, "only in A", a[index], None)
+        call_a, call_b = a[index], b[index]
+        if call_a.template != call_b.template:
+            return DecisionDifference(index, "template", call_a, call_b)
+        if _canonical(call_a.decision) != _canonical(call_b.decision):
+            return DecisionDifference(index, "decision", call_a, call_b)
+        if call_a.raw_reply != call_b.raw_reply:
+            return DecisionDifference(index, "raw reply", call_a, call_b)
+    return None
+
+
+def compare_runs(
+    run_a: str | Path, run_b: str | Path, *, success_distance: float | None = None
+) -> RunComparison:
+    """Compare run B with run A from their own records (no VLM).
+
+    Args:
+        run_a: the reference run folder.
+        run_b: the run measured against it.
+        success_distance: score both at this distance (m); default each run's own.
+    """
+    folder_a, folder_b = RunFolder(run_a), RunFolder(run_b)
+    distance_a = success_distance or folder_a.success_distance()
+    distance_b = success_distance or folder_b.success_distance()
+    results_a = [rescore(r, distance_a) for r in folder_a.results()]
+    results_b = [rescore(r, distance_b) for r in folder_b.results()]
+    summary_a, summary_b = summarize(results_a, distance_a), summarize(results_b, distance_b)
+    calls_a, calls_b = _calls_by_subtask(folder_a.decisions()), _calls_by_subtask(folder_b.decisions())
+
+    by_key_b = {r.key: r for r in results_b}
+    keys_a = {r.key for r in results_a}
+    changes, identical = [], 0
+    for result_a in results_a:
+        result_b = by_key_b.get(result_a.key)
+        difference = first_decision_difference(calls_a.get(result_a.key, []), calls_b.get(result_a.key, []))
+        if result_b is not None and difference is None:
+            identical += 1
+        if result_b is None or result_b.success != result_a.success:
+            changes.append(SubtaskChange(*result_a.key, result_a, result_b, difference))
+    changes += [SubtaskChange(*r.key, None, r, None) for r in results_b if r.key not in keys_a]
+
+    notes = []
+    only_a, only_b = len(keys_a - set(by_key_b)), len(set(by_key_b) - keys_a)
+    if only_a or only_b:
+        notes.append(
+            f"the runs cover different subtasks ({only_a} only in A, {only_b} only in B): "
+            "the metric deltas compare different sets"
+        )
+    if distance_a != distance_b:
+        notes.append(
+            f"the runs are scored at different success distances ({distance_a} m and {distance_b} m)"
+        )
+    return RunComparison(
+        run_a=str(run_a),
+        run_b=str(run_b),
+        success_distance_a=distance_a,
+        success_distance_b=distance_b,
+        metrics=metric_deltas(summary_a, summary_b),
+        changes=changes,
+        common_subtasks=len(keys_a & set(by_key_b)),
+        identical_decisions=identical,
+        notes=notes,
+    )
+
+
+def metric_deltas(summary_a: dict[str, Any], summary_b: dict[str, Any]) -> list[MetricDelta]:
+    """The compared figures of two summaries, in a fixed order."""
+    names = ["overall.sr", "overall.spl", "overall.subtasks"]
+    goal_types = list(GOAL_TYPES) + sorted(
+        (set(summary_a["by_goal_type"]) | set(summary_b["by_goal_type"])) - set(GOAL_TYPES)
+    )
+    names += [f"by_goal_type.{g}.{m}" for g in goal_types for m in ("sr", "spl", "subtasks")]
+    names += [f"sr_at_threshold.{k}" for k in summary_a["sr_at_threshold"]]
+    names += [
+        f"vlm.{k}"
+        for k in (
+            "calls",
+            "requests",
+            "cache_hits",
+            "tokens_in",
+            "tokens_out",
+            "images_per_query",
+            "invalid_answers",
+            "fallbacks",
+            "cost_usd",
+        )
+    ]
+    names += ["frontier_regret_m.mean"]
+    return [MetricDelta(name, _lookup(summary_a, name), _lookup(summary_b, name)) for name in names]
+
+
+def format_comparison(comparison: RunComparison, *, max_changes: int = 50) -> str:
+    """The comparison as plain text for a terminal."""
+    lines = [
+        f"A: {comparison.run_a}",
+        f"B: {comparison.run_b}",
+        *(f"note: {n}" for n in comparison.notes),
+        "",
+        f"{'metric':<34}{'A':>12}{'B':>12}{'B - A':>12}",
+    ]
+    for metric in comparison.metrics:
+        lines.append(
+            f"{metric.name:<34}{_number(metric.a):>12}{_number(metric.b):>12}"
+            f"{_number(metric.delta, signed=True):>12}"
+        )
+    kinds = [c.kind for c in comparison.changes]
+    lines += [
+        "",
+        f"{comparison.common_subtasks} subtasks in both runs, {comparison.identical_decisions} with "
+        f"identical VLM decisions; outcome changed in {kinds.count('gained') + kinds.count('lost')} "
+        f"({kinds.count('gained')} gained, {kinds.count('lost')} lost)"
+        + (f"; {kinds.count('only in A')} only in A" if "only in A" in kinds else "")
+        + (f"; {kinds.count('only in B')} only in B" if "only in B" in kinds else ""),
+    ]
+    for change in comparison.changes[:max_changes]:
+        lines.append(f"  {change.episode_id}#{change.subtask_index} [{change.kind}] {_outcome(change)}")
+        difference = change.first_difference
+        if difference is None:
+            if change.a is not None and change.b is not None:
+                lines.append("    every VLM call agrees: the change is in perception, navigation or scoring")
+            continue
+        call = difference.a or difference.b
+        lines.append(
+            f"    first differing call #{difference.index} (step {call.step}, {call.template}): "
+            f"{difference.reason}"
+        )
+        for label, record in (("A", difference.a), ("B", difference.b)):
+            if record is None:
+                lines.append(f"      {label}: (no such call)")
+            else:
+                lines.append(
+                    f"      {label}: reply {_cut(record.raw_reply)} -> {_canonical(record.decision)}"
+                )
+        if difference.prompt_diff():
+            lines.append("      the prompts differ too (see compare --html for the diff)")
+    if len(comparison.changes) > max_changes:
+        lines.append(f"  ... {len(comparison.changes) - max_changes} more")
+    return "\n".join(lines)
+
+
+def write_comparison_html(comparison: RunComparison, path: str | Path) -> Path:
+    """Write the comparison as one self-contained HTML page (everything from the runs escaped)."""
+    html = (
+        html_environment()
+        .get_template("compare.html.j2")
+        .render(c=comparison, number=_number, canonical=_canonical, outcome=_outcome)
+    )
+    target = Path(path)
+    write_atomic(target, html)
+    return target
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _calls_by_subtask(decisions: Sequence[DecisionRecord]) -> dict[tuple[str, int], list[DecisionRecord]]:
+    calls: dict[tuple[str, int], list[DecisionRecord]] = {}
+    for decision in decisions:
+        calls.setdefault((decision.episode_id, decision.subtask_index), []).append(decision)
+    return calls
+
+
+def _canonical(decision: Any) -> str:
+    return json.dumps(decision, sort_keys=True, ensure_ascii=False)
+
+
+def _lookup(summary: dict[str, Any], dotted: str) -> float | None:
+    """summary["a"]["b"]... for "a.b..."; threshold keys keep their dot ("sr_at_threshold.0.25")."""
+    head, _, rest = dotted.partition(".")
+    value = summary.get(head)
+    if head == "sr_at_threshold":
+        return (value or {}).get(rest)
+    for part in rest.split(".") if rest else []:
+        value = value.get(part) if isinstance(value, dict) else None
+    return value if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
+def _number(value: float | None, *, signed: bool = False) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, int):
+        return f"{value:+d}" if signed else str(value)
+    return f"{value:+.4f}" if signed else f"{value:.4f}"
+
+
+def _cut(text: str | None) -> str:
+    if text is None:
+        return "(no reply)"
+    shown = text if len(text) <= REPLY_CHARS_SHOWN else text[:REPLY_CHARS_SHOWN] + "..."
+    return repr(shown)
+
+
+def _outcome(change: SubtaskChange) -> str:
+    def side(result: SubtaskResult | None) -> str:
+        if result is None:
+            return "absent"
+        distance = "?" if result.distance_to_goal is None else f"{result.distance_to_goal:.2f} m"
+        return f"{'success' if result.success else 'failure'} ({distance}, {result.end_reason})"
+
+    result = change.a or change.b
+    return f'{result.goal_type} "{result.goal_category}": {side(change.a)} -> {side(change.b)}'

@@ -1,0 +1,246 @@
+"""Navigation and VLM metrics over a run's records (DESIGN.md section 6; GOAT-Bench / Habitat definitions).
+
+Each measure is a small pure function with its formula in the docstring.
+:func:`summarize` assembles them into the ``summary.json`` dictionary. Every
+navigation figure is recomputed from the records' distances and path lengths
+at the success distance asked for, so the same run can be scored at any
+threshold without a VLM (paper Table 5: SR at 0.25 ... 1.0 m from one run).
+Figures that differ between identical re-runs (wall times, latencies) live
+under the ``timing`` key only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ._records import GOAL_TYPES, DecisionRecord, SubtaskResult
+
+SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
+"""Success distances (m) of the threshold sweep, as the paper's Table 5."""
+
+SUMMARY_FORMAT = 1
+"""Version of the ``summary.json`` layout."""
+
+_TOLERANCE = 1e-9
+
+
+class MetricError(ValueError):
+    """A metric invariant that does not hold (a bug in the records, never a user error to skip)."""
+
+
+def is_success(distance_to_goal: float | None, success_distance: float) -> bool:
+    """S = 1 if d < success_distance else 0, d the geodesic distance to the nearest goal viewpoint.
+
+    An unmeasured distance (None) is a failure.
+    """
+    return distance_to_goal is not None and distance_to_goal < success_distance
+
+
+def spl(success: bool, shortest_path_length: float, path_length: float) -> float:
+    """SPL = S * L* / max(L*, L) (Anderson et al. 2018, as Habitat's ``SPL`` measure).
+
+    Edge case L* = L = 0 (started on a goal viewpoint and never moved): max(L*, L) = 0, and SPL = S,
+    the limit of L*/max(L*, L) as both shrink together. L* = 0 < L gives SPL = 0 by the formula.
+    """
+    if not success:
+        return 0.0
+    longest = max(shortest_path_length, path_length)
+    return 1.0 if longest == 0 else shortest_path_length / longest
+
+
+def mean(values: Sequence[float]) -> float | None:
+    """Arithmetic mean sum(v) / n; None for no values."""
+    return float(np.mean(np.asarray(values, dtype=np.float64))) if len(values) else None
+
+
+def success_rate(distances: Sequence[float | None], success_distance: float) -> float | None:
+    """SR = (1 / N) * sum_i S_i at the given success distance; None for N = 0."""
+    return mean([float(is_success(d, success_distance)) for d in distances])
+
+
+def sr_at_thresholds(
+    distances: Sequence[float | None], thresholds: Sequence[float] = SR_THRESHOLDS
+) -> dict[str, float | None]:
+    """SR(d) = (1 / N) * sum_i [d_i < d] for each threshold d, all from the same distances d_i.
+
+    Keys are :func:`threshold_key` strings ("0.25", ..., "1.0").
+    """
+    return {threshold_key(d): success_rate(distances, d) for d in thresholds}
+
+
+def threshold_key(threshold: float) -> str:
+    """A threshold as a summary key: ``repr`` of the float ("0.25", "1.0")."""
+    return repr(float(threshold))
+
+
+def rescore(result: SubtaskResult, success_distance: float) -> SubtaskResult:
+    """The result with S and SPL recomputed at ``success_distance`` from its distance and path lengths."""
+    success = is_success(result.distance_to_goal, success_distance)
+    return dataclasses.replace(
+        result, success=success, spl=spl(success, result.shortest_path_length, result.path_length)
+    )
+
+
+def check_recorded_scores(results: Iterable[SubtaskResult], success_distance: float) -> None:
+    """Raise :class:`MetricError` if a recorded S or SPL differs from the formulas at ``success_distance``."""
+    for result in results:
+        expected = rescore(result, success_distance)
+        if expected.success != result.success or abs(expected.spl - result.spl) > _TOLERANCE:
+            raise MetricError(
+                f"subtask {result.episode_id}#{result.subtask_index}: recorded success={result.success} "
+                f"spl={result.spl} but distance {result.distance_to_goal} m, "
+                f"L*={result.shortest_path_length} m, "
+                f"L={result.path_length} m give success={expected.success} spl={expected.spl} at "
+                f"{success_distance} m"
+            )
+
+
+def check_spl_not_above_sr(sr: float | None, spl_mean: float | None, *, where: str = "overall") -> None:
+    """Raise :class:`MetricError` unless SPL <= SR (each SPL_i <= S_i, so their means must order too)."""
+    if sr is not None and spl_mean is not None and spl_mean > sr + _TOLERANCE:
+        raise MetricError(f"{where}: SPL {spl_mean} exceeds SR {sr}")
+
+
+def images_per_query(images_sent: int, vlm_calls: int) -> float | None:
+    """Images per query = images sent / VLM calls; None without calls (paper: about 4 with KSS)."""
+    return images_sent / vlm_calls if vlm_calls else None
+
+
+def weighted_frontier_regret(results: Sequence[SubtaskResult]) -> float | None:
+    """Mean regret over all frontier choices: sum_i r_i * n_i / sum_i n_i, r_i the subtask's mean regret (m)
+    and n_i its number of choices; None when no frontier was chosen."""
+    scored = [r for r in results if r.frontier_regret_m is not None]
+    choices = sum(r.frontier_choices for r in scored)
+    if not choices:
+        return None
+    return math.fsum(r.frontier_regret_m * r.frontier_choices for r in scored) / choices
+
+
+def navigation_metrics(
+    results: Sequence[SubtaskResult],
+    success_distance: float,
+    thresholds: Sequence[float] = SR_THRESHOLDS,
+    *,
+    where: str = "overall",
+) -> dict[str, Any]:
+    """SR, SPL (mean of S_i * L*_i / max(L*_i, L_i)), the threshold sweep and target rates of a group.
+
+    ``target_seen`` / ``target_chosen`` are the fractions of subtasks whose target was ever in the graph and
+    was chosen: SR below target_chosen points at the last mile, target_chosen below target_seen at reasoning,
+    target_seen below 1 at perception or exploration.
+    """
+    rescored = [rescore(r, success_distance) for r in results]
+    sr = mean([float(r.success) for r in rescored])
+    spl_mean = mean([r.spl for r in rescored])
+    check_spl_not_above_sr(sr, spl_mean, where=where)
+    distances = [r.distance_to_goal for r in results]
+    measured = [d for d in distances if d is not None]
+    return {
+        "subtasks": len(results),
+        "sr": sr,
+        "spl": spl_mean,
+        "sr_at_threshold": sr_at_thresholds(distances, thresholds),
+        "distance_to_goal_mean": mean(measured),
+        "path_length_mean": mean([r.path_length for r in results]),
+        "target_seen": mean([float(r.target_seen) for r in results]),
+        "target_chosen": mean([float(r.target_chosen) for r in results]),
+    }
+
+
+def vlm_totals(results: Sequence[SubtaskResult]) -> dict[str, Any]:
+    """Sums of the VLM counters over the subtasks, calls per template, and images per query."""
+    by_template: Counter[str] = Counter()
+    for result in results:
+        by_template.update(result.vlm_calls_by_template)
+    calls = sum(r.vlm_calls for r in results)
+    images = sum(r.images_sent for r in results)
+    return {
+        "calls": calls,
+        "requests": sum(r.vlm_requests for r in results),
+        "cache_hits": sum(r.cache_hits for r in results),
+        "tokens_in": sum(r.tokens_in for r in results),
+        "tokens_out": sum(r.tokens_out for r in results),
+        "images_sent": images,
+        "images_per_query": images_per_query(images, calls),
+        "invalid_answers": sum(r.invalid_answers for r in results),
+        "repairs": sum(r.repairs for r in results),
+        "fallbacks": sum(r.fallbacks for r in results),
+        "cost_usd": math.fsum(r.cost_usd for r in results),
+        "calls_by_template": dict(sorted(by_template.items())),
+    }
+
+
+def timing(results: Sequence[SubtaskResult], decisions: Sequence[DecisionRecord] | None) -> dict[str, Any]:
+    """Nondeterministic figures: total and mean subtask wall time, VLM latency mean / p50 / p95 (s)."""
+    latencies = np.asarray([d.latency_s for d in decisions or () if not d.cache_hit], dtype=np.float64)
+    return {
+        "wall_time_s": math.fsum(r.wall_time_s for r in results),
+        "wall_time_per_subtask_s": mean([r.wall_time_s for r in results]),
+        "vlm_latency_mean_s": float(latencies.mean()) if latencies.size else None,
+        "vlm_latency_p50_s": float(np.percentile(latencies, 50)) if latencies.size else None,
+        "vlm_latency_p95_s": float(np.percentile(latencies, 95)) if latencies.size else None,
+    }
+
+
+def summarize(
+    results: Sequence[SubtaskResult],
+    success_distance: float,
+    *,
+    failed_episodes: Sequence[str] = (),
+    decisions: Sequence[DecisionRecord] | None = None,
+    thresholds: Sequence[float] = SR_THRESHOLDS,
+) -> dict[str, Any]:
+    """The ``summary.json`` dictionary of a run.
+
+    Args:
+        results: every subtask of the run, in run order.
+        success_distance: S_i = distance_to_goal_i < success_distance (m).
+        failed_episodes: ids of episodes that failed (listed as given).
+        decisions: the run's VLM calls, for the latency figures under ``timing``.
+        thresholds: success distances of the ``sr_at_threshold`` sweep.
+
+    Raises:
+        MetricError: SPL > SR overall or in a goal type.
+    """
+    if success_distance <= 0:
+        raise MetricError(f"success distance must be positive, got {success_distance}")
+    goal_types = list(GOAL_TYPES) + sorted({r.goal_type for r in results} - set(GOAL_TYPES))
+    by_goal_type = {
+        goal_type: navigation_metrics(
+            [r for r in results if r.goal_type == goal_type],
+            success_distance,
+            thresholds,
+            where=f"goal type '{goal_type}'",
+        )
+        for goal_type in goal_types
+    }
+    overall = navigation_metrics(results, success_distance, thresholds)
+    overall["episodes"] = len({r.episode_id for r in results})
+    regret = weighted_frontier_regret(results)
+    return {
+        "format": SUMMARY_FORMAT,
+        "success_distance": float(success_distance),
+        "overall": overall,
+        "by_goal_type": by_goal_type,
+        "sr_at_threshold": overall["sr_at_threshold"],
+        "end_reasons": dict(sorted(Counter(r.end_reason for r in results).items())),
+        "frontier_regret_m": {
+            "mean": regret,
+            "choices": sum(r.frontier_choices for r in results),
+        },
+        "vlm": vlm_totals(results),
+        "failed_episodes": list(failed_episodes),
+        "errors": sum(r.error is not None for r in results),
+        "timing": timing(results, decisions),
+    }
+
+
+def deterministic_summary(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without its nondeterministic ``timing`` figures: equal across identical re-runs."""
+    return {key: value for key, value in summary.items() if key != "timing"}

@@ -1,0 +1,421 @@
+"""The run folder: what a replay leaves on disk, written atomically so a killed run can resume.
+
+Layout::
+
+    RUN_DIR/
+      manifest.json        how the run was made (written by the replay loop; no secrets, ever)
+      episodes/ID.json     one EpisodeRecord per finished episode: results, decisions, traces
+      images/SHA256.jpg    every image shown to the VLM, stored once by content hash
+      results.parquet      one row per subtask (RESULTS_SCHEMA), episode order then subtask index
+      decisions.jsonl      one DecisionRecord per VLM call, same order, call order within an episode
+      summary.json         the metrics (see ``summarize``)
+      report.html          the self-contained report
+
+Every file is written to a temporary name in its folder and moved into place with
+``os.replace``, so a reader (or a resumed run) sees a complete file or none. The
+last three data files are assembled from ``episodes/`` by :meth:`RunFolder.finalize`;
+identical episode files give byte-identical ``results.parquet`` and ``summary.json``
+apart from the wall-time figures (``wall_time_s`` column, ``timing`` key).
+
+Manifest keys read here: ``success_distance`` (m, the dataset's), ``episode_ids``
+(the run's episode order), ``dataset_path`` (for the report's nav maps).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ._metrics import SR_THRESHOLDS, check_recorded_scores, rescore, summarize
+from ._records import (
+    DecisionRecord,
+    EpisodeRecord,
+    RecordError,
+    SubtaskResult,
+    SubtaskTrace,
+    from_json,
+    to_json,
+)
+
+MANIFEST_JSON = "manifest.json"
+EPISODES_DIR = "episodes"
+IMAGES_DIR = "images"
+RESULTS_PARQUET = "results.parquet"
+DECISIONS_JSONL = "decisions.jsonl"
+SUMMARY_JSON = "summary.json"
+REPORT_HTML = "report.html"
+
+RESULTS_SCHEMA = pa.schema(
+    [
+        pa.field("episode_id", pa.string(), nullable=False),
+        pa.field("subtask_index", pa.int32(), nullable=False),
+        pa.field("goal_type", pa.string(), nullable=False),
+        pa.field("goal_category", pa.string(), nullable=False),
+        pa.field("success", pa.bool_(), nullable=False),
+        pa.field("spl", pa.float64(), nullable=False),
+        pa.field("distance_to_goal", pa.float64()),
+        pa.field("path_length", pa.float64(), nullable=False),
+        pa.field("shortest_path_length", pa.float64(), nullable=False),
+        pa.field("chosen_object_id", pa.int64()),
+        pa.field("chosen_category", pa.string()),
+        pa.field("target_ids", pa.list_(pa.int64()), nullable=False),
+        pa.field("target_seen", pa.bool_(), nullable=False),
+        pa.field("target_chosen", pa.bool_(), nullable=False),
+        pa.field("steps", pa.int64(), nullable=False),
+        pa.field("vlm_calls_by_template", pa.map_(pa.string(), pa.int64()), nullable=False),
+        pa.field("vlm_calls", pa.int64(), nullable=False),
+        pa.field("vlm_requests", pa.int64(), nullable=False),
+        pa.field("tokens_in", pa.int64(), nullable=False),
+        pa.field("tokens_out", pa.int64(), nullable=False),
+        pa.field("images_sent", pa.int64(), nullable=False),
+        pa.field("cache_hits", pa.int64(), nullable=False),
+        pa.field("invalid_answers", pa.int64(), nullable=False),
+        pa.field("repairs", pa.int64(), nullable=False),
+        pa.field("fallbacks", pa.int64(), nullable=False),
+        pa.field("cost_usd", pa.float64(), nullable=False),
+        pa.field("frontier_regret_m", pa.float64()),
+        pa.field("frontier_choices", pa.int64(), nullable=False),
+        pa.field("end_reason", pa.string(), nullable=False),
+        pa.field("error", pa.string()),
+        pa.field("wall_time_s", pa.float64(), nullable=False),
+    ]
+)
+"""Columns of ``results.parquet``: the fields of :class:`SubtaskResult`, in order."""
+
+NONDETERMINISTIC_RESULT_COLUMNS = ("wall_time_s",)
+"""Columns of ``results.parquet`` that differ between identical re-runs."""
+
+NONDETERMINISTIC_DECISION_FIELDS = ("latency_s",)
+"""Fields of ``decisions.jsonl`` lines that differ between identical re-runs."""
+
+_SECRET_KEY_WORDS = ("key", "token", "secret", "password")
+_SAFE_EPISODE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+class SecretError(RecordError):
+    """A value about to be written to the run folder looks like a secret."""
+
+
+def find_secrets(value: Any, where: str = "") -> list[str]:
+    """Paths of the values that look like secrets, in a JSON-like structure.
+
+    A value looks like a secret when its key contains "key", "token", "secret" or "password"
+    (any case) and it is a non-empty string that is not a count (digits only), or when any string
+    (key or value) starts with "sk-".
+    """
+    found: list[str] = []
+    if isinstance(value, dict):
+        for key, item in value.items():
+            path = f"{where}.{key}" if where else str(key)
+            if str(key).startswith("sk-"):
+                found.append(path)
+            secret_name = any(word in str(key).lower() for word in _SECRET_KEY_WORDS)
+            if secret_name and isinstance(item, str) and item and not item.isdigit():
+                found.append(path)
+            else:
+                found.extend(find_secrets(item, path))
+    elif isinstance(value, list | tuple):
+        for index, item in enumerate(value):
+            found.extend(find_secrets(item, f"{where}[{index}]"))
+    elif isinstance(value, str) and value.startswith("sk-"):
+        found.append(where)
+    return found
+
+
+def dumps_json(value: Any, *, indent: int | None = 2) -> str:
+    """Canonical JSON: sorted keys, no NaN; indented (files meant for reading) or compact (one line)."""
+    separators = None if indent else (",", ":")
+    return json.dumps(
+        value, sort_keys=True, indent=indent, separators=separators, allow_nan=False, ensure_ascii=False
+    )
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one, never a part.
+
+    Writes a temporary file in the same folder, flushes it to disk, then ``os.replace``s it into place.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = data.encode() if isinstance(data, str) else data
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(payload)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+def episode_filename(episode_id: str) -> str:
+    """File name of an episode: ``ID.json`` for plain ids, else a slug plus a short hash of the id."""
+    if _SAFE_EPISODE_NAME.fullmatch(episode_id):
+        return f"{episode_id}.json"
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "_", episode_id).strip("._")[:60] or "episode"
+    return f"{slug}-{hashlib.sha256(episode_id.encode()).hexdigest()[:12]}.json"
+
+
+def result_row(result: SubtaskResult) -> dict[str, Any]:
+    """A :class:`SubtaskResult` as a ``results.parquet`` row (template counts as a sorted map)."""
+    row = to_json(result)
+    row["vlm_calls_by_template"] = sorted(row["vlm_calls_by_template"].items())
+    return row
+
+
+def results_table(results: Sequence[SubtaskResult]) -> pa.Table:
+    """The ``results.parquet`` table of the results, in the given order, with :data:`RESULTS_SCHEMA`."""
+    return pa.Table.from_pylist([result_row(r) for r in results], schema=RESULTS_SCHEMA)
+
+
+def read_results_parquet(path: Path) -> list[SubtaskResult]:
+    """Read ``results.parquet`` back into :class:`SubtaskResult` records."""
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowInvalid) as error:
+        raise RecordError(path, f"cannot read ({error})") from None
+    missing = [name for name in RESULTS_SCHEMA.names if name not in table.column_names]
+    if missing:
+        raise RecordError(path, "column missing", field=missing[0])
+    results = []
+    for row_number, row in enumerate(table.select(RESULTS_SCHEMA.names).to_pylist(), start=1):
+        row["vlm_calls_by_template"] = dict(row["vlm_calls_by_template"] or [])
+        results.append(from_json(SubtaskResult, row, file=path, where=f"row {row_number}"))
+    return results
+
+
+def deterministic_table(table: pa.Table) -> pa.Table:
+    """The results table without its nondeterministic columns: equal across identical re-runs."""
+    return table.drop_columns([c for c in NONDETERMINISTIC_RESULT_COLUMNS if c in table.column_names])
+
+
+class RunFolder:
+    """A run folder (see the module docstring for its layout)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.path / MANIFEST_JSON
+
+    @property
+    def episodes_dir(self) -> Path:
+        return self.path / EPISODES_DIR
+
+    @property
+    def images_dir(self) -> Path:
+        return self.path / IMAGES_DIR
+
+    # -------------------------------------------------------------- manifest
+
+    def write_manifest(self, manifest: dict[str, Any]) -> None:
+        """Write ``manifest.json`` atomically; raise :class:`SecretError` if a value looks like a secret."""
+        secrets = find_secrets(manifest)
+        if secrets:
+            raise SecretError(
+                self.manifest_path,
+                "refusing to write a value that looks like a secret (API keys never go into a run folder)",
+                field=secrets[0],
+            )
+        write_atomic(self.manifest_path, dumps_json(to_json(manifest, "manifest")) + "\n")
+
+    def read_manifest(self) -> dict[str, Any]:
+        """The manifest; {} when the run has none (e.g. a folder assembled by hand)."""
+        if not self.manifest_path.exists():
+            return {}
+        raw = self._read_json(self.manifest_path)
+        if not isinstance(raw, dict):
+            raise RecordError(self.manifest_path, "must hold a JSON object")
+        return raw
+
+    def update_manifest(self, changes: dict[str, Any]) -> dict[str, Any]:
+        """Merge ``changes`` into the manifest's top level (status, end time...) and rewrite it atomically."""
+        manifest = {**self.read_manifest(), **changes}
+        self.write_manifest(manifest)
+        return manifest
+
+    def success_distance(self) -> float:
+        """The run's success distance (m): the manifest's, else its summary.json's."""
+        source, value = self.manifest_path, self.read_manifest().get("success_distance")
+        if value is None and (self.path / SUMMARY_JSON).is_file():
+            source, value = self.path / SUMMARY_JSON, self.read_summary().get("success_distance")
+        if isinstance(value, bool) or not isinstance(value, int | float) or value <= 0:
+            raise RecordError(
+                source,
+                f"expected a positive number, got {value!r} (pass a success distance)",
+                field="success_distance",
+            )
+        return float(value)
+
+    # -------------------------------------------------------------- episodes and images
+
+    def episode_path(self, episode_id: str) -> Path:
+        return self.episodes_dir / episode_filename(episode_id)
+
+    def write_episode(self, record: EpisodeRecord) -> Path:
+        """Write one finished episode atomically (replacing an earlier file of the same episode)."""
+        path = self.episode_path(record.episode_id)
+        write_atomic(path, dumps_json(to_json(record), indent=None) + "\n")
+        return path
+
+    def read_episode_file(self, path: Path) -> EpisodeRecord:
+        return from_json(EpisodeRecord, self._read_json(path), file=path)
+
+    def read_episodes(self) -> list[EpisodeRecord]:
+        """Every finished episode, in run order: the manifest's ``episode_ids`` first, then the rest by id."""
+        records = {}
+        for path in self._episode_files():
+            record = self.read_episode_file(path)
+            if record.episode_id in records:
+                raise RecordError(path, f"episode '{record.episode_id}' is stored twice", field="episode_id")
+            records[record.episode_id] = record
+        order = self.read_manifest().get("episode_ids") or []
+        ranked = {episode_id: rank for rank, episode_id in enumerate(order)}
+        ids = sorted(records, key=lambda e: (ranked.get(e, len(ranked)), e))
+        return [records[e] for e in ids]
+
+    def completed_episodes(self, *, include_failed: bool = True) -> set[str]:
+        """Ids of the episodes already written (what ``--resume`` skips); failed ones only if asked."""
+        return {r.episode_id for r in self.read_episodes() if include_failed or not r.failed}
+
+    def clean_temp_files(self) -> int:
+        """Remove temporary files a killed writer left; returns how many (call with no writer running)."""
+        stale = [
+            p
+            for folder in (self.path, self.episodes_dir, self.images_dir)
+            if folder.is_dir()
+            for p in folder.glob(".*.tmp")
+        ]
+        for path in stale:
+            path.unlink(missing_ok=True)
+        return len(stale)
+
+    def store_image(self, sha256: str, jpeg_bytes: bytes) -> Path:
+        """Store an image once under ``images/SHA256.jpg`` (``sha256``: the caller's content hash, 64 hex)."""
+        if not _SHA256.fullmatch(sha256):
+            raise RecordError(
+                self.images_dir, f"expected 64 lowercase hex digits, got '{sha256}'", field="sha256"
+            )
+        path = self.images_dir / f"{sha256}.jpg"
+        if not path.exists():
+            write_atomic(path, jpeg_bytes)
+        return path
+
+    def image_path(self, sha256: str) -> Path | None:
+        """The stored image of a hash, or None if it is not stored."""
+        path = self.images_dir / f"{sha256}.jpg"
+        return path if _SHA256.fullmatch(sha256) and path.is_file() else None
+
+    # -------------------------------------------------------------- records, whichever files hold them
+
+    def results(self) -> list[SubtaskResult]:
+        """Every subtask result in run order, from ``episodes/`` (else from ``results.parquet``)."""
+        if self._episode_files():
+            return [r for e in self.read_episodes() for r in e.results]
+        if (self.path / RESULTS_PARQUET).is_file():
+            return read_results_parquet(self.path / RESULTS_PARQUET)
+        raise RecordError(self.path, f"no results: neither {EPISODES_DIR}/ nor {RESULTS_PARQUET} holds any")
+
+    def decisions(self) -> list[DecisionRecord]:
+        """Every VLM call in run order, from ``episodes/`` (else from ``decisions.jsonl``, else none)."""
+        if self._episode_files():
+            return [d for e in self.read_episodes() for d in e.decisions]
+        path = self.path / DECISIONS_JSONL
+        if not path.is_file():
+            return []
+        records = []
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if line.strip():
+                try:
+                    raw = json.loads(line)
+                except json.JSONDecodeError as error:
+                    raise RecordError(path, f"line {number} is not valid JSON ({error})") from None
+                records.append(from_json(DecisionRecord, raw, file=path, where=f"line {number}"))
+        return records
+
+    def records(self) -> tuple[list[SubtaskResult], list[DecisionRecord], list[SubtaskTrace]]:
+        """Results, decisions and traces in run order, reading ``episodes/`` once (traces need it)."""
+        if not self._episode_files():
+            return self.results(), self.decisions(), []
+        episodes = self.read_episodes()
+        return (
+            [r for e in episodes for r in e.results],
+            [d for e in episodes for d in e.decisions],
+            [t for e in episodes for t in e.traces],
+        )
+
+    def read_summary(self) -> dict[str, Any]:
+        return self._read_json(self.path / SUMMARY_JSON)
+
+    # -------------------------------------------------------------- assembling
+
+    def score(
+        self, *, success_distance: float | None = None, thresholds: Sequence[float] = SR_THRESHOLDS
+    ) -> tuple[list[SubtaskResult], list[DecisionRecord], dict[str, Any]]:
+        """Rescore the run from its records, writing nothing: (rescored results, decisions, summary).
+
+        Args:
+            success_distance: score at this distance (m); default the run's. At the run's own distance the
+                recorded S and SPL must match the formulas (else :class:`MetricError`).
+            thresholds: the SR sweep.
+        """
+        distance = self.success_distance() if success_distance is None else float(success_distance)
+        if self._episode_files():
+            episodes = self.read_episodes()
+            results = [r for e in episodes for r in e.results]
+            decisions = [d for e in episodes for d in e.decisions]
+            failed = [e.episode_id for e in episodes if e.failed]
+        else:
+            results, decisions = self.results(), self.decisions()
+            failed = list(dict.fromkeys(r.episode_id for r in results if r.error is not None))
+        if distance == self.read_manifest().get("success_distance"):
+            check_recorded_scores(results, distance)
+        rescored = [rescore(r, distance) for r in results]
+        summary = summarize(
+            rescored, distance, decisions=decisions, thresholds=thresholds, failed_episodes=failed
+        )
+        return rescored, decisions, summary
+
+    def finalize(
+        self, *, success_distance: float | None = None, thresholds: Sequence[float] = SR_THRESHOLDS
+    ) -> dict[str, Any]:
+        """Assemble ``results.parquet``, ``decisions.jsonl`` and ``summary.json`` from the records
+        (see :meth:`score` for the arguments) and return the summary written."""
+        results, decisions, summary = self.score(success_distance=success_distance, thresholds=thresholds)
+        sink = pa.BufferOutputStream()
+        pq.write_table(results_table(results), sink, compression="snappy")
+        write_atomic(self.path / RESULTS_PARQUET, sink.getvalue().to_pybytes())
+        write_atomic(
+            self.path / DECISIONS_JSONL,
+            "".join(dumps_json(to_json(d), indent=None) + "\n" for d in decisions),
+        )
+        write_atomic(self.path / SUMMARY_JSON, dumps_json(summary) + "\n")
+        return summary
+
+    # -------------------------------------------------------------- helpers
+
+    def _episode_files(self) -> list[Path]:
+        if not self.episodes_dir.is_dir():
+            return []
+        return sorted(p for p in self.episodes_dir.glob("*.json") if not p.name.startswith("."))
+
+    @staticmethod
+    def _read_json(path: Path) -> Any:
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            raise RecordError(path, "missing") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise RecordError(path, f"not valid JSON ({error})") from None

@@ -1,0 +1,233 @@
+"""The explored area from replayed depth: a floor occupancy grid and a voxelised scene point cloud.
+
+Each integrated frame's depth is back-projected with its intrinsics and
+camera-to-world pose (OpenCV axes, y-up world): a pixel (u, v) at depth d is
+p_cam = (d (u - cx) / fx, d (v - cy) / fy, d) and p_world = R p_cam + t.
+
+- Occupancy (a 2D grid on the floor, aligned with the nav map's extent):
+  points lower than ``obstacle_height_min`` above the floor mark their cell
+  free, points in the obstacle band mark it occupied, and every cell the floor
+  projection of the ray camera -> point (floor or obstacle) passes over before
+  its end cell is free. Occupied wins over free; cells never seen are unknown.
+- Scene points (the scene point cloud PC of the VVD, paper Algorithm 2): the
+  set of voxel keys floor(p / voxel) of every point, so memory grows with the
+  area seen, not with the number of frames; points are the voxel centres.
+
+Frontiers on the grid are described in :mod:`._frontiers`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Collection
+
+import numpy as np
+
+from ..config import NavigationConfig
+from ..dataset import Frame, FrameRecord, NavMap
+from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, best_view, frontier_clusters
+
+logger = logging.getLogger(__name__)
+
+_KEY_BITS = 21
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+_KEY_MASK = (1 << _KEY_BITS) - 1
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """int64 [N] keys packing the voxel index floor(p / voxel) of each point, 21 bits per axis
+    (about +-52 km at 5 cm)."""
+    index = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64) + _KEY_OFFSET
+    return (index[:, 0] << (2 * _KEY_BITS)) | (index[:, 1] << _KEY_BITS) | index[:, 2]
+
+
+def voxel_centres(keys: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [N, 3] centres (index + 0.5) * voxel of packed voxel keys."""
+    keys = np.asarray(keys, dtype=np.int64)
+    index = np.stack(
+        [(keys >> (2 * _KEY_BITS)) & _KEY_MASK, (keys >> _KEY_BITS) & _KEY_MASK, keys & _KEY_MASK], 1
+    )
+    return ((index - _KEY_OFFSET + 0.5) * voxel_size).astype(np.float32)
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [M, 3]: centres of the voxels the points fall in (sorted by key), as in the scene cloud."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return voxel_centres(np.unique(voxel_keys(points[np.isfinite(points).all(1)], voxel_size)), voxel_size)
+
+
+def backproject(
+    depth: np.ndarray,
+    intrinsics: np.ndarray,
+    pose: np.ndarray,
+    *,
+    stride: int,
+    depth_min: float,
+    depth_max: float,
+) -> np.ndarray:
+    """World points float64 [N, 3] of every ``stride``-th pixel with depth in [depth_min, depth_max] (m):
+    p_world = R (d (u - cx) / fx, d (v - cy) / fy, d) + t."""
+    rows = np.arange(0, depth.shape[0], stride)
+    cols = np.arange(0, depth.shape[1], stride)
+    d = depth[np.ix_(rows, cols)].astype(np.float64)
+    valid = np.isfinite(d) & (d >= depth_min) & (d <= depth_max)
+    v, u = np.meshgrid(rows, cols, indexing="ij")
+    d, u, v = d[valid], u[valid], v[valid]
+    camera = np.stack(
+        [d * (u - intrinsics[0, 2]) / intrinsics[0, 0], d * (v - intrinsics[1, 2]) / intrinsics[1, 1], d], 1
+    )
+    return camera @ pose[:3, :3].T + pose[:3, 3]
+
+
+def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: float) -> np.ndarray:
+    """int64 [S, 2] (row, col) grid positions (in cells, relative to the grid origin) passed over by the
+    segments start -> end, end cells excluded: samples at t = 0, step, 2 step, ... < |end - start| - step
+    with step = cell_size / 2."""
+    step = cell_size / 2.0
+    offsets = ends_xz - start_xz
+    lengths = np.linalg.norm(offsets, axis=1)
+    counts = np.maximum(np.ceil(lengths / step).astype(np.int64) - 1, 0)
+    if counts.sum() == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    ray = np.repeat(np.arange(len(ends_xz)), counts)
+    first = np.cumsum(counts) - counts
+    t = (np.arange(counts.sum()) - np.repeat(first, counts)) * step
+    directions = offsets / np.maximum(lengths, 1e-12)[:, None]
+    samples = start_xz + directions[ray] * t[:, None]
+    return np.floor(samples[:, ::-1] / cell_size).astype(np.int64)
+
+
+class ExploredMap:
+    """What the agent has seen so far: occupancy on the floor, scene voxels, and the views it stored."""
+
+    def __init__(self, navmap: NavMap, config: NavigationConfig):
+        self.navmap = navmap
+        self.config = config
+        self.resolution = float(config.occupancy_resolution)
+        extent = np.array(navmap.navigable.shape, dtype=np.float64) * navmap.resolution
+        self.shape = tuple(int(n) for n in np.ceil(extent / self.resolution - 1e-9))
+        """(rows along z, cols along x) of the explored grid; cell [0, 0]'s corner is the nav map's origin."""
+        self.origin = np.asarray(navmap.origin, dtype=np.float64)
+        self._free_hits = np.zeros(self.shape, dtype=np.int32)
+        self._occupied_hits = np.zeros(self.shape, dtype=np.int32)
+        self._voxel_keys = np.zeros(0, dtype=np.int64)
+        self.views: dict[int, StoredView] = {}
+        """Integrated frames' viewpoints, by frame id (the candidates for frontier images)."""
+        self.skipped: Counter[str] = Counter()
+        """Frames not integrated, by reason."""
+
+    # -- integration ---------------------------------------------------------------------------------------
+    def integrate(self, frame: Frame) -> bool:
+        """Add one frame's depth to the grid and the scene voxels; False (counted, logged) if skipped."""
+        record = frame.record
+        reason = _unusable(frame)
+        if reason is not None:
+            self.skipped[reason] += 1
+            logger.warning("frame %s skipped by the explored map: %s", record.frame_id, reason)
+            return False
+        config = self.config
+        points = backproject(
+            frame.depth,
+            record.intrinsics,
+            record.pose,
+            stride=config.depth_stride,
+            depth_min=config.depth_min,
+            depth_max=config.depth_max,
+        )
+        self._voxel_keys = np.union1d(self._voxel_keys, voxel_keys(points, config.scene_voxel_size))
+        self._integrate_floor(record.pose[:3, 3], points)
+        self.views[record.frame_id] = _stored_view(record)
+        return True
+
+    def _integrate_floor(self, camera: np.ndarray, points: np.ndarray) -> None:
+        """Mark free and occupied cells from one frame's points (see the module docstring)."""
+        height = points[:, 1] - self.navmap.floor_y
+        floor = height < self.config.obstacle_height_min
+        obstacle = ~floor & (height <= self.config.obstacle_height_max)
+        floor_cells = self._unique_cells(points[floor][:, [0, 2]])
+        obstacle_cells = self._unique_cells(points[obstacle][:, [0, 2]])
+        ends = np.concatenate([floor_cells, obstacle_cells])
+        start_xz = camera[[0, 2]] - self.origin
+        ends_xz = (ends[:, ::-1] + 0.5) * self.resolution
+        passed = floor_cells_along(start_xz, ends_xz, self.resolution)
+        camera_cell = np.floor(start_xz[::-1] / self.resolution).astype(np.int64)[None]
+        self._add_hits(self._free_hits, np.concatenate([floor_cells, passed, camera_cell]))
+        self._add_hits(self._occupied_hits, obstacle_cells)
+
+    def _unique_cells(self, xz: np.ndarray) -> np.ndarray:
+        """Unique int64 [n, 2] (row, col) grid cells of world (x, z) positions (may lie off the grid)."""
+        cells = np.floor((xz - self.origin)[:, ::-1] / self.resolution).astype(np.int64)
+        return np.unique(cells, axis=0) if len(cells) else cells.reshape(0, 2)
+
+    def _add_hits(self, hits: np.ndarray, cells: np.ndarray) -> None:
+        inside = (cells >= 0).all(1) & (cells[:, 0] < self.shape[0]) & (cells[:, 1] < self.shape[1])
+        np.add.at(hits, (cells[inside, 0], cells[inside, 1]), 1)
+
+    # -- queries -------------------------------------------------------------------------------------------
+    @property
+    def states(self) -> np.ndarray:
+        """uint8 [rows, cols]: UNKNOWN (0), FREE (1) or OCCUPIED (2); occupied wins over free."""
+        states = np.full(self.shape, UNKNOWN, dtype=np.uint8)
+        states[self._free_hits > 0] = FREE
+        states[self._occupied_hits > 0] = OCCUPIED
+        return states
+
+    def cell_to_world(self, cells: np.ndarray) -> np.ndarray:
+        """Floor points float64 [N, 3] of grid cell centres."""
+        cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
+        xz = self.origin + (cells[:, ::-1] + 0.5) * self.resolution
+        return np.column_stack([xz[:, 0], np.full(len(xz), self.navmap.floor_y), xz[:, 1]])
+
+    def scene_points(self) -> np.ndarray:
+        """float32 [N, 3] voxel centres of everything seen (the VVD's scene cloud)."""
+        return voxel_centres(self._voxel_keys, self.config.scene_voxel_size)
+
+    def frontiers(
+        self, agent_position: np.ndarray, frames_seen: Collection[int] | None = None
+    ) -> list[Frontier]:
+        """The frontiers, nearest to ``agent_position`` (straight line, xz) first.
+
+        Args:
+            agent_position: float [3] world position of the agent.
+            frames_seen: frame ids the frontier images may be chosen from (default: every integrated frame).
+        """
+        views = (
+            self.views if frames_seen is None else {i: self.views[i] for i in frames_seen if i in self.views}
+        )
+        agent_xz = np.asarray(agent_position, dtype=np.float64)[[0, 2]]
+        found = []
+        for cells in frontier_clusters(self.states, self.config.frontier_min_cells):
+            centres = self.cell_to_world(cells)
+            centroid = centres.mean(axis=0)
+            position = centres[np.argmin(np.linalg.norm(centres - centroid, axis=1))]
+            found.append((float(np.linalg.norm(position[[0, 2]] - agent_xz)), position, cells))
+        found.sort(key=lambda item: item[0])  # stable: ties keep the clusters' row-major order
+        return [
+            Frontier(index, position, cells, len(cells), best_view(position[[0, 2]], views))
+            for index, (_, position, cells) in enumerate(found)
+        ]
+
+
+def _unusable(frame: Frame) -> str | None:
+    """Why a frame cannot be integrated, or None."""
+    record = frame.record
+    if frame.depth is None:
+        return "no depth"
+    if not np.isfinite(record.pose).all():
+        return "non-finite pose"
+    if not (record.fx > 0 and record.fy > 0):
+        return "non-positive focal length"
+    return None
+
+
+def _stored_view(record: FrameRecord) -> StoredView:
+    """Camera position and floor-projected viewing direction (camera z axis) of a frame."""
+    forward = record.pose[:3, 2][[0, 2]]
+    norm = float(np.linalg.norm(forward))
+    return StoredView(
+        frame_id=record.frame_id,
+        camera_xz=record.pose[:3, 3][[0, 2]].astype(np.float64),
+        forward_xz=forward / norm if norm > 1e-9 else np.zeros(2),
+        half_hfov=float(np.arctan(record.width / (2.0 * record.fx))),
+    )

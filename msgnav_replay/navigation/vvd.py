@@ -1,0 +1,311 @@
+"""Visibility-based Viewpoint Decision (paper section 3.3.4, Algorithm 2 and the supplementary's four steps).
+
+1. Candidates: around the target centroid c = mean(PC_o), on circles of radii R
+   in the xz plane, K angles theta_k = 2 pi k / K each, at camera height h above
+   the floor: v = (c_x + r cos theta, floor_y + h, c_z + r sin theta), index
+   j * K + k for radius j. A candidate is kept if its nav-map cell is navigable.
+2. Ray: Q(v, p) = {v + t (p - v) / |p - v| : t in [tau, |p - v| - tau]}.
+3. Occlusion: p is visible from v iff min_{s in PC} |q - s| >= tau for every q in Q
+   (an empty segment, |p - v| < 2 tau, is visible). The target's own points are in PC;
+   the tau margin at the far end is what lets a ray reach them.
+4. Score S_v = (visible target points) / (target points), on a seeded sub-sample of
+   at most ``max_target_points``; the best candidate wins, ties to the lowest index.
+   Fallback to the nearest navigable point of the centroid when no candidate is
+   traversable or all score 0.
+
+Two scorers share one signature: :func:`visibility_scores_reference` follows the
+algorithm point by point (KD-tree distances at ray samples tau/4 apart) and
+:func:`visibility_scores`, used in runs, tests all rays at once (see its docstring).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from ..config import VVDConfig
+from ..dataset import NavMap
+from ._geodesic import nearest_navigable
+
+logger = logging.getLogger(__name__)
+
+DISTANCE_TOLERANCE = 1e-6
+"""A ray sample counts as clear when its distance to the scene is >= tau - this (m): the sample at the
+far end lies exactly tau from its own target point, which rounding must not turn into an occlusion."""
+
+REFERENCE_STEP_FRACTION = 0.25
+"""The reference samples each segment at most tau * this apart."""
+
+FAST_STEP_FRACTION = 0.5
+"""The fast scorer samples each segment at most tau * this apart."""
+
+Scorer = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
+"""(candidates [M, 3], target points [P, 3], scene points [N, 3], tau) -> visibility scores float64 [M]."""
+
+
+@dataclass(frozen=True)
+class ViewpointDecision:
+    """Where the agent ends a subtask, and why."""
+
+    position: np.ndarray | None
+    """float64 [3] floor point to navigate to; None only when the target has no points and no fallback
+    position was given."""
+    candidates: np.ndarray
+    """float64 [M, 3] candidate viewpoints (camera height)."""
+    traversable: np.ndarray
+    """bool [M]."""
+    scores: np.ndarray
+    """float64 [M] visibility scores; NaN for candidates that are not traversable (never scored)."""
+    best_index: int | None
+    """Index of the winning candidate; None on a fallback."""
+    fallback_reason: str | None
+    """Why the decision fell back (no points, no traversable candidate, all scores 0); None otherwise."""
+    method: str = "vvd"
+    """"vvd" or "nearest" (the ``--no-vvd`` ablation)."""
+
+
+def candidate_viewpoints(centroid: np.ndarray, floor_y: float, config: VVDConfig) -> np.ndarray:
+    """float64 [len(R) * K, 3]: v = (c_x + r cos(2 pi k / K), floor_y + h, c_z + r sin(2 pi k / K))."""
+    theta = 2.0 * math.pi * np.arange(config.num_angles) / config.num_angles
+    radii = np.asarray(config.radii, dtype=np.float64)[:, None]
+    x = centroid[0] + radii * np.cos(theta)
+    z = centroid[2] + radii * np.sin(theta)
+    return np.stack([x.ravel(), np.full(x.size, floor_y + config.camera_height), z.ravel()], axis=1)
+
+
+def subsample_points(points: np.ndarray, max_points: int, seed: int) -> np.ndarray:
+    """At most ``max_points`` of ``points``, drawn without replacement by numpy's Generator(seed),
+    kept in their original order."""
+    if len(points) <= max_points:
+        return points
+    chosen = np.random.default_rng(seed).choice(len(points), size=max_points, replace=False)
+    return points[np.sort(chosen)]
+
+
+def _segment_samples(viewpoint: np.ndarray, targets: np.ndarray, tau: float, max_step: float) -> np.ndarray:
+    """float64 [P, n, 3] samples of Q(v, p) for every target p: t = tau + s (|p - v| - 2 tau), s evenly
+    spaced in [0, 1] with n chosen so consecutive samples are at most ``max_step`` apart. Rays shorter
+    than 2 tau get all-NaN samples (an empty segment)."""
+    offsets = targets - viewpoint
+    lengths = np.linalg.norm(offsets, axis=1)
+    spans = lengths - 2.0 * tau
+    count = int(np.ceil(max(float(spans.max(initial=0.0)), 0.0) / max_step)) + 1
+    fractions = np.linspace(0.0, 1.0, count) if count > 1 else np.zeros(1)
+    t = tau + fractions[None, :] * spans[:, None]
+    directions = offsets / np.maximum(lengths, 1e-12)[:, None]
+    samples = viewpoint + t[:, :, None] * directions[:, None, :]
+    samples[spans < 0] = np.nan
+    return samples
+
+
+def visibility_scores_reference(
+    candidates: np.ndarray, target_points: np.ndarray, scene_points: np.ndarray, tau: float
+) -> np.ndarray:
+    """Algorithm 2 point by point: for each candidate v and target point p, sample Q(v, p) at most
+    tau/4 apart (both ends included), take each sample's nearest scene point (KD-tree) and call p
+    visible iff every distance is >= tau. S_v = visible / |targets|. float64 [M]."""
+    tree = cKDTree(np.asarray(scene_points, dtype=np.float64)) if len(scene_points) else None
+    targets = np.asarray(target_points, dtype=np.float64)
+    scores = np.zeros(len(candidates))
+    for index, viewpoint in enumerate(np.asarray(candidates, dtype=np.float64)):
+        visible = 0
+        for point in targets:
+            length = float(np.linalg.norm(point - viewpoint))
+            span = length - 2.0 * tau
+            if span < 0 or tree is None:
+                visible += 1
+                continue
+            count = int(math.ceil(span / (tau * REFERENCE_STEP_FRACTION))) + 1
+            t = np.linspace(tau, length - tau, count)
+            samples = viewpoint + t[:, None] * (point - viewpoint) / length
+            distances, _ = tree.query(samples)
+            visible += bool(np.all(distances >= tau - DISTANCE_TOLERANCE))
+        scores[index] = visible / len(targets) if len(targets) else 0.0
+    return scores
+
+
+def _ball_offsets(radius_cells: float) -> np.ndarray:
+    """int64 [n, 3] integer offsets o with |o| <= radius_cells."""
+    reach = int(math.floor(radius_cells))
+    axis = np.arange(-reach, reach + 1)
+    offsets = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    return offsets[np.linalg.norm(offsets, axis=1) <= radius_cells]
+
+
+_FINE_CELLS_PER_TAU = 4
+"""The blocked lookup's cell is tau / this."""
+
+
+class _OcclusionGrids:
+    """Two lookups that settle most ray samples without a nearest-point query, over a box holding every ray.
+
+    Both grids share the box corner ``low``; coordinates are in fine cells of size g = tau / 4.
+    - near (cell size tau = 4 g): cells holding a scene point, dilated by one cell. A sample outside it is
+      farther than tau from every scene point (a point within tau lies in a neighbouring cell): clear.
+    - inside (cell size g): cells b + o around the cell b of each scene point with |o| g + g sqrt(3) < tau;
+      every point of such a cell is closer than tau to that scene point: blocked.
+    Samples in neither get the exact distance from a KD-tree.
+    """
+
+    def __init__(self, scene: np.ndarray, low: np.ndarray, high: np.ndarray, tau: float):
+        self.low, self.cell = low, tau / _FINE_CELLS_PER_TAU
+        self.fine_shape = np.ceil((high - low) / self.cell).astype(np.int64) + 1
+        self.coarse_shape = self.fine_shape // _FINE_CELLS_PER_TAU + 1
+        fine_cells = np.floor((scene - low) / self.cell).astype(np.int64)
+        occupied = np.zeros(self.coarse_shape, dtype=bool)
+        coarse_cells = fine_cells // _FINE_CELLS_PER_TAU
+        occupied[coarse_cells[:, 0], coarse_cells[:, 1], coarse_cells[:, 2]] = True
+        self.near = ndimage.maximum_filter(occupied, size=3, mode="constant").ravel()
+        offsets = _ball_offsets(_FINE_CELLS_PER_TAU - math.sqrt(3.0) - 1e-9)
+        cells = (fine_cells[:, None, :] + offsets[None]).reshape(-1, 3)
+        cells = cells[((cells >= 0) & (cells < self.fine_shape)).all(1)]
+        self.inside = np.zeros(int(np.prod(self.fine_shape)), dtype=bool)
+        self.inside[_flat_index(cells, self.fine_shape)] = True
+
+    def classify(self, fine_coordinates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(clear, blocked) bool [n] of samples given as float64 [n, 3] (q - low) / g; neither = undecided."""
+        fine = fine_coordinates.astype(np.int64)  # non-negative inside the box, so truncation is floor
+        clear = ~self.near[_flat_index(fine // _FINE_CELLS_PER_TAU, self.coarse_shape)]
+        return clear, self.inside[_flat_index(fine, self.fine_shape)]
+
+
+def _flat_index(cells: np.ndarray, shape: np.ndarray) -> np.ndarray:
+    """Row-major flat index of int [n, 3] cells in a grid of ``shape``."""
+    return (cells[:, 0] * shape[1] + cells[:, 1]) * shape[2] + cells[:, 2]
+
+
+def visibility_scores(
+    candidates: np.ndarray, target_points: np.ndarray, scene_points: np.ndarray, tau: float
+) -> np.ndarray:
+    """Algorithm 2, vectorised over all candidates' rays at once.
+
+    Every segment Q(v, p) is sampled at the same n fractions s_j = j / (n - 1) of its length, n chosen so
+    samples are at most tau apart on the longest segment. Samples are tested from the target end (where
+    the target's own surface occludes) one fraction per round, each round only for the rays not yet
+    blocked. A sample is settled by the lookups of :class:`_OcclusionGrids` where they are certain and by
+    the exact bounded nearest-point distance (KD-tree) elsewhere, so the result is the sampled test
+    itself, not an approximation of it. S_v = visible / |targets|. float64 [M].
+    """
+    candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 3)
+    targets = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+    if len(targets) == 0 or len(candidates) == 0:
+        return np.zeros(len(candidates))
+    low = np.minimum(candidates.min(0), targets.min(0)) - 2.0 * tau
+    high = np.maximum(candidates.max(0), targets.max(0)) + 2.0 * tau
+    scene = np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
+    scene = scene[((scene >= low) & (scene <= high)).all(1)]
+    if len(scene) == 0:
+        return np.ones(len(candidates))
+    grids = _OcclusionGrids(scene, low, high, tau)
+    tree = cKDTree(scene)
+    offsets = (targets[None, :, :] - candidates[:, None, :]).reshape(-1, 3)
+    lengths = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))
+    spans = lengths - 2.0 * tau
+    directions = offsets / np.maximum(lengths, 1e-12)[:, None]
+    rays = np.flatnonzero(spans >= 0)  # shorter segments are empty, hence visible
+    starts = (np.repeat(candidates, len(targets), axis=0)[rays] + tau * directions[rays] - low) / grids.cell
+    segments = directions[rays] * (spans[rays] / grids.cell)[:, None]
+    count = int(np.ceil(float(spans.max(initial=0.0)) / (tau * FAST_STEP_FRACTION))) + 1
+    blocked = np.zeros(len(lengths), dtype=bool)
+    for fraction in np.linspace(1.0, 0.0, count) if count > 1 else [0.0]:
+        if len(rays) == 0:
+            break
+        samples = starts + fraction * segments
+        clear, hit = grids.classify(samples)
+        unsure = np.flatnonzero(~clear & ~hit)
+        if len(unsure):
+            distances, _ = tree.query(low + samples[unsure] * grids.cell, distance_upper_bound=tau)
+            hit[unsure] = distances < tau - DISTANCE_TOLERANCE
+        if hit.any():
+            blocked[rays[hit]] = True
+            keep = ~hit
+            rays, starts, segments = rays[keep], starts[keep], segments[keep]
+    return 1.0 - blocked.reshape(len(candidates), len(targets)).mean(axis=1)
+
+
+def _finite_points(points: np.ndarray, what: str) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        logger.warning("VVD: %d non-finite %s dropped", int((~finite).sum()), what)
+    return points[finite]
+
+
+def _fallback(
+    reason: str,
+    centroid: np.ndarray | None,
+    navmap: NavMap,
+    candidates: np.ndarray,
+    traversable: np.ndarray,
+    scores: np.ndarray,
+) -> ViewpointDecision:
+    logger.warning("VVD falls back to the nearest navigable point: %s", reason)
+    position = None if centroid is None else nearest_navigable(navmap, centroid)
+    return ViewpointDecision(position, candidates, traversable, scores, None, reason)
+
+
+def choose_viewpoint(
+    target_points: np.ndarray,
+    scene_points: np.ndarray,
+    navmap: NavMap,
+    config: VVDConfig,
+    *,
+    fallback_position: np.ndarray | None = None,
+    scorer: Scorer = visibility_scores,
+) -> ViewpointDecision:
+    """Algorithm 2: the traversable candidate that sees the largest fraction of the target's points.
+
+    Args:
+        target_points: float [P, 3] the target object's points (world, m).
+        scene_points: float [N, 3] the scene cloud (the target's own points included).
+        navmap: decides traversability and the fallback.
+        config: R, K, h, tau, max_target_points, seed.
+        fallback_position: where to fall back to when the target has no points (e.g. its recorded centre).
+        scorer: :func:`visibility_scores` (runs) or :func:`visibility_scores_reference` (tests).
+    """
+    targets = _finite_points(target_points, "target points")
+    empty = np.zeros((0, 3))
+    if len(targets) == 0:
+        centroid = None if fallback_position is None else np.asarray(fallback_position, dtype=np.float64)
+        return _fallback("target has no points", centroid, navmap, empty, np.zeros(0, bool), np.zeros(0))
+    centroid = targets.mean(axis=0)
+    candidates = candidate_viewpoints(centroid, navmap.floor_y, config)
+    traversable = navmap.is_navigable(candidates[:, [0, 2]])
+    scores = np.full(len(candidates), np.nan)
+    if not traversable.any():
+        return _fallback("no traversable candidate", centroid, navmap, candidates, traversable, scores)
+    scored = subsample_points(targets, config.max_target_points, config.seed)
+    scores[traversable] = scorer(
+        candidates[traversable],
+        scored,
+        _finite_points(scene_points, "scene points"),
+        config.obstruction_distance,
+    )
+    best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties
+    if scores[best] <= 0.0:
+        return _fallback("all candidates score 0", centroid, navmap, candidates, traversable, scores)
+    position = np.array([candidates[best, 0], navmap.floor_y, candidates[best, 2]])
+    return ViewpointDecision(position, candidates, traversable, scores, best, None)
+
+
+def nearest_viewpoint(
+    target_points: np.ndarray, navmap: NavMap, *, fallback_position: np.ndarray | None = None
+) -> ViewpointDecision:
+    """The ``--no-vvd`` ablation (the paper's baseline): the navigable point nearest the target's centroid."""
+    targets = _finite_points(target_points, "target points")
+    if len(targets) == 0:
+        centroid = None if fallback_position is None else np.asarray(fallback_position, dtype=np.float64)
+        reason = "target has no points"
+        logger.warning("nearest viewpoint: %s", reason)
+    else:
+        centroid, reason = targets.mean(axis=0), None
+    position = None if centroid is None else nearest_navigable(navmap, centroid)
+    return ViewpointDecision(
+        position, np.zeros((0, 3)), np.zeros(0, bool), np.zeros(0), None, reason, "nearest"
+    )

@@ -1,0 +1,84 @@
+"""Lifting 2D masks to 3D world points (paper 3.2, Object Update: point cloud PC of each frame-level object).
+
+Pinhole back-projection with OpenCV camera axes (x right, y down, z forward),
+pixel (u, v) = (column, row) with integer coordinates at pixel centres, then
+the 4x4 camera-to-world pose. Points are then voxel down-sampled and denoised
+by DBSCAN keeping the largest cluster, as ConceptGraphs does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+_KEY_OFFSET = 1 << 20
+"""Voxel indices are packed into one int64 as three 21-bit fields, valid for |index| < 2^20."""
+
+
+def backproject(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray
+                ) -> np.ndarray:
+    """World points of pixels: p_cam = ((u - cx) z / fx, (v - cy) z / fy, z); p_world = R p_cam + t.
+
+    Args:
+        u, v: pixel column and row, [N].
+        depth_m: depth along the optical axis (m), [N].
+        intrinsics: K, [3, 3].
+        camera_to_world: [4, 4] pose, OpenCV camera axes.
+
+    Returns:
+        float32 [N, 3] world points.
+    """
+    fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
+    z = depth_m.astype(np.float64)
+    camera = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+    world = camera @ camera_to_world[:3, :3].T + camera_to_world[:3, 3]
+    return world.astype(np.float32)
+
+
+def lift_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray, *,
+              depth_min: float, depth_max: float) -> np.ndarray:
+    """World points of the mask's pixels whose depth lies in [depth_min, depth_max] (m); float32 [N, 3]."""
+    pixel_index = np.flatnonzero(mask)
+    z = depth_m.ravel()[pixel_index]
+    in_range = (z >= depth_min) & (z <= depth_max)
+    pixel_index, z = pixel_index[in_range], z[in_range]
+    v, u = np.divmod(pixel_index, mask.shape[1])
+    return backproject(u, v, z, intrinsics, camera_to_world)
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One int64 per point naming its voxel: floor(p / voxel_size) packed as three 21-bit fields."""
+    index = np.floor(points / voxel_size).astype(np.int64) + _KEY_OFFSET
+    return (index[:, 0] << 42) | (index[:, 1] << 21) | index[:, 2]
+
+
+def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """The mean of the points in each occupied voxel, in voxel-key order; float32 [M, 3], M <= N."""
+    if len(points) == 0:
+        return points.astype(np.float32).reshape(0, 3)
+    unique_keys, inverse = np.unique(voxel_keys(points, voxel_size), return_inverse=True)
+    counts = np.bincount(inverse, minlength=len(unique_keys)).astype(np.float64)
+    means = np.stack(
+        [np.bincount(inverse, weights=points[:, axis], minlength=len(unique_keys)) for axis in range(3)], axis=1
+    )
+    return (means / counts[:, None]).astype(np.float32)
+
+
+def largest_cluster(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """The points of the largest DBSCAN cluster (open3d, radius ``eps`` m, ``min_points``); empty if all are noise."""
+    if len(points) < min_points:
+        return points[:0]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    labels = np.asarray(cloud.cluster_dbscan(eps=eps, min_points=min_points, print_progress=False))
+    clustered = labels >= 0
+    if not clustered.any():
+        return points[:0]
+    largest = np.argmax(np.bincount(labels[clustered]))
+    return points[labels == largest]
+
+
+def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """Pixel box (x0, y0, x1, y1) of a non-empty mask: min column/row, max column/row + 1 (so ``rgb[y0:y1, x0:x1]``)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1

@@ -1,0 +1,256 @@
+"""The VLM reply cache: every reply stored on disk (diskcache) so that a run repeats bit for bit, for free.
+
+Key: sha256 of canonical JSON over what changes a reply and nothing else: model id, api base, the
+output-affecting parameters (temperature, top_p, max_tokens, seed), the messages with every image replaced
+by the sha256 of its JPEG bytes, and, for embedded local providers only, the context they read (template,
+variables, provider context: the oracle's ground truth changes its answer). Timeouts, retries and
+concurrency are not in the key. Values are JSON text; the disk layer refuses to pickle or unpickle.
+Errors and refusals are never stored (the client only stores usable replies).
+
+Policies: ``read-write`` (default), ``read-only`` (a miss raises CacheMissError naming the call),
+``refresh`` (ignore hits, store replies), ``off``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import diskcache
+
+CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
+CACHE_POLICIES: tuple[str, ...] = ("read-write", "read-only", "refresh", "off")
+CACHE_DIR_ENV = "MSGNAV_CACHE_DIR"
+DEFAULT_CACHE_DIR = "cache"
+KEY_SCHEMA = "msgnav-replay/vlm-reply/1"
+"""Part of every key: bump it when the key's material changes meaning."""
+
+
+class CacheMissError(LookupError):
+    """A ``read-only`` cache has no reply for a call; names the template, the key and the folder."""
+
+    def __init__(self, template: str, key: str, directory: Path) -> None:
+        super().__init__(
+            f"read-only VLM cache {directory} has no reply for template '{template}' (key {key}); "
+            "run once with --cache-policy read-write to record it"
+        )
+        self.template = template
+        self.key = key
+
+
+class _TextOnlyDisk(diskcache.Disk):
+    """diskcache storage that accepts only ``str`` keys and values: nothing is ever pickled or unpickled."""
+
+    def put(self, key: Any) -> tuple[Any, bool]:
+        if type(key) is not str:
+            raise TypeError(f"reply cache keys must be str, got {type(key).__name__}")
+        return super().put(key)
+
+    def get(self, key: Any, raw: bool) -> Any:
+        if not raw:
+            raise ValueError("reply cache holds a pickled key; refusing to unpickle")
+        return super().get(key, raw)
+
+    def store(self, value: Any, read: bool, key: Any = diskcache.core.UNKNOWN) -> tuple[Any, ...]:
+        if type(value) is not str:
+            raise TypeError(f"reply cache values must be JSON text, got {type(value).__name__}")
+        return super().store(value, read, key=key)
+
+    def fetch(self, mode: int, filename: str | None, value: Any, read: bool) -> Any:
+        if mode == diskcache.core.MODE_PICKLE:
+            raise ValueError("reply cache holds a pickled value; refusing to unpickle")
+        return super().fetch(mode, filename, value, read)
+
+
+@dataclass(frozen=True)
+class CachedReply:
+    """One stored reply: its text and usage, and the call it answered (for stats and prune)."""
+
+    text: str
+    finish_reason: str | None
+    tokens_in: int
+    tokens_out: int
+    cost_usd: float | None
+    template: str
+    model: str
+    created: float
+    """Unix time the reply was received."""
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> CachedReply:
+        return cls(**json.loads(text))
+
+
+def canonical_json(value: Any) -> str:
+    """Sorted keys, no whitespace, ASCII: the same value always gives the same text."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def reply_cache_key(
+    *,
+    model: str,
+    api_base: str | None,
+    parameters: dict[str, Any],
+    messages: list[dict[str, Any]],
+    local_context: dict[str, Any] | None,
+) -> str:
+    """sha256(canonical JSON of the material above). ``messages`` must already hold image hashes, not data."""
+    material = {
+        "schema": KEY_SCHEMA,
+        "model": model,
+        "api_base": api_base,
+        "parameters": parameters,
+        "messages": messages,
+        "local_context": local_context,
+    }
+    return hashlib.sha256(canonical_json(material).encode("ascii")).hexdigest()
+
+
+def resolve_cache_dir(cache_dir: str | os.PathLike | None = None) -> Path:
+    """``cache_dir`` if given, else $MSGNAV_CACHE_DIR, else ``cache/`` in the current directory."""
+    if cache_dir is not None:
+        return Path(cache_dir)
+    return Path(os.environ.get(CACHE_DIR_ENV) or DEFAULT_CACHE_DIR)
+
+
+@dataclass
+class CacheStats:
+    directory: str
+    entries: int
+    size_bytes: int
+    by_template: dict[str, int] = field(default_factory=dict)
+    by_model: dict[str, int] = field(default_factory=dict)
+    tokens_in: int = 0
+    tokens_out: int = 0
+    cost_usd: float = 0.0
+    """Sum of the priced replies: what the cached replies cost when first asked."""
+    oldest: float | None = None
+    newest: float | None = None
+    unreadable: int = 0
+    """Entries that are not valid reply JSON (left in place; ``clear`` removes them)."""
+
+
+class ReplyCache:
+    """Replies by key under ``directory``, following ``policy``. Thread-safe (diskcache)."""
+
+    def __init__(self, directory: str | os.PathLike, policy: CachePolicy = "read-write") -> None:
+        if policy not in CACHE_POLICIES:
+            raise ValueError(f"cache policy '{policy}' is not one of {', '.join(CACHE_POLICIES)}")
+        self.directory = Path(directory)
+        self.policy: CachePolicy = policy
+        self._store: diskcache.Cache | None = None
+
+    def _open(self) -> diskcache.Cache:
+        if self._store is None:
+            try:
+                self._store = diskcache.Cache(str(self.directory), disk=_TextOnlyDisk)
+            except OSError as error:
+                raise OSError(f"cannot open VLM cache {self.directory}: {error}") from None
+        return self._store
+
+    def lookup(self, key: str, *, template: str) -> CachedReply | None:
+        """The stored reply, or None (a miss; also always under ``refresh`` and ``off``).
+
+        Raises:
+            CacheMissError: under ``read-only``, when there is no reply for ``key``.
+        """
+        if self.policy in ("refresh", "off"):
+            return None
+        stored = self._open().get(key)
+        if stored is None:
+            if self.policy == "read-only":
+                raise CacheMissError(template, key, self.directory)
+            return None
+        try:
+            return CachedReply.from_json(stored)
+        except (TypeError, ValueError):
+            if self.policy == "read-only":
+                raise CacheMissError(template, key, self.directory) from None
+            return None
+
+    def store(self, key: str, reply: CachedReply) -> None:
+        """Write ``reply`` under ``read-write`` and ``refresh``; nothing under ``read-only`` and ``off``."""
+        if self.policy in ("read-write", "refresh"):
+            self._open().set(key, reply.to_json())
+
+    def _entries(self) -> list[tuple[str, str | None]]:
+        store = self._open()
+        return [(key, store.get(key)) for key in sorted(store.iterkeys())]
+
+    def stats(self) -> CacheStats:
+        store = self._open()
+        stats = CacheStats(directory=str(self.directory), entries=0, size_bytes=int(store.volume()))
+        for _key, stored in self._entries():
+            if stored is None:
+                continue
+            stats.entries += 1
+            try:
+                reply = CachedReply.from_json(stored)
+            except (TypeError, ValueError):
+                stats.unreadable += 1
+                continue
+            stats.by_template[reply.template] = stats.by_template.get(reply.template, 0) + 1
+            stats.by_model[reply.model] = stats.by_model.get(reply.model, 0) + 1
+            stats.tokens_in += reply.tokens_in
+            stats.tokens_out += reply.tokens_out
+            stats.cost_usd += reply.cost_usd or 0.0
+            stats.oldest = reply.created if stats.oldest is None else min(stats.oldest, reply.created)
+            stats.newest = reply.created if stats.newest is None else max(stats.newest, reply.created)
+        stats.by_template = dict(sorted(stats.by_template.items()))
+        stats.by_model = dict(sorted(stats.by_model.items()))
+        return stats
+
+    def clear(self) -> int:
+        """Remove every entry; returns how many."""
+        return int(self._open().clear())
+
+    def prune(
+        self,
+        *,
+        older_than_s: float | None = None,
+        template: str | None = None,
+        model: str | None = None,
+        now: float | None = None,
+    ) -> int:
+        """Remove entries matching all given filters: received more than ``older_than_s`` seconds before
+        ``now`` (default: the current time), of ``template``, of ``model``. Unreadable entries always go.
+        Returns how many were removed."""
+        if older_than_s is None and template is None and model is None:
+            raise ValueError("prune needs at least one filter (older than, template or model)")
+        cutoff = (time.time() if now is None else now) - older_than_s if older_than_s is not None else None
+        store = self._open()
+        removed = 0
+        for key, stored in self._entries():
+            if stored is None:
+                continue
+            try:
+                reply = CachedReply.from_json(stored)
+            except (TypeError, ValueError):
+                removed += int(store.delete(key))
+                continue
+            if (
+                (cutoff is None or reply.created < cutoff)
+                and (template is None or reply.template == template)
+                and (model is None or reply.model == model)
+            ):
+                removed += int(store.delete(key))
+        return removed
+
+    def close(self) -> None:
+        if self._store is not None:
+            self._store.close()
+            self._store = None
+
+    def __enter__(self) -> ReplyCache:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

@@ -1,0 +1,406 @@
+"""The VLM client: one call of MSGNav's VLM reasoning (supplementary "VLM Reasoning and Prompt") through
+``litellm.completion``, with the reply cache, bounded retries, a concurrency cap, tolerant parsing, a
+bounded repair retry and the parser's fallback.
+
+One ``ask``:
+1. messages = one user message: the prompt text, then for each image a part "Image i:" and the JPEG
+   (base64 data URL, MIME image/jpeg);
+2. the reply comes from the cache (key: ``_cache.reply_cache_key``) or from a request; a request that
+   fails with a rate limit, a 5xx, a timeout or a dropped connection is retried up to
+   ``VLMConfig.max_retries`` times after ``backoff_s * 2**attempt * (1 + jitter)`` seconds, jitter in
+   [0, 0.5) drawn from a generator seeded by the cache key (deterministic); at most
+   ``max_concurrency`` requests are in flight per client;
+3. the parser reads the reply; an invalid one gets up to ``repair_retries`` follow-up user messages that
+   say what was wrong; still invalid, the parser's fallback decision is used;
+4. a content-filter reply is a counted refusal: the fallback decision, never cached.
+A request that still fails after its retries raises VLMError; a read-only cache miss raises
+CacheMissError.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import litellm
+import numpy as np
+
+from ..config import VLMConfig
+from ._accounting import count_prompt_tokens, count_text_tokens, price_usd
+from ._cache import CachedReply, ReplyCache, reply_cache_key, resolve_cache_dir
+from ._parse import ParseResult
+from ._providers import (
+    CONTEXT_METADATA_KEY,
+    LocalProviderError,
+    is_local_model,
+    provider_version,
+    register_local_handler,
+)
+from ._templates import RenderedPrompt
+
+logger = logging.getLogger("msgnav_replay.reasoning")
+
+Parser = Callable[[str, dict[str, Any]], ParseResult]
+RETRYABLE_ERRORS: tuple[type[Exception], ...] = (
+    litellm.RateLimitError,
+    litellm.InternalServerError,
+    litellm.ServiceUnavailableError,
+    litellm.BadGatewayError,
+    litellm.Timeout,
+    litellm.APIConnectionError,
+)
+"""Rate limits, 5xx, timeouts and dropped or refused connections."""
+MAX_JITTER = 0.5
+
+
+class VLMError(RuntimeError):
+    """A VLM request that failed after its retries (or could not be retried); names template and model."""
+
+    def __init__(self, template: str, model: str, message: str, *, attempts: int) -> None:
+        super().__init__(f"VLM call '{template}' to {model} failed after {attempts} attempt(s): {message}")
+        self.template = template
+        self.model = model
+        self.attempts = attempts
+
+
+@dataclass
+class VLMAnswer:
+    """One VLM question's outcome and its accounting."""
+
+    template: str
+    model: str
+    decision: Any
+    """The parsed decision, or the parser's fallback (``fallback_used``)."""
+    valid: bool
+    raw_replies: list[str]
+    """Every reply text in order: the first answer, then the answers to repair requests."""
+    invalid_count: int
+    repair_count: int
+    fallback_used: bool
+    refused: bool
+    """The model's content filter refused (counted; the fallback decision is used; not cached)."""
+    cache_hit: bool
+    """Every reply came from the cache: nothing was sent."""
+    cache_hits: int
+    requests_made: int
+    """HTTP (or local provider) requests sent, retries included."""
+    transient_retries: int
+    tokens_in: int
+    tokens_out: int
+    """Summed over the replies (from usage, else litellm's token counter); the same cold or warm."""
+    images_sent: int
+    """Images in the prompt (the paper's images per query)."""
+    latency_s: float
+    cost_usd: float | None
+    """Price of the replies from litellm's cost map (the same cold or warm); None when unknown."""
+    problem: str | None = None
+    """The parser's last complaint when the answer stayed invalid."""
+    dropped_ids: tuple[int, ...] = ()
+    error: str | None = None
+    cache_keys: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Reply:
+    text: str
+    refused: bool
+    cached: CachedReply | None
+    from_cache: bool
+    key: str
+
+
+def _user_content(prompt: RenderedPrompt, *, inline_images: bool) -> list[dict[str, Any]]:
+    """Prompt text, then "Image i:" and each image: a data URL, or (for the cache key) its sha256."""
+    parts: list[dict[str, Any]] = [{"type": "text", "text": prompt.text}]
+    for position, image in enumerate(prompt.images, start=1):
+        reference = {"url": image.data_url} if inline_images else {"sha256": image.sha256}
+        parts.append({"type": "text", "text": f"Image {position}:"})
+        parts.append({"type": "image_url", "image_url": reference})
+    return parts
+
+
+def _error_chain(error: BaseException) -> list[BaseException]:
+    chain: list[BaseException] = []
+    current: BaseException | None = error
+    while current is not None and current not in chain:
+        chain.append(current)
+        current = current.__cause__ or current.__context__
+    return chain
+
+
+def backoff_delay(base_s: float, attempt: int, key: str) -> float:
+    """base_s * 2**attempt * (1 + u), u ~ U[0, 0.5) from a generator seeded by (key, attempt)."""
+    rng = np.random.default_rng([int(key[:16], 16), attempt])
+    return float(base_s * 2**attempt * (1.0 + MAX_JITTER * rng.random()))
+
+
+class VLMClient:
+    """Asks one model (``VLMConfig.model``); ``ask`` may be called from several threads."""
+
+    def __init__(self, config: VLMConfig, *, cache: ReplyCache | None = None) -> None:
+        self.config = config
+        self.cache = cache
+        self._semaphore = threading.BoundedSemaphore(max(1, int(config.max_concurrency)))
+        self._local = is_local_model(config.model)
+        if self._local:
+            register_local_handler()
+
+    @property
+    def generation_parameters(self) -> dict[str, Any]:
+        """What changes the output (and goes into the cache key)."""
+        c = self.config
+        return {"temperature": c.temperature, "top_p": c.top_p, "max_tokens": c.max_tokens, "seed": c.seed}
+
+    def _api_key(self) -> str | None:
+        if self.config.api_key_env:
+            return os.environ.get(self.config.api_key_env)
+        if (
+            self.config.api_base
+            and self.config.model.startswith("openai/")
+            and not os.environ.get("OPENAI_API_KEY")
+        ):
+            return "no-key"  # a local OpenAI-compatible server needs none, the OpenAI SDK insists on one
+        return None
+
+    def _request_kwargs(
+        self, messages: list[dict[str, Any]], local_context: dict[str, Any] | None
+    ) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {
+            "model": self.config.model,
+            "messages": messages,
+            "temperature": self.config.temperature,
+            "top_p": self.config.top_p,
+            "max_tokens": self.config.max_tokens,
+            "timeout": self.config.timeout_s,
+            "max_retries": 0,
+            "drop_params": True,
+        }
+        if self.config.seed is not None:
+            kwargs["seed"] = self.config.seed
+        if local_context is not None:
+            kwargs["metadata"] = {CONTEXT_METADATA_KEY: local_context}
+        elif self.config.api_base:
+            kwargs["api_base"] = self.config.api_base
+        api_key = None if local_context is not None else self._api_key()
+        if api_key is not None:
+            kwargs["api_key"] = api_key
+        return kwargs
+
+    def _send(self, kwargs: dict[str, Any], key: str, template: str, counters: dict[str, int]) -> Any:
+        """One completion with bounded retries on transient errors; None means a content-filter refusal."""
+        attempts = self.config.max_retries + 1
+        for attempt in range(attempts):
+            try:
+                with self._semaphore:
+                    counters["requests"] += 1
+                    return litellm.completion(**kwargs)
+            except litellm.ContentPolicyViolationError:
+                return None
+            except Exception as error:  # classified below: litellm raises many types
+                chain = _error_chain(error)
+                local_error = next((e for e in chain if isinstance(e, LocalProviderError)), None)
+                if local_error is not None:
+                    raise VLMError(
+                        template, self.config.model, str(local_error), attempts=attempt + 1
+                    ) from error
+                if not isinstance(error, RETRYABLE_ERRORS):
+                    raise VLMError(
+                        template, self.config.model, f"{type(error).__name__}: {error}", attempts=attempt + 1
+                    ) from error
+                if attempt + 1 == attempts:
+                    raise VLMError(
+                        template, self.config.model, f"{type(error).__name__}: {error}", attempts=attempts
+                    ) from error
+                delay = backoff_delay(self.config.backoff_s, attempt, key)
+                counters["retries"] += 1
+                logger.warning(
+                    "%s: %s (%s); retry %d/%d in %.2f s",
+                    template,
+                    self.config.model,
+                    type(error).__name__,
+                    attempt + 1,
+                    self.config.max_retries,
+                    delay,
+                )
+                time.sleep(delay)
+        raise AssertionError("unreachable")
+
+    def _local_context(self, prompt: RenderedPrompt, provider_context: dict[str, Any] | None) -> dict | None:
+        """What a local provider reads: {"template", "variables", **provider_context}; None if remote."""
+        if not self._local:
+            return None
+        return {"template": prompt.template, "variables": prompt.context, **(provider_context or {})}
+
+    def _key(self, keyed: list[dict[str, Any]], local_context: dict[str, Any] | None) -> str:
+        key_context = None
+        if local_context is not None:
+            key_context = {**local_context, "provider_version": provider_version(self.config.model)}
+        return reply_cache_key(
+            model=self.config.model,
+            api_base=None if self._local else self.config.api_base,
+            parameters=self.generation_parameters,
+            messages=keyed,
+            local_context=key_context,
+        )
+
+    def cache_key(self, prompt: RenderedPrompt, *, provider_context: dict[str, Any] | None = None) -> str:
+        """The cache key of the first request ``ask(prompt)`` would send (repairs extend the messages)."""
+        keyed = [{"role": "user", "content": _user_content(prompt, inline_images=False)}]
+        return self._key(keyed, self._local_context(prompt, provider_context))
+
+    def _reply(
+        self,
+        conversation: list[dict[str, Any]],
+        keyed: list[dict[str, Any]],
+        prompt: RenderedPrompt,
+        local_context: dict[str, Any] | None,
+        counters: dict[str, int],
+    ) -> _Reply:
+        """The reply to ``conversation`` (``keyed``: the same with image hashes): cache, else a request."""
+        key = self._key(keyed, local_context)
+        if self.cache is not None:
+            cached = self.cache.lookup(key, template=prompt.template)
+            if cached is not None:
+                return _Reply(cached.text, False, cached, True, key)
+        started = time.time()
+        response = self._send(
+            self._request_kwargs(conversation, local_context), key, prompt.template, counters
+        )
+        choice = response.choices[0] if response is not None and response.choices else None
+        if response is None or (choice is not None and choice.finish_reason == "content_filter"):
+            return _Reply("", True, None, False, key)
+        text = (choice.message.content if choice is not None else None) or ""
+        usage = getattr(response, "usage", None)
+        tokens_in = int(getattr(usage, "prompt_tokens", 0) or 0) or count_prompt_tokens(
+            self.config.model, conversation
+        )
+        tokens_out = int(getattr(usage, "completion_tokens", 0) or 0) or count_text_tokens(
+            self.config.model, text
+        )
+        cost = 0.0 if self._local else price_usd(self.config.model, tokens_in, tokens_out)
+        reply = CachedReply(
+            text=text,
+            finish_reason=choice.finish_reason if choice is not None else None,
+            tokens_in=tokens_in,
+            tokens_out=tokens_out,
+            cost_usd=cost,
+            template=prompt.template,
+            model=self.config.model,
+            created=started,
+        )
+        if self.cache is not None:
+            self.cache.store(key, reply)
+        return _Reply(text, False, reply, False, key)
+
+    def ask(
+        self, prompt: RenderedPrompt, parser: Parser, *, provider_context: dict[str, Any] | None = None
+    ) -> VLMAnswer:
+        """Ask ``prompt`` and parse with ``parser(text, prompt.context)`` (steps: the module docstring).
+
+        Args:
+            prompt: from ``render_prompt``.
+            parser: one of ``_parse``'s parsers, or any with their contract (invalid results carry the
+                fallback).
+            provider_context: extra context for embedded local providers only (e.g. the oracle's ground
+                truth); never sent to remote models.
+
+        Raises:
+            VLMError: a request failed after its retries, or failed in a way that is not retried.
+            CacheMissError: the cache is read-only and has no reply for this call.
+        """
+        started = time.perf_counter()
+        local_context = self._local_context(prompt, provider_context)
+        conversation: list[dict[str, Any]] = [
+            {"role": "user", "content": _user_content(prompt, inline_images=True)}
+        ]
+        keyed: list[dict[str, Any]] = [
+            {"role": "user", "content": _user_content(prompt, inline_images=False)}
+        ]
+        counters = {"requests": 0, "retries": 0}
+        replies: list[_Reply] = []
+        invalid = repairs = 0
+        result: ParseResult | None = None
+        refused = False
+        while True:
+            try:
+                reply = self._reply(conversation, keyed, prompt, local_context, counters)
+            except LocalProviderError as error:  # an unknown or unbuildable provider, before any request
+                raise VLMError(prompt.template, self.config.model, str(error), attempts=0) from error
+            replies.append(reply)
+            if reply.refused:
+                refused = True
+                result = parser("", prompt.context)
+                logger.warning(
+                    "%s: %s refused (content filter); fallback %r",
+                    prompt.template,
+                    self.config.model,
+                    result.decision,
+                )
+                break
+            result = parser(reply.text, prompt.context)
+            if result.dropped_ids:
+                logger.info("%s: dropped ids not shown: %s", prompt.template, list(result.dropped_ids))
+            if result.valid:
+                break
+            invalid += 1
+            logger.warning("%s: invalid answer %r: %s", prompt.template, reply.text[:200], result.problem)
+            if repairs >= self.config.repair_retries:
+                logger.warning(
+                    "%s: fallback %r after %d repair(s)", prompt.template, result.decision, repairs
+                )
+                break
+            repairs += 1
+            follow_up = [
+                {"role": "assistant", "content": reply.text},
+                {
+                    "role": "user",
+                    "content": f"Your previous answer could not be used: "
+                    f"{'it was empty' if not reply.text.strip() else result.problem}. "
+                    "Answer again in the required format.",
+                },
+            ]
+            conversation += follow_up
+            keyed += follow_up
+        answered = [r.cached for r in replies if r.cached is not None]
+        costs = [r.cost_usd for r in answered]
+        return VLMAnswer(
+            template=prompt.template,
+            model=self.config.model,
+            decision=result.decision,
+            valid=result.valid and not refused,
+            raw_replies=[r.text for r in replies if not r.refused],
+            invalid_count=invalid,
+            repair_count=repairs,
+            fallback_used=refused or not result.valid,
+            refused=refused,
+            cache_hit=all(r.from_cache for r in replies),
+            cache_hits=sum(r.from_cache for r in replies),
+            requests_made=counters["requests"],
+            transient_retries=counters["retries"],
+            tokens_in=sum(r.tokens_in for r in answered),
+            tokens_out=sum(r.tokens_out for r in answered),
+            images_sent=len(prompt.images),
+            latency_s=time.perf_counter() - started,
+            cost_usd=None if any(c is None for c in costs) else float(sum(costs)),
+            problem=None
+            if result.valid and not refused
+            else (result.problem or "refused by the content filter"),
+            dropped_ids=result.dropped_ids,
+            error="refused by the content filter" if refused else None,
+            cache_keys=[r.key for r in replies],
+        )
+
+
+def open_reply_cache(config: VLMConfig, cache_dir: str | os.PathLike | None = None) -> ReplyCache | None:
+    """The cache ``config`` asks for (None under policy ``off``), in ``cache_dir``, else ``config.cache_dir``,
+    else $MSGNAV_CACHE_DIR, else ``cache/``."""
+    if config.cache_policy == "off":
+        return None
+    return ReplyCache(
+        resolve_cache_dir(cache_dir if cache_dir is not None else config.cache_dir), config.cache_policy
+    )

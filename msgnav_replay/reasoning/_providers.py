@@ -1,0 +1,193 @@
+"""Embedded local providers: models named ``local/<name>`` answered by Python code through litellm.
+
+One litellm custom provider ``local`` (``litellm.custom_provider_map``) dispatches on the model name to a
+registered provider, so local providers travel the same render, cache and parse path as any VLM and
+answer in the same text format. A provider is any object with
+``complete(messages: list[dict], context: dict) -> str``.
+
+How a provider receives ``context``: the client passes it to ``litellm.completion`` as
+``metadata={"msgnav_context": context}``; litellm hands ``litellm_params["metadata"]`` to the custom
+handler, which calls ``provider.complete(messages, context)``. ``context`` is
+``{"template": name, "variables": RenderedPrompt.context, **provider_context}``. Only local providers
+get it: remote models receive messages only.
+
+Providers are found by name: ``register_local_provider`` first, then the entry point group
+``msgnav_replay.vlm`` (entry ``local/<name> = module:Class``; the class is built with no arguments).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any, Protocol
+
+import litellm
+from litellm import CustomLLM
+from litellm.types.utils import Choices, Message, ModelResponse, Usage
+
+from ._accounting import count_prompt_tokens, count_text_tokens
+
+LOCAL_PREFIX = "local/"
+ENTRY_POINT_GROUP = "msgnav_replay.vlm"
+CONTEXT_METADATA_KEY = "msgnav_context"
+
+
+class LocalProvider(Protocol):
+    def complete(self, messages: list[dict[str, Any]], context: dict[str, Any]) -> str:
+        """The answer text for ``messages``, in the prompt's answer format."""
+        ...
+
+
+class LocalProviderError(RuntimeError):
+    """A local provider that cannot be found or built, or that failed while answering (not retried)."""
+
+
+_factories: dict[str, Callable[[], LocalProvider]] = {}
+_instances: dict[str, LocalProvider] = {}
+_registry_lock = threading.Lock()
+
+
+def is_local_model(model: str) -> bool:
+    return model.startswith(LOCAL_PREFIX)
+
+
+def _short_name(name: str) -> str:
+    return name[len(LOCAL_PREFIX) :] if name.startswith(LOCAL_PREFIX) else name
+
+
+def register_local_provider(name: str, factory: Callable[[], LocalProvider]) -> None:
+    """Make ``local/<name>`` answer with ``factory()`` (built once, on first use). Replaces an earlier one."""
+    short = _short_name(name)
+    with _registry_lock:
+        _factories[short] = factory
+        _instances.pop(short, None)
+    register_local_handler()
+
+
+def unregister_local_provider(name: str) -> None:
+    short = _short_name(name)
+    with _registry_lock:
+        _factories.pop(short, None)
+        _instances.pop(short, None)
+
+
+def _entry_point_factory(short: str) -> Callable[[], LocalProvider] | None:
+    for entry in entry_points(group=ENTRY_POINT_GROUP):
+        if entry.name == LOCAL_PREFIX + short:
+            try:
+                return entry.load()
+            except Exception as error:  # any import failure of a plugin is reported the same way
+                raise LocalProviderError(
+                    f"local provider '{entry.name}' ({entry.value}) cannot be loaded: {error}"
+                ) from error
+    return None
+
+
+def local_provider_names() -> list[str]:
+    """``local/<name>`` for registered and entry-point providers, sorted."""
+    with _registry_lock:
+        names = {LOCAL_PREFIX + short for short in _factories}
+    names.update(e.name for e in entry_points(group=ENTRY_POINT_GROUP) if e.name.startswith(LOCAL_PREFIX))
+    return sorted(names)
+
+
+def _factory(short: str) -> Callable[[], LocalProvider]:
+    with _registry_lock:
+        factory = _factories.get(short)
+    if factory is None:
+        factory = _entry_point_factory(short)
+    if factory is None:
+        raise LocalProviderError(
+            f"no local provider '{LOCAL_PREFIX}{short}' "
+            f"(known: {', '.join(local_provider_names()) or 'none'})"
+        )
+    return factory
+
+
+def get_local_provider(name: str) -> LocalProvider:
+    """The provider instance for ``local/<name>`` (or ``<name>``), built once per process."""
+    short = _short_name(name)
+    with _registry_lock:
+        if short in _instances:
+            return _instances[short]
+    factory = _factory(short)
+    try:
+        provider = factory()
+    except Exception as error:  # a provider's constructor may fail in any way
+        raise LocalProviderError(
+            f"local provider '{LOCAL_PREFIX}{short}' cannot be built: {error}"
+        ) from error
+    with _registry_lock:
+        return _instances.setdefault(short, provider)
+
+
+def provider_version(name: str) -> str | None:
+    """The provider factory's (class's) ``version`` attribute, if any, read without building the provider.
+
+    It is part of the cache key of local providers, so a provider that changes its answers bumps it."""
+    version = getattr(_factory(_short_name(name)), "version", None)
+    return None if version is None else str(version)
+
+
+class _LocalHandler(CustomLLM):
+    """litellm custom handler of provider ``local``: ``model`` arrives without the ``local/`` prefix."""
+
+    def completion(
+        self,
+        model: str,
+        messages: list,
+        api_base: str,
+        custom_prompt_dict: dict,
+        model_response: ModelResponse,
+        print_verbose: Callable,
+        encoding: Any,
+        api_key: Any,
+        logging_obj: Any,
+        optional_params: dict,
+        acompletion: Any = None,
+        litellm_params: dict | None = None,
+        logger_fn: Any = None,
+        headers: dict | None = None,
+        timeout: Any = None,
+        client: Any = None,
+    ) -> ModelResponse:
+        metadata = (litellm_params or {}).get("metadata") or {}
+        context = metadata.get(CONTEXT_METADATA_KEY, {})
+        provider = get_local_provider(model)
+        try:
+            text = provider.complete(messages, context)
+        except (
+            Exception
+        ) as error:  # reported, never retried: a deterministic provider fails the same way again
+            raise LocalProviderError(f"local provider '{LOCAL_PREFIX}{model}' failed: {error}") from error
+        if not isinstance(text, str):
+            raise LocalProviderError(
+                f"local provider '{LOCAL_PREFIX}{model}' returned {type(text).__name__}, not str"
+            )
+        full_name = LOCAL_PREFIX + model
+        tokens_in = count_prompt_tokens(full_name, messages)
+        tokens_out = count_text_tokens(full_name, text)
+        model_response.choices = [
+            Choices(index=0, finish_reason="stop", message=Message(role="assistant", content=text))
+        ]
+        model_response.model = full_name
+        model_response.created = int(time.time())
+        model_response.usage = Usage(
+            prompt_tokens=tokens_in, completion_tokens=tokens_out, total_tokens=tokens_in + tokens_out
+        )
+        return model_response
+
+
+_handler = _LocalHandler()
+_handler_lock = threading.Lock()
+
+
+def register_local_handler() -> None:
+    """Add provider ``local`` to ``litellm.custom_provider_map`` once (other entries are kept)."""
+    with _handler_lock:
+        current = list(litellm.custom_provider_map or [])
+        if any(entry.get("provider") == "local" for entry in current):
+            return
+        litellm.custom_provider_map = [*current, {"provider": "local", "custom_handler": _handler}]

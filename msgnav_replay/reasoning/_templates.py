@@ -1,0 +1,207 @@
+"""Prompt templates: Jinja rendering of the four VLM questions of MSGNav (supplementary, prompts 1-4).
+
+Templates live in the bundled package ``msgnav_replay.prompts`` (the repository's ``prompts/`` folder);
+``PromptConfig.templates_dir`` names a folder whose files replace the bundled template of the same name.
+Rendering is strict (a missing variable is an error that names it), every template used is hashed
+(sha256 of its source) for the run manifest, and the variables are kept as a JSON copy (``context``)
+that embedded local providers read. The rendered text is tidied (trailing spaces, repeated blank lines),
+so templates need no whitespace-control gymnastics.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+
+from ..config import PromptConfig
+from ._images import PromptImage, PromptImageInput, encode_prompt_image
+
+TEMPLATE_SUFFIX = ".j2"
+BUNDLED_TEMPLATES_DIR = Path(str(files("msgnav_replay.prompts")))
+IMAGE_INDEX_KEYS = ("images", "views", "frontiers")
+"""Variables whose entries carry an ``index``: the 1-based position of their image in the prompt."""
+
+
+class PromptError(ValueError):
+    """A template that cannot be found or rendered, or variables that do not fit it; names the template."""
+
+
+@dataclass(frozen=True)
+class TemplateSource:
+    name: str
+    path: Path
+    source: str
+    sha256: str
+    overridden: bool
+    """True when the file comes from ``PromptConfig.templates_dir`` instead of the bundled package."""
+
+
+@dataclass
+class RenderedPrompt:
+    """What one VLM question sends: text, images in order ("Image 1" is ``images[0]``), and provenance."""
+
+    template: str
+    template_sha256: str
+    text: str
+    images: list[PromptImage]
+    context: dict[str, Any]
+    """JSON copy of the template variables; read by embedded local providers, never sent to remote models."""
+
+
+_used_templates: dict[str, str] = {}
+_used_lock = threading.Lock()
+
+
+def _template_dirs(config: PromptConfig) -> list[Path]:
+    dirs = [BUNDLED_TEMPLATES_DIR]
+    if config.templates_dir is not None:
+        override = Path(config.templates_dir)
+        if not override.is_dir():
+            raise PromptError(f"prompts.templates_dir: {override} is not a folder")
+        dirs.insert(0, override)
+    return dirs
+
+
+def available_templates(config: PromptConfig) -> list[str]:
+    """Names (without ``.j2``) of the templates the config can render, sorted."""
+    names = {
+        p.name[: -len(TEMPLATE_SUFFIX)] for d in _template_dirs(config) for p in d.glob(f"*{TEMPLATE_SUFFIX}")
+    }
+    return sorted(names)
+
+
+def load_template_source(name: str, config: PromptConfig) -> TemplateSource:
+    """Find template ``name``: the override folder first, then the bundled package."""
+    dirs = _template_dirs(config)
+    for folder in dirs:
+        path = folder / f"{name}{TEMPLATE_SUFFIX}"
+        if path.is_file():
+            source = path.read_text(encoding="utf-8")
+            sha = hashlib.sha256(source.encode("utf-8")).hexdigest()
+            return TemplateSource(name, path, source, sha, overridden=folder != BUNDLED_TEMPLATES_DIR)
+    raise PromptError(
+        f"template '{name}' not found in {', '.join(str(d) for d in dirs)} "
+        f"(available: {', '.join(available_templates(config))})"
+    )
+
+
+_compiled: dict[tuple[str, str], jinja2.Template] = {}
+_compiled_lock = threading.Lock()
+
+
+def _environment(config: PromptConfig) -> jinja2.Environment:
+    """Strict undefined, no autoescape, and a test ``startswith``:
+    ``memory | selectattr("outcome", "startswith", "rejected")``."""
+    loader = jinja2.FileSystemLoader([str(d) for d in _template_dirs(config)])
+    environment = jinja2.Environment(
+        loader=loader, undefined=jinja2.StrictUndefined, keep_trailing_newline=True, autoescape=False
+    )
+    environment.tests["startswith"] = lambda value, prefix: str(value).startswith(prefix)
+    return environment
+
+
+def _compile(source: TemplateSource, config: PromptConfig) -> jinja2.Template:
+    key = (str(source.path), source.sha256)
+    with _compiled_lock:
+        if key not in _compiled:
+            try:
+                _compiled[key] = _environment(config).from_string(source.source)
+            except jinja2.TemplateSyntaxError as error:
+                raise PromptError(
+                    f"template '{source.name}' ({source.path}:{error.lineno}): {error.message}"
+                ) from None
+        return _compiled[key]
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, frozenset, tuple)):
+        return sorted(value) if isinstance(value, (set, frozenset)) else list(value)
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def to_json_context(variables: dict[str, Any], *, template: str) -> dict[str, Any]:
+    """A JSON round-trip copy of ``variables`` (numpy scalars become Python numbers, tuples lists)."""
+    try:
+        return json.loads(json.dumps(variables, default=_json_default, sort_keys=True))
+    except (TypeError, ValueError) as error:
+        raise PromptError(f"template '{template}': variables are not JSON-serialisable ({error})") from None
+
+
+def _check_image_indices(name: str, context: dict[str, Any], num_images: int) -> None:
+    """Each ``index`` in images/views/frontiers is a distinct image position 1..N; image goals use Image 1."""
+    goal = context.get("goal")
+    first_free = 2 if isinstance(goal, dict) and goal.get("type") == "image" else 1
+    if first_free == 2 and num_images == 0:
+        raise PromptError(f"template '{name}': an image goal needs the goal image as the first image")
+    seen: dict[int, str] = {}
+    for key in IMAGE_INDEX_KEYS:
+        entries = context.get(key)
+        if not isinstance(entries, list):
+            continue
+        for position, entry in enumerate(entries):
+            index = entry.get("index") if isinstance(entry, dict) else None
+            where = f"template '{name}': {key}[{position}].index"
+            if not isinstance(index, int) or isinstance(index, bool):
+                raise PromptError(f"{where} must be an int, got {index!r}")
+            if not first_free <= index <= num_images:
+                raise PromptError(f"{where} = {index} is not an image position in {first_free}..{num_images}")
+            if index in seen:
+                raise PromptError(f"{where} = {index} is already used by {seen[index]}")
+            seen[index] = f"{key}[{position}]"
+
+
+def tidy_text(text: str) -> str:
+    """Trailing spaces removed, runs of blank lines collapsed to one, one final newline."""
+    lines = [line.rstrip() for line in text.strip().splitlines()]
+    kept = [line for i, line in enumerate(lines) if line or (i > 0 and lines[i - 1])]
+    return "\n".join(kept) + "\n"
+
+
+def render_prompt(
+    name: str, variables: dict[str, Any], images: Sequence[PromptImageInput], config: PromptConfig
+) -> RenderedPrompt:
+    """Render template ``name`` with ``variables``; encode ``images`` (Image 1 = ``images[0]``) as JPEG.
+
+    Raises:
+        PromptError: unknown template, a variable the template needs is missing (named), variables that are
+            not JSON-serialisable, or image indices that do not match the images passed.
+    """
+    source = load_template_source(name, config)
+    context = to_json_context(variables, template=name)
+    _check_image_indices(name, context, len(images))
+    template = _compile(source, config)
+    try:
+        text = template.render(**context)
+    except jinja2.UndefinedError as error:
+        raise PromptError(f"template '{name}' ({source.path}): missing variable: {error.message}") from None
+    except jinja2.TemplateError as error:
+        raise PromptError(f"template '{name}' ({source.path}): {error}") from None
+    with _used_lock:
+        _used_templates[name] = source.sha256
+    for position, image in enumerate(images, start=1):
+        if not isinstance(image, PromptImageInput):
+            kind = type(image).__name__
+            raise PromptError(f"template '{name}': image {position} is {kind}, not PromptImageInput")
+    encoded = [encode_prompt_image(image, config) for image in images]
+    return RenderedPrompt(name, source.sha256, tidy_text(text), encoded, context)
+
+
+def template_hashes() -> dict[str, str]:
+    """{template name: sha256 of its source} for every template rendered in this process (run manifest)."""
+    with _used_lock:
+        return dict(sorted(_used_templates.items()))

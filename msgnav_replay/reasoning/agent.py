@@ -1,0 +1,426 @@
+"""One MSGNav decision step (paper section 3.3 and the supplementary's end-to-end flow), in the public code's order:
+
+1. **KSS focus** (``kss_select``, Prompt 1): the compressed graph goes to the VLM, which names the top-k related
+   objects; Algorithm 1 prunes the graph to the key subgraph (:mod:`.kss`). With KSS off the full graph is used.
+2. **Find target** (``find_target``, Prompt 2) over the key subgraph's objects and images, the current views,
+   the goal and the decision memory (CLR, :mod:`.clr`). ``Image i, <category>`` triggers the Adaptive
+   Vocabulary Update (:mod:`.avu`), whose new object becomes the candidate.
+3. **Verify** (``verify``, Prompt 4) a candidate over the views of the last ``verify_steps`` steps; a rejected
+   candidate goes into the memory and the step goes on to exploration.
+4. **Explore frontier** (``explore_frontier``, Prompt 3) over the frontier images when no target is accepted.
+
+Every call (its rendered prompt and answer) is returned in :class:`StepOutcome`. A failed call (transport,
+cache policy, template) raises :class:`DecisionError` after the step's memory changes have been rolled back.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict, deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from ._images import PromptImageInput
+from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
+from ._templates import PromptError, RenderedPrompt, render_prompt
+from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update
+from .clr import DecisionMemory
+from .kss import KeySubgraph, compress_graph, full_graph, key_subgraph
+
+if TYPE_CHECKING:
+    from ..config import MSGNavConfig
+    from ..dataset import Frame, Goal
+    from ..graph import GraphBuilder
+    from ..navigation import Frontier
+    from ._client import VLMAnswer, VLMClient
+
+logger = logging.getLogger(__name__)
+
+ORACLE_MODEL = "local/oracle"
+"""The only provider that is given ground truth."""
+
+
+def model_uses_ground_truth(model: str) -> bool:
+    """True only for ``local/oracle``: the one model the replay loop may hand ground truth to."""
+    return model == ORACLE_MODEL
+IMAGE_GOAL_TEXT = "the object shown in the goal image"
+FRAME_CACHE_SIZE = 64
+
+
+class DecisionError(RuntimeError):
+    """A VLM call of a decision step failed; the step's memory changes were rolled back.
+
+    Attributes:
+        template: the template of the failed call.
+        step_index: the decision step.
+        calls: the calls completed before the failure.
+        new_categories: categories AVU added before the failure (re-detection results stay in the graph).
+    """
+
+    def __init__(self, template: str, step_index: int, cause: BaseException, calls: list[CallRecord],
+                 new_categories: list[str]):
+        self.template = template
+        self.step_index = step_index
+        self.cause = cause
+        self.calls = calls
+        self.new_categories = new_categories
+        super().__init__(f"step {step_index}: {template} call failed: {type(cause).__name__}: {cause}")
+
+
+@dataclass(frozen=True)
+class StepInputs:
+    """What the replay loop gives one decision step."""
+
+    goal: Goal
+    goal_image: np.ndarray | None
+    """uint8 [H, W, 3] RGB for image goals, else None."""
+    current_frame_ids: list[int]
+    """The views taken at this step (already integrated into the graph)."""
+    recent_frame_ids: list[int]
+    """Views of the last ``verify_steps`` steps, oldest first, for verification; empty: the agent's own record."""
+    frontiers: list[Frontier]
+    step_index: int
+    ground_truth: dict | None = None
+    """Only for ``local/oracle`` (see plugins/vlm/local_oracle.py); never passed to another provider."""
+
+
+@dataclass(frozen=True)
+class CallRecord:
+    template: str
+    prompt: RenderedPrompt
+    answer: VLMAnswer
+
+
+@dataclass
+class StepOutcome:
+    """The step's decision and everything that led to it."""
+
+    kind: Literal["target", "frontier", "stop"]
+    object_id: int | None = None
+    """The accepted target (kind "target")."""
+    frontier_index: int | None = None
+    """``Frontier.index`` of the chosen frontier (kind "frontier")."""
+    calls: list[CallRecord] = field(default_factory=list)
+    key_frame_ids: list[int] = field(default_factory=list)
+    """The key images of the find-target prompt."""
+    new_categories: list[str] = field(default_factory=list)
+    """Categories AVU added to the vocabulary in this step."""
+    verified: bool | None = None
+    """Verification's verdict on the last candidate; None when nothing was verified."""
+    related_ids: list[int] = field(default_factory=list)
+    """``O_rel`` of the KSS focus step."""
+    key_object_ids: list[int] = field(default_factory=list)
+    rejected_ids: list[int] = field(default_factory=list)
+    """Candidates verification rejected in this step."""
+    vocabulary_update: VocabularyUpdate | None = None
+    reason: str = ""
+    """Why the step ended as it did, in words (for the decision log)."""
+
+
+class MSGNavAgent:
+    """MSGNav's reasoning over a growing scene graph; one :meth:`step` per decision."""
+
+    def __init__(self, config: MSGNavConfig, client: VLMClient, builder: GraphBuilder,
+                 load_frame: Callable[[int], Frame]):
+        self.config = config
+        self.client = client
+        self.builder = builder
+        self._load_frame = load_frame
+        self._frames: OrderedDict[int, Frame] = OrderedDict()
+        self.memory = DecisionMemory(enabled=config.reasoning.clr)
+        self.vocabulary_log = VocabularyLog(initial_size=len(builder.graph.vocabulary))
+        self._views_by_step: deque[list[int]] = deque(maxlen=max(config.reasoning.verify_steps, 1))
+
+    @property
+    def graph(self):
+        return self.builder.graph
+
+    # ------------------------------------------------------------------------------------------ lifecycle
+    def reset_subtask(self) -> None:
+        """A new subtask of the episode: the decision memory and recent views are cleared; the graph and the
+        vocabulary persist (lifelong navigation)."""
+        self.memory.clear()
+        self._views_by_step.clear()
+
+    def record_outcome(self, outcome: Literal["reached", "abandoned"]) -> None:
+        """What became of the pending target choice (the loop knows: the agent stopped there, or gave up)."""
+        self.memory.resolve_pending(outcome, kind="target")
+
+    # ------------------------------------------------------------------------------------------ the step
+    def step(self, inputs: StepInputs) -> StepOutcome:
+        """One decision: focus, find target (+AVU), verify, explore; see the module docstring."""
+        saved_memory, saved_views = self.memory.snapshot(), list(self._views_by_step)
+        calls: list[CallRecord] = []
+        new_categories: list[str] = []
+        try:
+            return self._step(inputs, calls, new_categories)
+        except (_CallFailed, PromptError) as failure:
+            self.memory.restore(saved_memory)
+            self._views_by_step.clear()
+            self._views_by_step.extend(saved_views)
+            template = getattr(failure, "template", "prompt")
+            cause = failure.cause if isinstance(failure, _CallFailed) else failure
+            raise DecisionError(template, inputs.step_index, cause, calls, new_categories) from None
+
+    def _step(self, inputs: StepInputs, calls: list[CallRecord], new_categories: list[str]) -> StepOutcome:
+        reasoning = self.config.reasoning
+        self.memory.resolve_pending("explored", kind="frontier")
+        self._views_by_step.append(list(inputs.current_frame_ids))
+        outcome = StepOutcome(kind="stop", calls=calls, new_categories=new_categories)
+
+        subgraph = self.select_subgraph(inputs, calls)
+        outcome.related_ids = list(subgraph.related_ids)
+        outcome.key_object_ids = list(subgraph.object_ids)
+        outcome.key_frame_ids = list(subgraph.frame_ids)
+
+        prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
+        decision = self._ask(prompt, parse_find_target, context, calls).decision
+        candidate, reason = self._candidate(decision, image_frames, inputs, outcome)
+        if candidate is not None and reasoning.verify:
+            accepted = self._verify(candidate, inputs, calls)
+            outcome.verified = accepted
+            if not accepted:
+                outcome.rejected_ids.append(candidate)
+                self.memory.record_target(inputs.step_index, candidate, self.graph.objects[candidate].category,
+                                          "rejected")
+                reason = f"Object {candidate} rejected by verification"
+                candidate = None
+        if candidate is not None:
+            self.memory.record_target(inputs.step_index, candidate, self.graph.objects[candidate].category)
+            outcome.kind, outcome.object_id = "target", candidate
+            outcome.reason = reason
+            return outcome
+        return self._explore(inputs, calls, outcome, reason)
+
+    # ------------------------------------------------------------------------------------------ KSS
+    def select_subgraph(self, inputs: StepInputs, calls: list[CallRecord]) -> KeySubgraph:
+        """KSS (focus call + Algorithm 1) when enabled, else the full graph."""
+        kss = self.config.kss
+        if not kss.enabled:
+            return full_graph(self.graph)
+        if not self.graph.objects:
+            return key_subgraph(self.graph, [], kss.max_images)
+        prompt, context = self.kss_prompt(inputs)
+        related = self._ask(prompt, parse_object_ids, context, calls).decision
+        return key_subgraph(self.graph, related, kss.max_images)
+
+    def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
+        """Prompt 1: the compressed graph and top-k."""
+        variables = {"goal": self.goal_variables(inputs.goal), "objects": compress_graph(self.graph),
+                     "top_k": self.config.kss.top_k}
+        images = self._goal_images(inputs)
+        return self._render("kss_select", variables, images), self._provider_context(inputs, {})
+
+    # ------------------------------------------------------------------------------------------ find target
+    def find_target_prompt(self, inputs: StepInputs, subgraph: KeySubgraph
+                           ) -> tuple[RenderedPrompt, dict, dict[int, int]]:
+        """Prompt 2 over ``subgraph``: returns the prompt, the provider context and {image index: frame id}."""
+        graph = self.graph
+        key_ids = set(subgraph.object_ids)
+        images = self._goal_images(inputs)
+        image_frames: dict[int, int] = {}
+        image_boxes: dict[int, dict[int, list[float]]] = {}
+
+        def add_image(frame_id: int, shown_ids: set[int] | None) -> dict:
+            frame = self.frame(frame_id)
+            objects = [i for i in sorted(graph.objects) if frame_id in graph.objects[i].boxes
+                       and (shown_ids is None or i in shown_ids)]
+            boxes = {i: graph.objects[i].boxes[frame_id] for i in objects}
+            images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
+            index = len(images)
+            image_frames[index] = frame_id
+            image_boxes[index] = _normalised_boxes(boxes, frame.rgb.shape)
+            return {"index": index, "objects": [{"id": i, "category": graph.objects[i].category} for i in objects]}
+
+        key_images = [add_image(image.frame_id, key_ids) for image in subgraph.images]
+        view_ids = list(dict.fromkeys(inputs.current_frame_ids))[: self.config.reasoning.max_current_views]
+        views = [add_image(frame_id, None) for frame_id in view_ids]
+        variables = {
+            "goal": self.goal_variables(inputs.goal),
+            "objects": [self._object_entry(i) for i in subgraph.object_ids],
+            "images": key_images,
+            "views": views,
+            "memory": self.memory.for_prompt(),
+            "allow_new_category": self.config.reasoning.avu,
+        }
+        shown = {o["id"] for entry in key_images + views for o in entry["objects"]} | key_ids
+        extra = {"image_boxes": image_boxes, "image_frame_ids": image_frames,
+                 "object_neighbors": self._neighbour_categories(shown),
+                 "vocabulary": list(graph.vocabulary)}
+        return self._render("find_target", variables, images), self._provider_context(inputs, extra), image_frames
+
+    def _candidate(self, decision, image_frames: dict[int, int], inputs: StepInputs, outcome: StepOutcome
+                   ) -> tuple[int | None, str]:
+        """The target candidate of a find-target decision (running AVU for an image answer)."""
+        if decision.kind == "continue":
+            return None, "find_target: Continue Exploration"
+        if decision.kind == "object":
+            object_id = decision.object_id
+            if object_id not in self.graph.objects:
+                return None, f"find_target named Object {object_id}, which is not in the graph"
+            if self.config.reasoning.clr and object_id in self.memory.avoided_object_ids():
+                return None, f"find_target chose Object {object_id} again after verification rejected it"
+            return object_id, f"find_target: Object {object_id}"
+        if not self.config.reasoning.avu:
+            return None, "find_target proposed a new category with AVU off"
+        frame_id = image_frames[decision.image_index]
+        update = adaptive_vocabulary_update(self.builder, self.frame(frame_id), decision.category,
+                                            step=inputs.step_index)
+        self.vocabulary_log.updates.append(update)
+        outcome.vocabulary_update = update
+        if update.added:
+            outcome.new_categories.append(update.category)
+        if update.candidate_id is None:
+            return None, f"AVU: no '{update.category}' detected in frame {frame_id}"
+        return update.candidate_id, f"AVU: '{update.category}' in frame {frame_id} -> Object {update.candidate_id}"
+
+    # ------------------------------------------------------------------------------------------ verify
+    def verify_prompt(self, candidate: int, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
+        """Prompt 4: the candidate and the views of the last ``verify_steps`` steps, oldest first."""
+        graph = self.graph
+        images = self._goal_images(inputs)
+        image_boxes: dict[int, dict[int, list[float]]] = {}
+        views = []
+        for frame_id in self.recent_views(inputs):
+            frame = self.frame(frame_id)
+            boxes = {i: obj.boxes[frame_id] for i, obj in sorted(graph.objects.items()) if frame_id in obj.boxes}
+            images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
+            image_boxes[len(images)] = _normalised_boxes(boxes, frame.rgb.shape)
+            views.append({"index": len(images)})
+        candidate_object = graph.objects[candidate]
+        variables = {"goal": self.goal_variables(inputs.goal),
+                     "candidate": {"id": candidate, "category": candidate_object.category}, "views": views}
+        extra = {"image_boxes": image_boxes, "object_neighbors": self._neighbour_categories({candidate}),
+                 "candidate_room": candidate_object.room}
+        return self._render("verify", variables, images), self._provider_context(inputs, extra)
+
+    def recent_views(self, inputs: StepInputs) -> list[int]:
+        """Frames for verification: the loop's ``recent_frame_ids``, else the agent's record of its last
+        ``verify_steps`` steps; at most ``verify_steps * max_current_views``, the latest kept."""
+        reasoning = self.config.reasoning
+        frames = inputs.recent_frame_ids or [f for views in self._views_by_step for f in views]
+        frames = list(dict.fromkeys(frames))
+        return frames[-max(reasoning.verify_steps, 1) * reasoning.max_current_views:]
+
+    def _verify(self, candidate: int, inputs: StepInputs, calls: list[CallRecord]) -> bool:
+        prompt, context = self.verify_prompt(candidate, inputs)
+        return bool(self._ask(prompt, parse_yes_no, context, calls).decision)
+
+    # ------------------------------------------------------------------------------------------ explore
+    def explore_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict, dict[int, Frontier]] | None:
+        """Prompt 3 over the frontiers that have an image (at most ``max_frontier_images``, in the loop's
+        order); None when no frontier has one."""
+        graph = self.graph
+        shown = [f for f in inputs.frontiers if f.frame_id is not None][: self.config.reasoning.max_frontier_images]
+        if not shown:
+            return None
+        images = self._goal_images(inputs)
+        by_index: dict[int, Frontier] = {}
+        categories: dict[int, list[str]] = {}
+        entries = []
+        for frontier in shown:
+            frame = self.frame(frontier.frame_id)
+            images.append(PromptImageInput(frame.rgb, f"frontier {frontier.index} (frame {frontier.frame_id})"))
+            index = len(images)
+            by_index[index] = frontier
+            categories[index] = sorted({o.category for o in graph.objects.values() if frontier.frame_id in o.boxes})
+            entries.append({"index": index})
+        variables = {"goal": self.goal_variables(inputs.goal), "frontiers": entries, "memory": self.memory.for_prompt()}
+        extra = {"frontier_categories": categories, "frontier_ids": {i: f.index for i, f in by_index.items()},
+                 "frontier_sizes": {i: f.size for i, f in by_index.items()}}
+        return self._render("explore_frontier", variables, images), self._provider_context(inputs, extra), by_index
+
+    def _explore(self, inputs: StepInputs, calls: list[CallRecord], outcome: StepOutcome, reason: str
+                 ) -> StepOutcome:
+        if not inputs.frontiers:
+            outcome.reason = f"{reason}; no frontiers left".lstrip("; ")
+            return outcome
+        rendered = self.explore_prompt(inputs) if len(inputs.frontiers) > 1 else None
+        if len(inputs.frontiers) == 1:
+            frontier = inputs.frontiers[0]
+            outcome.reason = f"{reason}; the only frontier taken".lstrip("; ")
+        elif rendered is None:
+            frontier = inputs.frontiers[0]
+            outcome.reason = f"{reason}; no frontier has an image, first frontier taken".lstrip("; ")
+        else:
+            prompt, context, by_index = rendered
+            frontier = by_index[self._ask(prompt, parse_frontier, context, calls).decision]
+            outcome.reason = f"{reason}; explore_frontier: Frontier {frontier.index}".lstrip("; ")
+        self.memory.record_frontier(inputs.step_index, tuple(float(v) for v in frontier.position))
+        outcome.kind, outcome.frontier_index = "frontier", frontier.index
+        return outcome
+
+    # ------------------------------------------------------------------------------------------ helpers
+    def goal_variables(self, goal: Goal) -> dict[str, str]:
+        """The templates' ``goal``: what the goal type gives the agent (category, description, or the image)."""
+        if goal.type == "object":
+            return {"type": "object", "text": goal.category}
+        if goal.type == "description":
+            return {"type": "description", "text": goal.text or goal.category}
+        return {"type": "image", "text": IMAGE_GOAL_TEXT}
+
+    def frame(self, frame_id: int) -> Frame:
+        """A stored frame, through a small LRU cache (prompt images reuse frames across steps)."""
+        frame = self._frames.get(frame_id)
+        if frame is None:
+            frame = self._load_frame(frame_id)
+            self._frames[frame_id] = frame
+            if len(self._frames) > FRAME_CACHE_SIZE:
+                self._frames.popitem(last=False)
+        else:
+            self._frames.move_to_end(frame_id)
+        return frame
+
+    def _goal_images(self, inputs: StepInputs) -> list[PromptImageInput]:
+        if inputs.goal.type != "image":
+            return []
+        if inputs.goal_image is None:
+            raise PromptError("an image goal needs its goal image (StepInputs.goal_image is None)")
+        return [PromptImageInput(inputs.goal_image, "goal image")]
+
+    def _object_entry(self, object_id: int) -> dict:
+        obj = self.graph.objects[object_id]
+        return {"id": object_id, "category": obj.category, "room": obj.room}
+
+    def _neighbour_categories(self, object_ids: set[int]) -> dict[int, list[str]]:
+        graph = self.graph
+        return {i: sorted({graph.objects[n].category for n in graph.neighbors(i) if n in graph.objects})
+                for i in sorted(object_ids) if i in graph.objects}
+
+    def _provider_context(self, inputs: StepInputs, extra: dict[str, Any]) -> dict[str, Any]:
+        """What local providers may read besides the prompt; ground truth only for ``local/oracle``."""
+        context = dict(extra)
+        if model_uses_ground_truth(self.config.vlm.model) and inputs.ground_truth is not None:
+            context["ground_truth"] = inputs.ground_truth
+            context.setdefault("vocabulary", list(self.graph.vocabulary))
+        return context
+
+    def _render(self, template: str, variables: dict, images: Sequence[PromptImageInput]) -> RenderedPrompt:
+        try:
+            return render_prompt(template, variables, images, self.config.prompts)
+        except PromptError as error:
+            error.template = template
+            raise
+
+    def _ask(self, prompt: RenderedPrompt, parser, context: dict, calls: list[CallRecord]) -> VLMAnswer:
+        try:
+            answer = self.client.ask(prompt, parser, provider_context=context)
+        except Exception as error:  # transport, cache policy, provider: one typed error for the loop
+            raise _CallFailed(prompt.template, error) from error
+        calls.append(CallRecord(prompt.template, prompt, answer))
+        return answer
+
+
+class _CallFailed(Exception):
+    def __init__(self, template: str, cause: BaseException):
+        self.template = template
+        self.cause = cause
+
+
+def _normalised_boxes(boxes: dict[int, tuple[int, int, int, int]], shape: tuple[int, ...]) -> dict[int, list[float]]:
+    """Pixel boxes -> (x0 / W, y0 / H, x1 / W, y1 / H): valid in the square prompt image (a plain resize)."""
+    height, width = shape[:2]
+    return {i: [x0 / width, y0 / height, x1 / width, y1 / height] for i, (x0, y0, x1, y1) in boxes.items()}

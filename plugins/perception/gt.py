@@ -1,0 +1,120 @@
+"""Ground-truth perception that behaves like an open-vocabulary detector (paper 3.2, Object Update).
+
+Masks come from the dataset's instance images and categories from
+``objects.parquet``, but the plugin reports only categories of the current
+vocabulary (so the Adaptive Vocabulary Update has something to do), hands
+over no instance ids (association is the graph's job), drops masks smaller
+than ``min_mask_pixels`` and can add seeded noise to measure robustness:
+missed detections, label confusion between similar categories, mask
+erosion/dilation, multiplicative depth noise and a random-walk pose drift.
+Every random draw is seeded by (seed, frame id[, instance id]), so a frame
+detected again (AVU re-detection) sees the same noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from msgnav_replay.config import PerceptionConfig
+from msgnav_replay.dataset import Frame, Scene
+from msgnav_replay.perception import Detection
+
+_MISS_STREAM, _CONFUSION_STREAM, _DEPTH_STREAM, _DRIFT_STREAM = 0, 1, 2, 3
+
+
+def similar_categories(category: str, candidates: Sequence[str]) -> list[str]:
+    """Candidates sharing a word with ``category`` ("office chair" ~ "chair"; "armchair" shares none), sorted."""
+    words = set(category.split())
+    return sorted(other for other in set(candidates) if other != category and words & set(other.split()))
+
+
+class GroundTruthPerception:
+    """Detections from ground-truth instance masks, restricted to the vocabulary, with optional seeded noise."""
+
+    name = "gt"
+
+    def __init__(self, config: PerceptionConfig, scene: Scene):
+        self.config = config
+        self.categories = {instance_id: record.category for instance_id, record in scene.objects.items()}
+        self.rooms = {instance_id: record.room for instance_id, record in scene.objects.items()}
+        self.scene_categories = sorted(set(self.categories.values()))
+        self.warnings: Counter[str] = Counter()
+        """Skipped inputs by reason (frames without instance image, unknown instance ids)."""
+        self._drift: dict[int, np.ndarray] = {}
+        self._drift_total = np.zeros(3)
+
+    def observe(self, frame: Frame) -> Frame:
+        """The frame with depth noise (z * (1 + N(0, depth_noise_std))) and pose drift (random walk of translation)."""
+        config = self.config
+        if config.depth_noise_std <= 0 and config.pose_drift_std <= 0:
+            return frame
+        depth, record = frame.depth, frame.record
+        if config.depth_noise_std > 0 and depth is not None:
+            rng = np.random.default_rng([config.seed, _DEPTH_STREAM, frame.frame_id])
+            noise = rng.normal(0.0, config.depth_noise_std, size=depth.shape).astype(np.float32)
+            depth = depth * (1.0 + noise)
+        if config.pose_drift_std > 0:
+            pose = record.pose.copy()
+            pose[:3, 3] += self._drift_of(frame.frame_id)
+            record = dataclasses.replace(record, pose=pose)
+        return dataclasses.replace(frame, depth=depth, record=record)
+
+    def _drift_of(self, frame_id: int) -> np.ndarray:
+        """Accumulated drift at a frame: the sum of N(0, std) steps over frames in order of first observation."""
+        if frame_id not in self._drift:
+            rng = np.random.default_rng([self.config.seed, _DRIFT_STREAM, frame_id])
+            self._drift_total = self._drift_total + rng.normal(0.0, self.config.pose_drift_std, size=3)
+            self._drift[frame_id] = self._drift_total
+        return self._drift[frame_id]
+
+    def detect(self, frame: Frame, vocabulary: Sequence[str]) -> list[Detection]:
+        """One detection per visible instance of a vocabulary category with at least ``min_mask_pixels`` pixels."""
+        if frame.instances is None:
+            self.warnings["frame without instance image"] += 1
+            return []
+        config = self.config
+        allowed = set(vocabulary)
+        pixel_counts = np.bincount(frame.instances.ravel())
+        detections = []
+        for instance_id in np.flatnonzero(pixel_counts[1:] >= config.min_mask_pixels) + 1:
+            instance_id = int(instance_id)
+            category = self.categories.get(instance_id)
+            if category is None:
+                self.warnings["instance id not in objects.parquet"] += 1
+                continue
+            if category not in allowed:
+                continue
+            if config.miss_rate > 0:
+                miss_rng = np.random.default_rng([config.seed, _MISS_STREAM, frame.frame_id, instance_id])
+                if miss_rng.random() < config.miss_rate:
+                    continue
+            mask = frame.instances == instance_id
+            if config.mask_morphology_px != 0:
+                mask = _morph(mask, config.mask_morphology_px)
+                if mask.sum() < config.min_mask_pixels:
+                    continue
+            if config.confusion_rate > 0:
+                category = self._confuse(category, allowed, frame.frame_id, instance_id)
+            detections.append(Detection(mask=mask, category=category, confidence=1.0, room=self.rooms[instance_id]))
+        return detections
+
+    def _confuse(self, category: str, allowed: set[str], frame_id: int, instance_id: int) -> str:
+        """With probability ``confusion_rate``, a similar vocabulary category (shared word, else another of the scene's)."""
+        rng = np.random.default_rng([self.config.seed, _CONFUSION_STREAM, frame_id, instance_id])
+        if rng.random() >= self.config.confusion_rate:
+            return category
+        options = similar_categories(category, allowed) or [c for c in self.scene_categories if c in allowed
+                                                            and c != category]
+        return options[rng.integers(len(options))] if options else category
+
+
+def _morph(mask: np.ndarray, pixels: int) -> np.ndarray:
+    """Dilate (pixels > 0) or erode (pixels < 0) with a (2|pixels|+1)-square kernel."""
+    kernel = np.ones((2 * abs(pixels) + 1,) * 2, dtype=np.uint8)
+    operation = cv2.dilate if pixels > 0 else cv2.erode
+    return operation(mask.astype(np.uint8), kernel).astype(bool)

@@ -1,0 +1,103 @@
+"""``local/oracle``: answers MSGNav's four questions as a perfect VLM would, from ground truth.
+
+For upper bounds and for testing everything downstream of the VLM. Only the replay loop passes ground truth,
+and only to this provider, as ``provider_context["ground_truth"]``:
+
+- ``target_object_ids``: graph object ids matched to the subtask's target instances;
+- ``frontier_goal_distances``: {frontier index (``Frontier.index``): geodesic distance to the nearest goal
+  viewpoint (m)};
+- ``target_category``: the target's category;
+- ``target_frame_ids`` (optional): frames whose instance image shows a target instance (for AVU answers).
+
+Answers: ``kss_select`` lists the target objects first, then the others by hop distance from a target in the
+compressed graph (then id); ``find_target`` names a shown target object (smallest id), else, when AVU applies
+(a shown image shows the target but its category is not in the vocabulary), ``Image <i>, <category>``,
+else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to the goal; ``verify`` says
+``Yes`` iff the candidate is a target object.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+LABEL = "local/oracle (ground-truth answers, upper bound)"
+
+
+def _int_keys(mapping: dict | None) -> dict[int, Any]:
+    return {int(key): value for key, value in (mapping or {}).items()}
+
+
+def hop_distances(objects: Sequence[dict], sources: set[int]) -> dict[int, int]:
+    """Breadth-first hop count from ``sources`` over the compressed graph's neighbour lists."""
+    neighbours = {o["id"]: o["neighbors"] for o in objects}
+    distance = {source: 0 for source in sources if source in neighbours}
+    queue = deque(sorted(distance))
+    while queue:
+        current = queue.popleft()
+        for neighbour in neighbours.get(current, []):
+            if neighbour in neighbours and neighbour not in distance:
+                distance[neighbour] = distance[current] + 1
+                queue.append(neighbour)
+    return distance
+
+
+class OracleProvider:
+    """Perfect answers from ``context["ground_truth"]``; an error when it is missing."""
+
+    label = LABEL
+    version = "1"
+    """Part of the reply cache key: bump when the answer rules change."""
+
+    def complete(self, messages: Sequence[dict], context: dict[str, Any]) -> str:
+        truth = context.get("ground_truth")
+        if not isinstance(truth, dict):
+            raise ValueError(f"{LABEL}: the provider context carries no ground_truth (only the replay loop passes it)")
+        template, variables = context["template"], context["variables"]
+        targets = {int(i) for i in truth.get("target_object_ids", [])}
+        if template == "kss_select":
+            return self._kss_select(variables, targets)
+        if template == "find_target":
+            return self._find_target(variables, targets, truth, context)
+        if template == "explore_frontier":
+            return self._explore_frontier(variables, truth, context)
+        if template == "verify":
+            return "Yes" if int(variables["candidate"]["id"]) in targets else "No"
+        raise ValueError(f"{LABEL}: no answer rule for template '{template}'")
+
+    @staticmethod
+    def _kss_select(variables: dict, targets: set[int]) -> str:
+        objects = variables["objects"]
+        hops = hop_distances(objects, targets)
+        order = sorted(objects, key=lambda o: (hops.get(o["id"], math.inf), o["id"]))
+        return "\n".join(str(o["id"]) for o in order[: int(variables["top_k"])])
+
+    @staticmethod
+    def _find_target(variables: dict, targets: set[int], truth: dict, context: dict) -> str:
+        shown = sorted({o["id"] for o in variables["objects"]} & targets)
+        if shown:
+            return f"Object {shown[0]}"
+        category = truth.get("target_category")
+        vocabulary = set(context.get("vocabulary", []))
+        if variables.get("allow_new_category") and category and category not in vocabulary:
+            target_frames = {int(f) for f in truth.get("target_frame_ids", [])}
+            frames = _int_keys(context.get("image_frame_ids"))
+            showing = sorted(index for index, frame_id in frames.items() if int(frame_id) in target_frames)
+            if showing:
+                return f"Image {showing[0]}, {category}"
+        return "Continue Exploration"
+
+    @staticmethod
+    def _explore_frontier(variables: dict, truth: dict, context: dict) -> str:
+        indices = [f["index"] for f in variables["frontiers"]]
+        frontier_ids = _int_keys(context.get("frontier_ids"))
+        distances = _int_keys(truth.get("frontier_goal_distances"))
+
+        def distance(index: int) -> float:
+            value = distances.get(frontier_ids.get(index, index))
+            return math.inf if value is None or not math.isfinite(float(value)) else float(value)
+
+        best = min(indices, key=lambda index: (distance(index), index))
+        return f"Frontier {best}"

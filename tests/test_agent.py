@@ -1,0 +1,216 @@
+"""The MSGNav decision step: call order, KSS/verify/AVU/CLR switches, memory rendering, failures.
+
+The VLM is a scripted local provider (``local/scripted``) that travels the real render -> litellm -> parse
+path; the graph is built from the tiny dataset with the gt plugin. In the tiny scene frame 0 (station 0,
+looking +z) shows the chair, frame 2 (station 1, looking +z) shows the chair and the table.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+
+import numpy as np
+import pytest
+from _tiny_dataset import write_tiny_dataset
+
+from msgnav_replay.config import MSGNavConfig
+from msgnav_replay.dataset import Dataset
+from msgnav_replay.graph import GraphBuilder
+from msgnav_replay.navigation import Frontier
+from msgnav_replay.perception import load_perception
+from msgnav_replay.reasoning._client import VLMClient
+from msgnav_replay.reasoning._providers import register_local_provider, unregister_local_provider
+from msgnav_replay.reasoning.agent import DecisionError, MSGNavAgent, StepInputs
+from msgnav_replay.reasoning.clr import DecisionMemory
+
+
+class ScriptedProvider:
+    """Answers each template from a queue of scripted replies; an Exception instance is raised instead."""
+
+    def __init__(self, script: dict[str, list]):
+        self.script = {template: list(replies) for template, replies in script.items()}
+        self.seen: list[dict] = []
+
+    def complete(self, messages, context):
+        self.seen.append(context)
+        reply = self.script[context["template"]].pop(0)
+        if isinstance(reply, Exception):
+            raise reply
+        return reply
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    dataset = Dataset(write_tiny_dataset(tmp_path_factory.mktemp("agent") / "tiny"))
+    return dataset.scene(dataset.episodes[0].scene), dataset.episodes[0]
+
+
+def make_config(**reasoning) -> MSGNavConfig:
+    config = MSGNavConfig()
+    config.vlm.model = "local/scripted"
+    config.vlm.cache_policy = "off"
+    config.perception.min_mask_pixels = 1  # the tiny dataset's instance patches are 5 x 5 pixels
+    config.graph.min_points = 1
+    config.graph.dbscan_min_points = 1
+    for key, value in reasoning.items():
+        setattr(config.reasoning, key, value)
+    return config
+
+
+def make_agent(scene, config, script, *, vocabulary=("chair", "table"), stations=(0, 1)):
+    scene, _ = scene
+    provider = ScriptedProvider(script)
+    register_local_provider("scripted", lambda: provider)
+    builder = GraphBuilder(config.graph, load_perception("gt", config.perception, scene), list(vocabulary))
+    for station in stations:
+        for record in scene.frames_by_station[station]:
+            builder.add_frame(scene.load_frame(record))
+    agent = MSGNavAgent(config, VLMClient(config.vlm, cache=None), builder, load_frame=scene.load_frame)
+    return agent, provider
+
+
+@pytest.fixture(autouse=True)
+def _unregister():
+    yield
+    unregister_local_provider("scripted")
+
+
+def frontier(index: int, frame_id: int, x: float) -> Frontier:
+    return Frontier(index=index, position=np.array([x, 0.0, 0.0]), cells=np.zeros((1, 2), np.int64), size=5,
+                    frame_id=frame_id)
+
+
+def inputs(scene, step: int, *, frontiers=(), ground_truth=None) -> StepInputs:
+    _, episode = scene
+    return StepInputs(goal=episode.subtasks[0].goal, goal_image=None, current_frame_ids=[2, 3], recent_frame_ids=[],
+                      frontiers=list(frontiers), step_index=step, ground_truth=ground_truth)
+
+
+def chair_id(agent) -> int:
+    return next(i for i, o in agent.graph.objects.items() if o.category == "chair")
+
+
+def test_rejected_target_goes_back_to_exploration_and_into_memory(scene):
+    config = make_config()
+    agent, provider = make_agent(scene, config, {})
+    chair = chair_id(agent)
+    provider.script = {"kss_select": [f"{chair}"] * 2, "find_target": [f"Object {chair}", "Continue Exploration"],
+                       "verify": ["No"], "explore_frontier": ["Frontier 3", "Frontier 2"]}
+    frontiers = [frontier(0, 0, 1.0), frontier(1, 4, 2.0)]
+    first = agent.step(inputs(scene, 0, frontiers=frontiers))
+    assert [call.template for call in first.calls] == ["kss_select", "find_target", "verify", "explore_frontier"]
+    # explore_frontier shows the two frontier images: Image 1 = frontier 0, Image 2 = frontier 1. "Frontier 3"
+    # is not shown: invalid, one repair, then the scripted "Frontier 2" names frontier 1.
+    assert first.kind == "frontier" and first.frontier_index == 1
+    assert first.verified is False and first.rejected_ids == [chair]
+    assert first.calls[-1].answer.repair_count == 1
+    assert [(e.kind, e.outcome) for e in agent.memory.entries] == [("target", "rejected"), ("frontier", "pending")]
+
+    second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
+    find_text = second.calls[1].prompt.text
+    assert f"Step 0: Object {chair} (chair) -> rejected by verification" in find_text
+    assert "do not choose them again" in find_text
+    assert "Step 0: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
+    assert [call.template for call in second.calls] == ["kss_select", "find_target"]  # one frontier: no question
+    assert second.kind == "frontier" and second.frontier_index == 0
+
+
+def test_continue_exploration_skips_verification(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    provider.script = {"kss_select": ["0"], "find_target": ["Continue Exploration"], "explore_frontier": ["Frontier 2"]}
+    outcome = agent.step(inputs(scene, 0, frontiers=[frontier(0, 0, 1.0), frontier(1, 4, 2.0)]))
+    assert [call.template for call in outcome.calls] == ["kss_select", "find_target", "explore_frontier"]
+    assert outcome.kind == "frontier" and outcome.frontier_index == 1 and outcome.verified is None
+
+
+def test_verified_target_ends_the_step_and_key_images_come_from_the_cover(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    provider.script = {"kss_select": [f"{chair}"], "find_target": [f"Object {chair}"], "verify": ["Yes"]}
+    outcome = agent.step(inputs(scene, 0))
+    assert [call.template for call in outcome.calls] == ["kss_select", "find_target", "verify"]
+    assert outcome.kind == "target" and outcome.object_id == chair and outcome.verified is True
+    # The only edge (chair, table) is seen in frame 2 alone: the key subgraph is both objects and frame 2.
+    assert outcome.key_frame_ids == [2]
+    assert sorted(outcome.key_object_ids) == sorted(agent.graph.objects)
+    # Image 1 = key frame 2, Images 2-3 = current views 2, 3; verification shows the step's views 2, 3.
+    assert outcome.calls[1].answer.images_sent == 3 and outcome.calls[2].answer.images_sent == 2
+
+
+def test_switches_turn_calls_off(scene):
+    agent, provider = make_agent(scene, make_config(verify=False), {})
+    agent.config.kss.enabled = False
+    chair = chair_id(agent)
+    provider.script = {"find_target": [f"Object {chair}"]}
+    outcome = agent.step(inputs(scene, 0))
+    assert [call.template for call in outcome.calls] == ["find_target"]
+    assert outcome.kind == "target" and outcome.verified is None
+    # Without KSS the prompt lists every object of the graph.
+    shown = [o["id"] for o in outcome.calls[0].prompt.context["objects"]]
+    assert shown == sorted(agent.graph.objects)
+
+
+def test_avu_adds_the_category_and_the_redetected_object_becomes_the_candidate(scene):
+    # Vocabulary without "table": the gt plugin reports only the chair. find_target's Images 1, 2 are the
+    # views 2, 3 (no key images: the chair has no edge), so "Image 1, table" names frame 2, which shows the table.
+    agent, provider = make_agent(scene, make_config(), {}, vocabulary=("chair",))
+    assert {o.category for o in agent.graph.objects.values()} == {"chair"}
+    provider.script = {"kss_select": ["0"], "find_target": ["Image 1, Table."], "verify": ["Yes"]}
+    outcome = agent.step(inputs(scene, 0))
+    table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+    assert outcome.new_categories == ["table"] and "table" in agent.graph.vocabulary
+    assert outcome.vocabulary_update.frame_id == 2 and outcome.vocabulary_update.new_object_ids == (table,)
+    assert outcome.kind == "target" and outcome.object_id == table
+    assert agent.vocabulary_log.added_categories == ["table"] and agent.vocabulary_log.initial_size == 1
+    assert provider.seen[-1]["variables"]["candidate"] == {"id": table, "category": "table"}
+
+
+def test_failed_call_raises_decision_error_and_rolls_back_memory(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    provider.script = {"kss_select": [f"{chair}"] * 2, "find_target": ["Continue Exploration", f"Object {chair}"],
+                       "verify": [RuntimeError("provider crashed")], "explore_frontier": []}
+    agent.step(inputs(scene, 0, frontiers=[frontier(0, 0, 1.0)]))
+    before = agent.memory.entries
+    with pytest.raises(DecisionError) as raised:
+        agent.step(inputs(scene, 1, frontiers=[frontier(0, 0, 1.0)]))
+    assert raised.value.template == "verify" and raised.value.step_index == 1
+    assert [call.template for call in raised.value.calls] == ["kss_select", "find_target"]
+    assert agent.memory.entries == before  # the pending frontier was not marked explored
+
+
+def test_ground_truth_reaches_only_the_oracle(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    provider.script = {"kss_select": ["0"], "find_target": ["Continue Exploration"]}
+    agent.step(inputs(scene, 0, ground_truth={"target_object_ids": [0]}))
+    assert all("ground_truth" not in context for context in provider.seen)
+
+
+def test_reset_subtask_clears_memory_but_keeps_graph_and_vocabulary(scene):
+    agent, provider = make_agent(scene, make_config(), {}, vocabulary=("chair",))
+    provider.script = {"kss_select": ["0"], "find_target": ["Image 1, table"], "verify": ["No"]}
+    agent.step(inputs(scene, 0))
+    objects = set(agent.graph.objects)
+    assert len(agent.memory.entries) == 1
+    agent.reset_subtask()
+    assert agent.memory.entries == () and set(agent.graph.objects) == objects and "table" in agent.graph.vocabulary
+
+
+def test_memory_renders_choices_and_outcomes():
+    memory = DecisionMemory()
+    memory.record_frontier(0, (1.25, 0.0, -2.0))
+    memory.record_target(1, 7, "sofa", "rejected")
+    memory.record_target(2, 9, "sofa")
+    assert memory.resolve_pending("explored", kind="frontier") == 1
+    memory.resolve_pending("reached", kind="target")
+    assert memory.for_prompt() == [
+        {"step": 0, "decision": "Frontier at (x=1.2, z=-2.0)", "outcome": "explored, target not found there"},
+        {"step": 1, "decision": "Object 7 (sofa)", "outcome": "rejected by verification"},
+        {"step": 2, "decision": "Object 9 (sofa)", "outcome": "reached"},
+    ]
+    assert memory.avoided_object_ids() == {7}
+    off = DecisionMemory(enabled=False)
+    off.record_target(0, 7, "sofa", "rejected")
+    assert off.for_prompt() == []

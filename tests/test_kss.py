@@ -1,0 +1,103 @@
+"""Key Subgraph Selection (Algorithm 1) on hand-built graphs whose covers are worked out by hand."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from _kss_graphs import make_graph
+
+from msgnav_replay.reasoning.kss import compress_graph, full_graph, greedy_image_cover, key_subgraph
+
+# Objects 1..6; edges and the frames that show them (H is derived from E):
+#   frame 10: (1,2) (1,3)          frame 12: (1,4) (1,5)
+#   frame 11: (1,3) (1,4) (5,6)    frame 13: (1,2)
+EDGE_FRAMES = {(1, 2): {10, 13}, (1, 3): {10, 11}, (1, 4): {11, 12}, (1, 5): {12}, (5, 6): {11}}
+CATEGORIES = {1: "sofa", 2: "table", 3: "lamp", 4: "tv", 5: "chair", 6: "plant"}
+
+
+@pytest.fixture
+def graph():
+    return make_graph(CATEGORIES, EDGE_FRAMES, rooms={1: "living room", 6: None})
+
+
+def test_compress_graph_lists_adjacency(graph):
+    compressed = compress_graph(graph)
+    assert [entry["id"] for entry in compressed] == [1, 2, 3, 4, 5, 6]
+    assert compressed[0] == {"id": 1, "category": "sofa", "room": "living room", "neighbors": [2, 3, 4, 5]}
+    assert compressed[4]["neighbors"] == [1, 6]
+    assert compressed[5] == {"id": 6, "category": "plant", "room": None, "neighbors": [5]}
+
+
+def test_key_subgraph_matches_hand_worked_cover(graph):
+    # U = {(1,2),(1,3),(1,4),(1,5)}; (5,6) does not touch O_rel = {1}.
+    # Round 1 gains |H[I] ∩ U|: f10 = 2, f11 = 2, f12 = 2, f13 = 1 -> tie,
+    # smallest id f10 (covers (1,2),(1,3)).
+    # Round 2, U = {(1,4),(1,5)}: f11 = 1, f12 = 2, f13 = 0 -> f12. Two images; optimal, since 4 edges
+    # and no image covers more than 2 of them.
+    selected = key_subgraph(graph, [1], max_images=8)
+    assert selected.object_ids == (1, 2, 3, 4, 5)
+    assert selected.frame_ids == (10, 12)
+    assert selected.images[0].covered_edges == ((1, 2), (1, 3))
+    assert selected.images[1].covered_edges == ((1, 4), (1, 5))
+    assert selected.edges == {(1, 2): 10, (1, 3): 10, (1, 4): 12, (1, 5): 12}
+    assert selected.uncovered_edges == ()
+    assert selected.candidate_images == 4
+
+
+def test_key_subgraph_respects_image_cap(graph):
+    selected = key_subgraph(graph, [1], max_images=1)
+    assert selected.frame_ids == (10,)
+    assert selected.uncovered_edges == ((1, 4), (1, 5))
+    # Key objects are O_rel plus every neighbour (Algorithm 1), even those whose edges the cap left uncovered.
+    assert selected.object_ids == (1, 2, 3, 4, 5)
+
+
+def test_key_subgraph_with_two_related_objects_and_unknown_id(graph):
+    # O_rel = {5, 6} (99 is not in the graph). U = {(1,5),(5,6)}: f11 covers (5,6), f12 covers (1,5);
+    # gains 1 and 1 -> f11 first, then f12.
+    selected = key_subgraph(graph, [5, 99, 6, 5], max_images=8)
+    assert selected.related_ids == (5, 6)
+    assert selected.dropped_related_ids == (99,)
+    assert selected.object_ids == (5, 6, 1)
+    assert selected.frame_ids == (11, 12)
+
+
+def test_key_subgraph_of_object_without_edges_has_no_images():
+    graph = make_graph({1: "sofa", 2: "bed"}, {})
+    selected = key_subgraph(graph, [2], max_images=8)
+    assert selected.object_ids == (2,)
+    assert selected.images == ()
+
+
+def test_full_graph_covers_every_edge(graph):
+    # U = all 5 edges. Gains: f10 = 2, f11 = 3, f12 = 2, f13 = 1 -> f11 ((1,3),(1,4),(5,6)).
+    # Then U = {(1,2),(1,5)}: f10 = 1, f12 = 1, f13 = 1 -> f10, then f12.
+    everything = full_graph(graph)
+    assert everything.object_ids == (1, 2, 3, 4, 5, 6)
+    assert everything.frame_ids == (11, 10, 12)
+    assert everything.uncovered_edges == ()
+
+
+def test_lazy_greedy_equals_plain_greedy_on_random_graphs():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        edges = [pair for pair in itertools.combinations(range(12), 2) if rng.random() < 0.3]
+        frame_count = int(rng.integers(3, 15))
+        frame_pairs = {frame: {edge for edge in edges if rng.random() < 0.25} for frame in range(frame_count)}
+        chosen, left = greedy_image_cover(frame_pairs, set(edges), sorted(frame_pairs), None)
+        assert [image.frame_id for image in chosen] == _plain_greedy(frame_pairs, set(edges))
+        assert left == set(edges) - set().union(*frame_pairs.values())
+
+
+def _plain_greedy(frame_pairs, uncovered):
+    """Non-lazy reference: recompute every gain each round, max gain then smallest frame id."""
+    order = []
+    while uncovered:
+        gain, frame_id = max((len(pairs & uncovered), -frame_id) for frame_id, pairs in frame_pairs.items())
+        if gain == 0:
+            break
+        order.append(-frame_id)
+        uncovered = uncovered - frame_pairs[-frame_id]
+    return order

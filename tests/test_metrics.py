@@ -1,0 +1,173 @@
+"""GOAT-Bench / Habitat metrics on hand-made results (values worked out by hand in the comments)."""
+
+from __future__ import annotations
+
+import pytest
+from eval_fakes import make_result
+
+from msgnav_replay.eval import (
+    MetricError,
+    SubtaskResult,
+    check_recorded_scores,
+    check_spl_not_above_sr,
+    deterministic_summary,
+    images_per_query,
+    is_success,
+    rescore,
+    spl,
+    summarize,
+    weighted_frontier_regret,
+)
+
+
+def test_success_is_strictly_below_the_success_distance():
+    assert is_success(0.24, 0.25)
+    assert not is_success(0.25, 0.25)
+    assert not is_success(None, 0.25)
+
+
+def test_spl_formula_and_edge_cases():
+    assert spl(True, 2.0, 4.0) == 0.5  # 2 / max(2, 4)
+    assert spl(True, 3.0, 2.0) == 1.0  # 3 / max(3, 2): a path shorter than L* cannot give more than 1
+    assert spl(False, 2.0, 2.0) == 0.0  # S = 0
+    assert spl(True, 0.0, 0.0) == 1.0  # started on a viewpoint, never moved: defined as S
+    assert spl(True, 0.0, 1.5) == 0.0  # L* = 0 < L: 0 / 1.5
+
+
+def hand_made_results() -> list[SubtaskResult]:
+    # d (m), L*, L per subtask:
+    # A object      0.10  2  4   -> S at every threshold, SPL 2/4 = 0.5
+    # B object      0.30  1  1   -> fails at 0.25, succeeds from 0.35, SPL 1
+    # C description 0.80  5 10   -> succeeds from 0.85, SPL 5/10 = 0.5
+    # D image       None  3  0   -> error: fails everywhere
+    # E image       2.00  3  3   -> fails everywhere up to 1.0
+    return [
+        make_result(
+            "e0", 0, "object", 0.10, 2.0, 4.0, images_sent=3, vlm_calls=2, tokens_in=10, cost_usd=0.25
+        ),
+        make_result(
+            "e0", 1, "object", 0.30, 1.0, 1.0, images_sent=5, vlm_calls=2, tokens_in=20, cost_usd=0.5
+        ),
+        make_result("e0", 2, "description", 0.80, 5.0, 10.0, frontier_regret_m=1.0, frontier_choices=2),
+        make_result("e1", 0, "image", None, 3.0, 0.0, end_reason="error", error="VLM timeout"),
+        make_result("e1", 1, "image", 2.00, 3.0, 3.0, frontier_regret_m=4.0, frontier_choices=1),
+    ]
+
+
+def test_summary_sr_spl_overall_and_per_goal_type():
+    summary = summarize(hand_made_results(), 0.25, failed_episodes=["e1"])
+    # SR = 1/5 (only A); SPL = (0.5 + 0 + 0 + 0 + 0) / 5 = 0.1
+    assert summary["overall"]["sr"] == pytest.approx(0.2)
+    assert summary["overall"]["spl"] == pytest.approx(0.1)
+    assert summary["overall"]["subtasks"] == 5
+    assert summary["overall"]["episodes"] == 2
+    by_type = summary["by_goal_type"]
+    # object: A, B -> SR 1/2, SPL (0.5 + 0) / 2
+    assert (by_type["object"]["sr"], by_type["object"]["spl"], by_type["object"]["subtasks"]) == (
+        0.5,
+        0.25,
+        2,
+    )
+    assert (by_type["description"]["sr"], by_type["description"]["subtasks"]) == (0.0, 1)
+    assert (by_type["image"]["sr"], by_type["image"]["spl"], by_type["image"]["subtasks"]) == (0.0, 0.0, 2)
+    assert summary["failed_episodes"] == ["e1"]
+    assert summary["errors"] == 1
+    assert summary["end_reasons"] == {"error": 1, "route-exhausted": 4}
+
+
+def test_threshold_sweep_from_one_run():
+    summary = summarize(hand_made_results(), 0.25)
+    # 0.25: A; 0.35..0.75: A, B; 0.85 and 1.0: A, B, C  (of 5)
+    assert summary["sr_at_threshold"] == pytest.approx(
+        {
+            "0.25": 0.2,
+            "0.35": 0.4,
+            "0.45": 0.4,
+            "0.55": 0.4,
+            "0.65": 0.4,
+            "0.75": 0.4,
+            "0.85": 0.6,
+            "1.0": 0.6,
+        }
+    )
+    # object goals alone: 0.25 -> 1/2, from 0.35 -> 2/2
+    assert summary["by_goal_type"]["object"]["sr_at_threshold"]["0.25"] == 0.5
+    assert summary["by_goal_type"]["object"]["sr_at_threshold"]["0.35"] == 1.0
+
+
+def test_rescoring_at_a_looser_distance_recomputes_spl():
+    summary = summarize(hand_made_results(), 1.0)
+    # S: A, B, C; SPL = (2/4 + 1/1 + 5/10) / 5 = 2.0 / 5
+    assert summary["overall"]["sr"] == pytest.approx(0.6)
+    assert summary["overall"]["spl"] == pytest.approx(0.4)
+    assert summary["success_distance"] == 1.0
+    b = rescore(hand_made_results()[1], 1.0)
+    assert (b.success, b.spl) == (True, 1.0)
+
+
+def test_empty_goal_type_has_no_rates():
+    summary = summarize(hand_made_results()[:2], 0.25)
+    assert summary["by_goal_type"]["image"] == {
+        **summary["by_goal_type"]["image"],
+        "sr": None,
+        "spl": None,
+        "subtasks": 0,
+    }
+
+
+def test_vlm_totals_and_images_per_query():
+    vlm = summarize(hand_made_results(), 0.25)["vlm"]
+    # 3 + 5 images over 2 + 2 calls
+    assert vlm["images_per_query"] == 2.0
+    assert (vlm["calls"], vlm["tokens_in"], vlm["cost_usd"]) == (4, 30, 0.75)
+    assert images_per_query(0, 0) is None
+
+
+def test_frontier_regret_is_weighted_by_choices():
+    # (1.0 * 2 + 4.0 * 1) / 3 = 2.0
+    assert weighted_frontier_regret(hand_made_results()) == pytest.approx(2.0)
+    assert summarize(hand_made_results(), 0.25)["frontier_regret_m"] == {
+        "mean": pytest.approx(2.0),
+        "choices": 3,
+    }
+    assert weighted_frontier_regret(hand_made_results()[:2]) is None
+
+
+def test_spl_above_sr_raises():
+    check_spl_not_above_sr(0.5, 0.5)
+    with pytest.raises(MetricError, match="SPL 0.6 exceeds SR 0.5"):
+        check_spl_not_above_sr(0.5, 0.6)
+
+
+def test_recorded_scores_must_match_the_formulas():
+    results = hand_made_results()
+    check_recorded_scores(results, 0.25)
+    with pytest.raises(MetricError, match="e0#1"):
+        # B at 0.30 m recorded as a success at 0.25 m
+        check_recorded_scores([SubtaskResult(**{**vars(results[1]), "success": True, "spl": 1.0})], 0.25)
+
+
+def test_result_validation_names_the_field():
+    with pytest.raises(ValueError, match="'spl'"):
+        SubtaskResult(
+            episode_id="e0",
+            subtask_index=0,
+            goal_type="object",
+            goal_category="chair",
+            success=False,
+            spl=0.5,
+            distance_to_goal=1.0,
+            path_length=1.0,
+            shortest_path_length=1.0,
+        )
+    with pytest.raises(ValueError, match="frontier_regret_m"):
+        make_result("e0", 0, "object", 0.1, 1.0, 1.0, frontier_regret_m=0.5)
+
+
+def test_deterministic_summary_drops_only_timing():
+    results = hand_made_results()
+    slower = [SubtaskResult(**{**vars(r), "wall_time_s": 9.0}) for r in results]
+    a, b = summarize(results, 0.25), summarize(slower, 0.25)
+    assert a != b
+    assert deterministic_summary(a) == deterministic_summary(b)
+    assert set(a) - set(deterministic_summary(a)) == {"timing"}

@@ -1,0 +1,109 @@
+"""report.html: self-contained, escaped, drawn with or without the dataset's nav map."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+from eval_fakes import make_result, make_run
+
+from msgnav_replay.eval import write_report
+from msgnav_replay.eval._report import score_color, threshold_curve_svg
+
+HOSTILE_REPLY = '<script>alert("x")</script> Object 1'
+
+
+def small_run(tmp_path, **kwargs):
+    episodes = {
+        "s0-e0": [
+            make_result("s0-e0", 0, "object", 0.1, 2.0, 4.0, goal_category="chair"),
+            make_result("s0-e0", 1, "image", 0.6, 1.0, 1.0, goal_category="<b>sofa</b>"),
+        ]
+    }
+    replies = {("s0-e0", 0): [(HOSTILE_REPLY, {"object": 1}), ("Yes", {"verified": True})]}
+    return make_run(tmp_path / "run", episodes=episodes, replies=replies, **kwargs)
+
+
+def fake_dataset(root):
+    (root / "scenes" / "s0").mkdir(parents=True)
+    (root / "dataset.json").write_text(
+        json.dumps(
+            {
+                "format": "msgnav-replay",
+                "version": 1,
+                "name": "tiny",
+                "success_distance": 0.25,
+                "scenes": ["s0"],
+            }
+        )
+    )
+    navigable = np.zeros((40, 50), dtype=bool)
+    navigable[2:38, 2:48] = True
+    np.savez(
+        root / "scenes" / "s0" / "navmap.npz",
+        navigable=navigable,
+        origin=np.array([-0.5, -0.5]),
+        resolution=np.float64(0.1),
+        floor_y=np.float64(0.0),
+    )
+    return root
+
+
+def test_report_is_self_contained_and_escapes_everything_from_the_run(tmp_path):
+    run = small_run(tmp_path)
+    run.finalize()
+    html = write_report(run.path).read_text()
+    assert "<script" not in html.lower()
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in html
+    assert "&lt;b&gt;sofa&lt;/b&gt;" in html and "<b>sofa</b>" not in html
+    # no external resource of any kind
+    assert not re.search(r"https?://|<link|@import|src=", html)
+    # each key image is embedded once, as a CSS class, however often it is shown
+    assert html.count("data:image/jpeg;base64,") == 2
+    assert html.count('class="thumb img-') > 2
+    # the per-subtask maps, the threshold curve and the note about the missing nav map
+    assert html.count('class="map"') >= 2 and 'class="curve"' in html
+    assert "manifest names no dataset_path" in html
+    assert 'id="navmap-0"' not in html
+
+
+def test_report_draws_the_nav_map_once_per_scene(tmp_path):
+    dataset = fake_dataset(tmp_path / "dataset")
+    run = small_run(tmp_path, dataset_path=str(dataset))
+    run.finalize()
+    html = write_report(run.path).read_text()
+    assert html.count('id="navmap-0"') == 1
+    assert html.count('<use href="#navmap-0"/>') >= 2  # both subtasks' maps (and the snapshot strips)
+    assert "nav map unavailable" not in html
+
+
+def test_report_notes_an_unreadable_dataset_and_still_draws(tmp_path):
+    run = small_run(tmp_path, dataset_path=str(tmp_path / "nowhere"))
+    html = write_report(run.path).read_text()  # no summary.json yet: computed from the episodes
+    assert "nav map unavailable" in html and "dataset folder not found" in html
+    assert html.count('class="map"') >= 2
+
+
+def test_report_caps_the_subtasks_drawn(tmp_path):
+    run = make_run(
+        tmp_path / "run",
+        episodes={f"e{i}": [make_result(f"e{i}", 0, "object", 0.1, 1.0, 1.0)] for i in range(5)},
+    )
+    html = write_report(run.path, max_subtasks=2, out=tmp_path / "r.html").read_text()
+    assert html.count('<section class="subtask"') == 2
+    assert "3 more subtasks are listed above but not drawn" in html
+    assert len(html) < 200_000
+
+
+def test_vvd_candidates_are_coloured_by_score():
+    assert score_color(0.0) == "#440154"  # viridis' dark end
+    assert score_color(1.0) == "#fde725"  # its bright end
+    assert score_color(0.97) != score_color(0.05)
+
+
+def test_threshold_curve_places_points_by_rate():
+    summary = {"sr_at_threshold": {"0.25": 0.0, "1.0": 1.0}, "by_goal_type": {}, "success_distance": 0.25}
+    svg = str(threshold_curve_svg(summary, width_px=520, height_px=260))
+    # plot box: x from 48 to 520 - 110 = 410, y from 12 (100%) to 260 - 36 = 224 (0%)
+    assert 'cx="48" cy="224"' in svg and 'cx="410" cy="12"' in svg

@@ -1,0 +1,219 @@
+"""The run folder: atomic episode files, resume bookkeeping, the secret guard and byte-identical outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from eval_fakes import fake_jpeg, make_result, make_run
+
+from msgnav_replay.eval import (
+    EpisodeRecord,
+    ExploredSnapshot,
+    MetricError,
+    RecordError,
+    RunFolder,
+    SecretError,
+    SubtaskResult,
+    deterministic_summary,
+    deterministic_table,
+    find_secrets,
+    read_results_parquet,
+)
+
+
+def two_episodes(wall_time: float = 1.0) -> dict[str, list[SubtaskResult]]:
+    return {
+        "s0-e1": [
+            make_result(
+                "s0-e1",
+                0,
+                "object",
+                0.1,
+                2.0,
+                4.0,
+                wall_time_s=wall_time,
+                target_ids=[5],
+                vlm_calls_by_template={"verify": 1, "find_target": 2},
+                vlm_calls=3,
+            )
+        ],
+        "s0-e0": [
+            make_result("s0-e0", 0, "image", 0.6, 1.0, 3.0, wall_time_s=wall_time),
+            make_result(
+                "s0-e0",
+                1,
+                "description",
+                None,
+                1.0,
+                0.0,
+                end_reason="error",
+                error="boom",
+                wall_time_s=wall_time,
+            ),
+        ],
+    }
+
+
+def test_finalize_orders_rows_by_manifest_episode_order_then_subtask(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    summary = run.finalize()
+    table = pq.read_table(tmp_path / "run" / "results.parquet")
+    assert list(zip(table["episode_id"].to_pylist(), table["subtask_index"].to_pylist(), strict=True)) == [
+        ("s0-e1", 0),
+        ("s0-e0", 0),
+        ("s0-e0", 1),
+    ]
+    assert summary["failed_episodes"] == ["s0-e0"]
+    assert summary["overall"]["sr"] == pytest.approx(1 / 3)
+    lines = (tmp_path / "run" / "decisions.jsonl").read_text().splitlines()
+    assert [json.loads(line)["episode_id"] for line in lines] == ["s0-e1", "s0-e0", "s0-e0"]
+    assert json.loads((tmp_path / "run" / "summary.json").read_text()) == summary
+
+
+def test_results_parquet_round_trips(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    run.finalize()
+    expected = [r for e in ["s0-e1", "s0-e0"] for r in two_episodes()[e]]
+    assert read_results_parquet(tmp_path / "run" / "results.parquet") == expected
+
+
+def test_identical_inputs_give_byte_identical_outputs(tmp_path):
+    for name in ("a", "b"):
+        make_run(tmp_path / name, episodes=two_episodes()).finalize()
+    for file in ("results.parquet", "summary.json", "decisions.jsonl"):
+        assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
+
+
+def test_wall_times_differ_only_in_their_own_column_and_key(tmp_path):
+    make_run(tmp_path / "a", episodes=two_episodes(wall_time=1.0)).finalize()
+    make_run(tmp_path / "b", episodes=two_episodes(wall_time=7.5)).finalize()
+    table_a, table_b = (pq.read_table(tmp_path / n / "results.parquet") for n in "ab")
+    assert not table_a.equals(table_b)
+    assert deterministic_table(table_a).equals(deterministic_table(table_b))
+    summary_a, summary_b = (RunFolder(tmp_path / n).read_summary() for n in "ab")
+    assert summary_a["timing"] != summary_b["timing"]
+    assert deterministic_summary(summary_a) == deterministic_summary(summary_b)
+
+
+def test_finalize_at_another_distance_rescores_and_recorded_mismatch_raises(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    summary = run.finalize(success_distance=1.0)
+    # 0.1 and 0.6 m succeed at 1.0 m, the error does not: SR 2/3
+    assert summary["overall"]["sr"] == pytest.approx(2 / 3)
+    assert pq.read_table(tmp_path / "run" / "results.parquet")["success"].to_pylist() == [True, True, False]
+    bad = make_run(tmp_path / "bad", episodes=two_episodes(), success_distance=1.0)
+    with pytest.raises(MetricError, match="s0-e0#0"):
+        bad.finalize()  # 0.6 m recorded as a failure but the run's distance is 1.0 m
+
+
+def test_completed_episodes_and_no_temp_files_left(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    assert run.completed_episodes() == {"s0-e0", "s0-e1"}
+    assert run.completed_episodes(include_failed=False) == {"s0-e1"}
+    assert sorted(p.name for p in run.episodes_dir.iterdir()) == ["s0-e0.json", "s0-e1.json"]
+    (run.episodes_dir / ".s0-e2.json.abc.tmp").write_text("{half")  # a writer killed mid-write
+    assert run.completed_episodes() == {"s0-e0", "s0-e1"}
+    assert run.clean_temp_files() == 1
+
+
+def test_episode_ids_that_are_not_file_names(tmp_path):
+    run = RunFolder(tmp_path)
+    episode_id = "../scene a/ep:1"
+    path = run.write_episode(
+        EpisodeRecord(
+            episode_id=episode_id, scene="s0", results=[make_result(episode_id, 0, "object", 0.1, 1.0, 1.0)]
+        )
+    )
+    assert path.parent == run.episodes_dir and path.name.endswith(".json") and "/" not in path.name[:-5]
+    assert run.completed_episodes() == {episode_id}
+
+
+def test_corrupt_episode_file_names_file_and_field(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    path = run.episode_path("s0-e1")
+    raw = json.loads(path.read_text())
+    raw["results"][0]["spl"] = "high"
+    path.write_text(json.dumps(raw))
+    with pytest.raises(RecordError) as error:
+        run.finalize()
+    assert str(path) in str(error.value) and "results[0].spl" in str(error.value)
+
+
+def test_non_finite_numbers_are_refused_naming_the_field(tmp_path):
+    record = EpisodeRecord(
+        episode_id="e",
+        scene="s0",
+        results=[make_result("e", 0, "object", 0.1, 1.0, 1.0, wall_time_s=float("nan"))],
+    )
+    with pytest.raises(RecordError, match=r"results\[0\].wall_time_s"):
+        RunFolder(tmp_path).write_episode(record)
+    assert not list(tmp_path.rglob("*.json"))
+
+
+@pytest.mark.parametrize(
+    "manifest, where",
+    [
+        ({"vlm": {"api_key": "abc123"}}, "vlm.api_key"),
+        ({"headers": ["Bearer x", "sk-live-123"]}, "headers[1]"),
+        ({"env": {"OPENAI_TOKEN": "t0k"}}, "env.OPENAI_TOKEN"),
+        ({"db_password": "hunter2"}, "db_password"),
+    ],
+)
+def test_manifest_refuses_secrets(tmp_path, manifest, where):
+    run = RunFolder(tmp_path)
+    with pytest.raises(SecretError, match=where.replace("[", r"\[").replace("]", r"\]")):
+        run.write_manifest(manifest)
+    assert not run.manifest_path.exists()
+
+
+def test_manifest_accepts_counts_and_empty_keys_and_updates_atomically(tmp_path):
+    run = RunFolder(tmp_path)
+    manifest = {
+        "vlm": {"api_key": None, "max_tokens": 512, "api_base": ""},
+        "tokens_in": 10,
+        "status": "running",
+        "success_distance": 0.25,
+        "token_budget": "1000",
+    }
+    assert find_secrets(manifest) == []
+    run.write_manifest(manifest)
+    run.update_manifest({"status": "done"})
+    assert run.read_manifest() == {**manifest, "status": "done"}
+    with pytest.raises(SecretError):
+        run.update_manifest({"api_key": "sk-abc"})
+    assert run.read_manifest()["status"] == "done"
+
+
+def test_images_are_stored_once_by_hash(tmp_path):
+    run = RunFolder(tmp_path)
+    sha, data = fake_jpeg(3)
+    path = run.store_image(sha, data)
+    mtime = path.stat().st_mtime_ns
+    assert run.store_image(sha, data) == path and path.stat().st_mtime_ns == mtime
+    assert path.read_bytes() == data and run.image_path(sha) == path
+    assert run.image_path("0" * 64) is None
+    with pytest.raises(RecordError, match="sha256"):
+        run.store_image("../../etc/passwd", data)
+
+
+def test_explored_snapshot_downsamples_by_block_maximum():
+    grid = np.zeros((5, 5), dtype=np.uint8)
+    grid[0, 0] = 1
+    grid[4, 4] = 2
+    snapshot = ExploredSnapshot.from_grid(step=3, grid=grid, origin=[1.0, -2.0], resolution=0.1, max_side=2)
+    # factor ceil(5 / 2) = 3: blocks rows/cols 0-2 and 3-4 (zero-padded to 6)
+    np.testing.assert_array_equal(snapshot.grid(), [[1, 0], [0, 2]])
+    assert snapshot.resolution == pytest.approx(0.3) and snapshot.origin == [1.0, -2.0]
+
+
+def test_results_fall_back_to_parquet_without_episode_files(tmp_path):
+    run = make_run(tmp_path / "run", episodes=two_episodes())
+    run.finalize()
+    expected = run.results()
+    for path in run.episodes_dir.iterdir():
+        path.unlink()
+    assert run.results() == expected
+    assert [d.raw_reply for d in run.decisions()] == ["Object 1"] * 3

@@ -1,0 +1,143 @@
+"""Visibility-based Viewpoint Decision (Algorithm 2): hand-worked scenes, fallbacks, both scorers agreeing."""
+
+import numpy as np
+import pytest
+
+from msgnav_replay.config import VVDConfig
+from msgnav_replay.dataset import NavMap
+from msgnav_replay.navigation import (
+    candidate_viewpoints,
+    choose_viewpoint,
+    nearest_viewpoint,
+    visibility_scores,
+    visibility_scores_reference,
+)
+
+SCORERS = [visibility_scores, visibility_scores_reference]
+
+CONFIG = VVDConfig(radii=(0.5,), num_angles=4, camera_height=1.0, obstruction_distance=0.05)
+"""Four candidates at 1 m height, 0.5 m from the centroid: +x, +z, -x, -z (theta = 0, pi/2, pi, 3 pi/2)."""
+
+TARGET = np.array([[0.0, 0.9, 0.0], [0.0, 1.0, 0.0], [0.0, 1.1, 0.0]])
+"""A vertical stick, centroid (0, 1, 0). From a candidate on its side, the ray to the lowest point passes
+0.098 m from the middle one (> tau), so the stick does not hide itself."""
+
+
+def open_navmap() -> NavMap:
+    return NavMap(np.ones((40, 40), bool), np.array([-2.0, -2.0]), 0.1, 0.0)
+
+
+def wall(x: float) -> np.ndarray:
+    """A dense wall (2 cm spacing) in the plane x = const, y in [0, 2], z in [-1, 1]."""
+    y, z = np.meshgrid(np.arange(0.0, 2.0, 0.02), np.arange(-1.0, 1.0, 0.02))
+    return np.stack([np.full(y.size, x), y.ravel(), z.ravel()], 1)
+
+
+def test_candidates_lie_on_the_circle_at_camera_height():
+    candidates = candidate_viewpoints(np.array([1.0, 0.4, 2.0]), 0.2, CONFIG)
+    # v = (c_x + r cos theta, floor_y + h, c_z + r sin theta) for theta = 0, 90, 180, 270 degrees.
+    expected = [[1.5, 1.2, 2.0], [1.0, 1.2, 2.5], [0.5, 1.2, 2.0], [1.0, 1.2, 1.5]]
+    np.testing.assert_allclose(candidates, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("scorer", SCORERS)
+def test_vvd_wall_hides_one_side_and_a_post_hides_one_point(scorer):
+    # The wall at x = -0.25 stands between the -x candidate (-0.5, 1, 0) and the stick: every ray crosses
+    # it, score 0. A small obstacle at (0, 1.07, 0.25) lies 0.02 m from the +z candidate's ray to the top
+    # point (that ray is at y = 1.05 where z = 0.25) but 0.07 m and 0.12 m from its rays to the others:
+    # score 2/3. The +x and -z sides are open: score 1. The stick's own points are in the scene cloud.
+    post = np.array([[0.0, 1.07, 0.25]])
+    scene = np.concatenate([wall(-0.25), post, TARGET])
+    decision = choose_viewpoint(TARGET, scene, open_navmap(), CONFIG, scorer=scorer)
+    np.testing.assert_allclose(decision.scores, [1.0, 2.0 / 3.0, 0.0, 1.0])
+    assert decision.traversable.all()
+    assert decision.best_index == 0  # ties between +x and -z go to the lowest index
+    assert decision.fallback_reason is None
+    np.testing.assert_allclose(decision.position, [0.5, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("scorer", SCORERS)
+def test_vvd_falls_back_when_all_candidates_score_zero(scorer):
+    # A closed shell of points 0.2 m around the stick blocks every ray.
+    grid = np.arange(-0.2, 0.2001, 0.02)
+    a, b = np.meshgrid(grid, grid)
+    faces = []
+    for axis in range(3):
+        for side in (-0.2, 0.2):
+            face = np.zeros((a.size, 3))
+            face[:, axis] = side
+            face[:, [i for i in range(3) if i != axis]] = np.stack([a.ravel(), b.ravel()], 1)
+            faces.append(face)
+    shell = np.concatenate(faces) + [0.0, 1.0, 0.0]
+    decision = choose_viewpoint(TARGET, np.concatenate([shell, TARGET]), open_navmap(), CONFIG, scorer=scorer)
+    np.testing.assert_allclose(decision.scores, 0.0)
+    assert decision.best_index is None
+    assert decision.fallback_reason == "all candidates score 0"
+    np.testing.assert_allclose(decision.position, [0.0, 0.0, 0.0])  # the centroid's own (navigable) cell
+
+
+def test_vvd_falls_back_when_no_candidate_is_traversable():
+    navigable = np.zeros((40, 40), bool)
+    navigable[22, 25] = True  # the cell of (0.5, 0.2): x in [0.5, 0.6), z in [0.2, 0.3)
+    navmap = NavMap(navigable, np.array([-2.0, -2.0]), 0.1, 0.0)
+    decision = choose_viewpoint(TARGET, TARGET, navmap, CONFIG)
+    assert not decision.traversable.any() and np.isnan(decision.scores).all()
+    assert decision.fallback_reason == "no traversable candidate"
+    np.testing.assert_allclose(decision.position, [0.55, 0.0, 0.25])  # that cell's centre
+
+
+def test_vvd_keeps_only_traversable_candidates():
+    navigable = np.ones((40, 40), bool)
+    navigable[20, 25] = False  # the +x candidate (0.5, z = 0) falls in cell row 20, col 25
+    navmap = NavMap(navigable, np.array([-2.0, -2.0]), 0.1, 0.0)
+    decision = choose_viewpoint(TARGET, TARGET, navmap, CONFIG)
+    np.testing.assert_array_equal(decision.traversable, [False, True, True, True])
+    assert np.isnan(decision.scores[0]) and decision.best_index == 1
+
+
+def test_target_without_points_has_a_defined_outcome():
+    empty = np.zeros((0, 3))
+    decision = choose_viewpoint(empty, TARGET, open_navmap(), CONFIG)
+    assert decision.position is None and decision.fallback_reason == "target has no points"
+    assert decision.candidates.shape == (0, 3) and decision.best_index is None
+    decision = choose_viewpoint(empty, TARGET, open_navmap(), CONFIG, fallback_position=[0.31, 1.0, 0.42])
+    np.testing.assert_allclose(decision.position, [0.31, 0.0, 0.42])
+    nan_only = np.full((2, 3), np.nan)
+    assert choose_viewpoint(nan_only, TARGET, open_navmap(), CONFIG).fallback_reason == "target has no points"
+
+
+def test_nearest_viewpoint_is_the_navigable_point_nearest_the_centroid():
+    navigable = np.ones((40, 40), bool)
+    navigable[18:23, 18:23] = False  # a 0.5 m block under the target: x, z in [-0.2, 0.3)
+    navmap = NavMap(navigable, np.array([-2.0, -2.0]), 0.1, 0.0)
+    decision = nearest_viewpoint(TARGET, navmap)
+    # The centroid (0, 0) sits on a cell corner; the nearest navigable cell centres are (-0.25, +-0.05) and
+    # (+-0.05, -0.25) (columns / rows 17), at sqrt(0.25^2 + 0.05^2) = 0.25495 m.
+    assert np.linalg.norm(decision.position[[0, 2]]) == pytest.approx(np.hypot(0.25, 0.05))
+    assert decision.method == "nearest" and decision.fallback_reason is None
+
+
+def test_fast_and_reference_scorers_agree_on_a_cluttered_scene():
+    rng = np.random.default_rng(3)
+    target = rng.normal([0.0, 0.7, 0.0], 0.12, size=(150, 3))
+    clutter = rng.uniform([-1.0, 0.0, -1.0], [1.0, 1.8, 1.0], size=(1500, 3))
+    floor = np.stack(np.meshgrid(np.arange(-1, 1, 0.05), [0.0], np.arange(-1, 1, 0.05)), -1).reshape(-1, 3)
+    scene = np.concatenate([target, clutter, floor])
+    config = VVDConfig(max_target_points=100, seed=5)
+    fast = choose_viewpoint(target, scene, open_navmap(), config)
+    reference = choose_viewpoint(target, scene, open_navmap(), config, scorer=visibility_scores_reference)
+    assert fast.best_index == reference.best_index
+    assert np.nanmax(np.abs(fast.scores - reference.scores)) <= 0.02
+    assert 0.0 < np.nanmax(fast.scores) < 1.0  # a scene where occlusion actually decides something
+
+
+def test_subsampling_is_seeded():
+    rng = np.random.default_rng(0)
+    target = rng.normal([0.0, 0.7, 0.0], 0.1, size=(400, 3))
+    scene = np.concatenate([target, rng.uniform([-1, 0, -1], [1, 1.8, 1], size=(800, 3))])
+    config = VVDConfig(max_target_points=50, seed=1)
+    first = choose_viewpoint(target, scene, open_navmap(), config)
+    again = choose_viewpoint(target, scene, open_navmap(), config)
+    np.testing.assert_array_equal(first.scores, again.scores)
+    # Scores are fractions of the 50 sub-sampled points.
+    np.testing.assert_allclose(first.scores * 50, np.round(first.scores * 50), atol=1e-9)
