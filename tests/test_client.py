@@ -224,13 +224,9 @@ def test_second_identical_run_sends_no_request(server, tmp_path):
     for answer in cold + warm:
         ledger.record(answer)
     totals = ledger.by_template()["find_target"]
-    assert (totals.calls, totals.requests, totals.cache_hits, totals.repairs, totals.transient_retries) == (
-        6,
-        5,
-        3,
-        1,
-        1,
-    )
+    # the warm run replays the repair from the cache: one repair per run, one transient retry in the cold run
+    counted = (totals.calls, totals.requests, totals.cache_hits, totals.repairs, totals.transient_retries)
+    assert counted == (6, 5, 3, 2, 1)
 
 
 def test_read_only_cache_miss_names_the_call(server, tmp_path):

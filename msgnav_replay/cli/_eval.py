@@ -40,12 +40,6 @@ def _run_errors(action):
         raise click.ClickException(f"metric check failed: {error}") from None
 
 
-@click.command("eval")
-def eval_command() -> None:
-    """Replay a dataset and run MSGNav on it (not implemented yet)."""
-    raise click.ClickException("not implemented yet")
-
-
 @click.command()
 @click.argument("run_dir", type=_RUN_DIR)
 @click.option(

@@ -40,7 +40,9 @@ from ._records import (
     from_json,
     to_json,
 )
+from ._loop import EpisodeReplay, NavGraphError
 from ._report import format_summary, write_report
+from ._run import EvalInputError, EvalOptions, RunOutcome, run_evaluation
 from ._runfolder import (
     NONDETERMINISTIC_DECISION_FIELDS,
     NONDETERMINISTIC_RESULT_COLUMNS,
@@ -55,6 +57,8 @@ from ._runfolder import (
 )
 
 __all__ = [
+    "EpisodeReplay", "EvalInputError", "EvalOptions", "NavGraphError", "RunOutcome", "run_evaluation",
+    "EpisodeReplay", "EvalInputError", "EvalOptions", "NavGraphError", "RunOutcome", "run_evaluation",
     "GOAL_TYPES",
     "NONDETERMINISTIC_DECISION_FIELDS",
     "NONDETERMINISTIC_RESULT_COLUMNS",

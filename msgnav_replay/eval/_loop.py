@@ -129,6 +129,9 @@ class SubtaskState:
     final_position: np.ndarray | None = None
     end_reason: str = "route-exhausted"
     error: str | None = None
+    invalid_answers: int = 0
+    repairs: int = 0
+    fallbacks: int = 0
     revisits: int = 0
     unreachable_frontiers: int = 0
 
@@ -246,11 +249,15 @@ class EpisodeReplay:
                 self.store_image(image.sha256, image.jpeg)
             image_hashes.extend(h for h in hashes if h not in image_hashes)
             answer = call.answer
-            answers.append(answer.raw or "")
+            raw = "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None
+            answers.append(raw or "")
+            state.invalid_answers += answer.invalid_count
+            state.repairs += answer.repair_count
+            state.fallbacks += int(answer.fallback_used)
             state.decisions.append(DecisionRecord(
                 episode_id=self.episode.episode_id, subtask_index=state.subtask_index, step=state.steps,
                 station_id=station, template=call.prompt.template, text=call.prompt.text, image_hashes=hashes,
-                raw_reply=answer.raw, decision=_json_decision(answer.decision), valid=bool(answer.valid),
+                raw_reply=raw, decision=_json_decision(answer.decision), valid=bool(answer.valid),
                 cache_hit=bool(answer.cache_hit), requests=int(answer.requests_made),
                 tokens_in=int(answer.tokens_in), tokens_out=int(answer.tokens_out),
                 latency_s=float(answer.latency_s), cost_usd=float(answer.cost_usd or 0.0),
@@ -411,8 +418,8 @@ class EpisodeReplay:
             vlm_requests=sum(d.requests for d in answers), tokens_in=sum(d.tokens_in for d in answers),
             tokens_out=sum(d.tokens_out for d in answers),
             images_sent=sum(len(d.image_hashes) for d in answers),
-            cache_hits=sum(d.cache_hit for d in answers), invalid_answers=sum(not d.valid for d in answers),
-            repairs=0, fallbacks=0, cost_usd=sum(d.cost_usd for d in answers),
+            cache_hits=sum(d.cache_hit for d in answers), invalid_answers=state.invalid_answers,
+            repairs=state.repairs, fallbacks=state.fallbacks, cost_usd=sum(d.cost_usd for d in answers),
             frontier_regret_m=float(np.mean(state.regrets)) if state.regrets else None,
             frontier_choices=len(state.regrets), end_reason=state.end_reason, error=state.error,
             wall_time_s=wall_time_s,

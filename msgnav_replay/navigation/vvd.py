@@ -169,10 +169,12 @@ class _OcclusionGrids:
         self.inside[_flat_index(cells, self.fine_shape)] = True
 
     def classify(self, fine_coordinates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(clear, blocked) bool [n] of samples given as float64 [n, 3] (q - low) / g; neither = undecided."""
+        """(near, blocked) of samples given as float64 [n, 3] (q - low) / g: ``near`` are the indices of the
+        samples the near grid does not clear, ``blocked`` (bool, aligned with ``near``) those of them the
+        inside grid settles as occluded."""
         fine = fine_coordinates.astype(np.int64)  # non-negative inside the box, so truncation is floor
-        clear = ~self.near[_flat_index(fine // _FINE_CELLS_PER_TAU, self.coarse_shape)]
-        return clear, self.inside[_flat_index(fine, self.fine_shape)]
+        near = np.flatnonzero(self.near[_flat_index(fine // _FINE_CELLS_PER_TAU, self.coarse_shape)])
+        return near, self.inside[_flat_index(fine[near], self.fine_shape)]
 
 
 def _flat_index(cells: np.ndarray, shape: np.ndarray) -> np.ndarray:
@@ -217,8 +219,10 @@ def visibility_scores(
         if len(rays) == 0:
             break
         samples = starts + fraction * segments
-        clear, hit = grids.classify(samples)
-        unsure = np.flatnonzero(~clear & ~hit)
+        near, near_hit = grids.classify(samples)
+        unsure = near[~near_hit]
+        hit = np.zeros(len(rays), dtype=bool)
+        hit[near[near_hit]] = True
         if len(unsure):
             distances, _ = tree.query(low + samples[unsure] * grids.cell, distance_upper_bound=tau)
             hit[unsure] = distances < tau - DISTANCE_TOLERANCE

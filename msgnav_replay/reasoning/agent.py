@@ -113,6 +113,8 @@ class StepOutcome:
     related_ids: list[int] = field(default_factory=list)
     """``O_rel`` of the KSS focus step."""
     key_object_ids: list[int] = field(default_factory=list)
+    key_subgraph: KeySubgraph | None = None
+    """The (key or full) subgraph the find-target prompt showed."""
     rejected_ids: list[int] = field(default_factory=list)
     """Candidates verification rejected in this step."""
     vocabulary_update: VocabularyUpdate | None = None
@@ -175,6 +177,7 @@ class MSGNavAgent:
         outcome.related_ids = list(subgraph.related_ids)
         outcome.key_object_ids = list(subgraph.object_ids)
         outcome.key_frame_ids = list(subgraph.frame_ids)
+        outcome.key_subgraph = subgraph
 
         prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
         decision = self._ask(prompt, parse_find_target, context, calls).decision

@@ -78,7 +78,9 @@ def camera_rays(camera: Camera) -> np.ndarray:
     local = _pixel_directions(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
     rays = np.empty((len(local), 6), dtype=np.float32)
     rays[:, :3] = camera.pose[:3, 3]
-    rays[:, 3:] = local @ camera.pose[:3, :3].T.astype(np.float32)
+    rotation = camera.pose[:3, :3].astype(np.float32)
+    # d_world = R d_cam, written out per column (a 3x3 product needs no BLAS threads).
+    rays[:, 3:] = local[:, :1] * rotation[:, 0] + local[:, 1:2] * rotation[:, 1] + local[:, 2:] * rotation[:, 2]
     return rays
 
 

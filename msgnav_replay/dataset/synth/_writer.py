@@ -38,10 +38,10 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    """uint8 RGB [H, W, 3] or uint16 [H, W] -> PNG at compression 9."""
+    """uint8 RGB [H, W, 3] or uint16 [H, W] -> PNG at zlib level 6 (level 9 is 5x slower for ~8% smaller depth)."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 6]):
         raise OSError(f"could not write {path}")
 
 
