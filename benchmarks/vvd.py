@@ -43,8 +43,14 @@ def instance_points(frame: Frame, instance_ids: set[int], config: NavigationConf
     lifted = {}
     for instance_id in sorted(instance_ids & set(np.unique(frame.instances).tolist())):
         masked_depth = np.where(frame.instances == instance_id, frame.depth, 0.0)
-        points = backproject(masked_depth, frame.record.intrinsics, frame.record.pose,
-                             stride=config.depth_stride, depth_min=config.depth_min, depth_max=config.depth_max)
+        points = backproject(
+            masked_depth,
+            frame.record.intrinsics,
+            frame.record.pose,
+            stride=config.depth_stride,
+            depth_min=config.depth_min,
+            depth_max=config.depth_max,
+        )
         if len(points):
             lifted[instance_id] = points
     return lifted
@@ -108,18 +114,22 @@ def main() -> int:
                 fast = choose_viewpoint(target, scene_points, scene.navmap, vvd)
                 timings.append(time.perf_counter() - start)
             start = time.perf_counter()
-            reference = choose_viewpoint(target, scene_points, scene.navmap, vvd,
-                                         scorer=visibility_scores_reference)
+            reference = choose_viewpoint(
+                target, scene_points, scene.navmap, vvd, scorer=visibility_scores_reference
+            )
             reference_time = time.perf_counter() - start
             fast_time = float(np.median(timings))
             agree, diff = same_choice(fast, reference), score_difference(fast, reference)
             count, same, max_diff = count + 1, same + agree, max(max_diff, diff)
             fast_seconds, reference_seconds = fast_seconds + fast_time, reference_seconds + reference_time
             best = "-" if fast.best_index is None else f"{fast.scores[fast.best_index]:.3f}"
-            print(f"{label:>16} points={len(target):4d} scene={len(scene_points):6d} "
-                  f"traversable={int(fast.traversable.sum()):2d}/{len(fast.candidates)} best={fast.best_index} "
-                  f"score={best} fallback={fast.fallback_reason} same={agree} diff={diff:.4f} "
-                  f"fast_ms={1e3 * fast_time:.1f} reference_ms={1e3 * reference_time:.0f}", flush=True)
+            print(
+                f"{label:>16} points={len(target):4d} scene={len(scene_points):6d} "
+                f"traversable={int(fast.traversable.sum()):2d}/{len(fast.candidates)} best={fast.best_index} "
+                f"score={best} fallback={fast.fallback_reason} same={agree} diff={diff:.4f} "
+                f"fast_ms={1e3 * fast_time:.1f} reference_ms={1e3 * reference_time:.0f}",
+                flush=True,
+            )
             if count >= args.max_targets:
                 break
         if count >= args.max_targets:
@@ -128,8 +138,10 @@ def main() -> int:
         print("error: no seen target in the dataset's route replays", file=sys.stderr)
         return 1
     ratio = reference_seconds / fast_seconds
-    print(f"RESULT targets={count} same_choice={same} max_score_diff={max_diff:.4f} ratio={ratio:.1f} "
-          f"ms_per_decision={1e3 * fast_seconds / count:.1f}")
+    print(
+        f"RESULT targets={count} same_choice={same} max_score_diff={max_diff:.4f} ratio={ratio:.1f} "
+        f"ms_per_decision={1e3 * fast_seconds / count:.1f}"
+    )
     return 0
 
 

@@ -103,7 +103,10 @@ class KSSConfig:
     top_k: int = 20
     """|O_rel|: related objects the focus step selects."""
     max_images: int = 8
-    """Cap on key images per query."""
+    """Cap on key images per query (Algorithm 1 stops after this many; the rest of U stays uncovered)."""
+    no_kss_images: Literal["all", "cover"] = "all"
+    """With KSS off: every image of the graph (the unpruned M3DSG, as the paper's ablation) or a greedy
+    cover of every edge (each relation shown once)."""
 
 
 @dataclass
@@ -161,7 +164,9 @@ class ReasoningConfig:
     verify_steps: int = 3
     """Views of this many last steps go into the verification prompt."""
     max_frontier_images: int = 8
+    """Frontier images in the explore_frontier prompt (frontiers in the loop's order, nearest first)."""
     max_current_views: int = 7
+    """Current views in the find_target prompt (MSGNav takes 7 views per step)."""
 
 
 @dataclass

@@ -32,6 +32,10 @@ class Scripted:
     finish_reason: str = "stop"
     drop: bool = False
     """Close the connection without answering."""
+    error_type: str = "server_error"
+    error_code: str | None = None
+    error_message: str | None = None
+    """Default: "scripted status <status>"."""
 
 
 def reply(text: str, *, delay_s: float = 0.0) -> Scripted:
@@ -59,7 +63,16 @@ def empty() -> Scripted:
 
 
 def content_filtered() -> Scripted:
+    """A reply stopped by the content filter (finish_reason content_filter, no content)."""
     return Scripted(text=None, finish_reason="content_filter")
+
+
+def policy_violation() -> Scripted:
+    """The request rejected by the content policy (HTTP 400 with OpenAI's invalid-prompt message)."""
+    message = "Invalid prompt: your prompt was flagged as potentially violating our usage policy."
+    return Scripted(
+        status=400, error_type="invalid_request_error", error_code="invalid_prompt", error_message=message
+    )
 
 
 def usage_for(body: dict[str, Any], text: str | None) -> dict[str, int]:
@@ -182,9 +195,9 @@ class OpenAIServer:
                     time.sleep(action.delay_s)
                 if action.status != 200:
                     error = {
-                        "message": f"scripted status {action.status}",
-                        "type": "server_error",
-                        "code": None,
+                        "message": action.error_message or f"scripted status {action.status}",
+                        "type": action.error_type,
+                        "code": action.error_code,
                     }
                     self._send_json(action.status, {"error": error})
                     return

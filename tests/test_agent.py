@@ -78,14 +78,26 @@ def _unregister():
 
 
 def frontier(index: int, frame_id: int, x: float) -> Frontier:
-    return Frontier(index=index, position=np.array([x, 0.0, 0.0]), cells=np.zeros((1, 2), np.int64), size=5,
-                    frame_id=frame_id)
+    return Frontier(
+        index=index,
+        position=np.array([x, 0.0, 0.0]),
+        cells=np.zeros((1, 2), np.int64),
+        size=5,
+        frame_id=frame_id,
+    )
 
 
 def inputs(scene, step: int, *, frontiers=(), ground_truth=None) -> StepInputs:
     _, episode = scene
-    return StepInputs(goal=episode.subtasks[0].goal, goal_image=None, current_frame_ids=[2, 3], recent_frame_ids=[],
-                      frontiers=list(frontiers), step_index=step, ground_truth=ground_truth)
+    return StepInputs(
+        goal=episode.subtasks[0].goal,
+        goal_image=None,
+        current_frame_ids=[2, 3],
+        recent_frame_ids=[],
+        frontiers=list(frontiers),
+        step_index=step,
+        ground_truth=ground_truth,
+    )
 
 
 def chair_id(agent) -> int:
@@ -96,30 +108,49 @@ def test_rejected_target_goes_back_to_exploration_and_into_memory(scene):
     config = make_config()
     agent, provider = make_agent(scene, config, {})
     chair = chair_id(agent)
-    provider.script = {"kss_select": [f"{chair}"] * 2, "find_target": [f"Object {chair}", "Continue Exploration"],
-                       "verify": ["No"], "explore_frontier": ["Frontier 3", "Frontier 2"]}
+    provider.script = {
+        "kss_select": [f"{chair}"] * 2,
+        "find_target": [f"Object {chair}", "Continue Exploration"],
+        "verify": ["No"],
+        "explore_frontier": ["Frontier 3", "Frontier 2"],
+    }
     frontiers = [frontier(0, 0, 1.0), frontier(1, 4, 2.0)]
     first = agent.step(inputs(scene, 0, frontiers=frontiers))
-    assert [call.template for call in first.calls] == ["kss_select", "find_target", "verify", "explore_frontier"]
+    assert [call.template for call in first.calls] == [
+        "kss_select",
+        "find_target",
+        "verify",
+        "explore_frontier",
+    ]
     # explore_frontier shows the two frontier images: Image 1 = frontier 0, Image 2 = frontier 1. "Frontier 3"
     # is not shown: invalid, one repair, then the scripted "Frontier 2" names frontier 1.
     assert first.kind == "frontier" and first.frontier_index == 1
     assert first.verified is False and first.rejected_ids == [chair]
     assert first.calls[-1].answer.repair_count == 1
-    assert [(e.kind, e.outcome) for e in agent.memory.entries] == [("target", "rejected"), ("frontier", "pending")]
+    assert [(e.kind, e.outcome) for e in agent.memory.entries] == [
+        ("target", "rejected"),
+        ("frontier", "pending"),
+    ]
 
     second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
     find_text = second.calls[1].prompt.text
     assert f"Step 0: Object {chair} (chair) -> rejected by verification" in find_text
     assert "do not choose them again" in find_text
     assert "Step 0: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
-    assert [call.template for call in second.calls] == ["kss_select", "find_target"]  # one frontier: no question
+    assert [call.template for call in second.calls] == [
+        "kss_select",
+        "find_target",
+    ]  # one frontier: no question
     assert second.kind == "frontier" and second.frontier_index == 0
 
 
 def test_continue_exploration_skips_verification(scene):
     agent, provider = make_agent(scene, make_config(), {})
-    provider.script = {"kss_select": ["0"], "find_target": ["Continue Exploration"], "explore_frontier": ["Frontier 2"]}
+    provider.script = {
+        "kss_select": ["0"],
+        "find_target": ["Continue Exploration"],
+        "explore_frontier": ["Frontier 2"],
+    }
     outcome = agent.step(inputs(scene, 0, frontiers=[frontier(0, 0, 1.0), frontier(1, 4, 2.0)]))
     assert [call.template for call in outcome.calls] == ["kss_select", "find_target", "explore_frontier"]
     assert outcome.kind == "frontier" and outcome.frontier_index == 1 and outcome.verified is None
@@ -154,7 +185,8 @@ def test_switches_turn_calls_off(scene):
 
 def test_avu_adds_the_category_and_the_redetected_object_becomes_the_candidate(scene):
     # Vocabulary without "table": the gt plugin reports only the chair. find_target's Images 1, 2 are the
-    # views 2, 3 (no key images: the chair has no edge), so "Image 1, table" names frame 2, which shows the table.
+    # views 2, 3 (no key images: the chair has no edge), so "Image 1, table" names frame 2, which shows
+    # the table.
     agent, provider = make_agent(scene, make_config(), {}, vocabulary=("chair",))
     assert {o.category for o in agent.graph.objects.values()} == {"chair"}
     provider.script = {"kss_select": ["0"], "find_target": ["Image 1, Table."], "verify": ["Yes"]}
@@ -170,8 +202,12 @@ def test_avu_adds_the_category_and_the_redetected_object_becomes_the_candidate(s
 def test_failed_call_raises_decision_error_and_rolls_back_memory(scene):
     agent, provider = make_agent(scene, make_config(), {})
     chair = chair_id(agent)
-    provider.script = {"kss_select": [f"{chair}"] * 2, "find_target": ["Continue Exploration", f"Object {chair}"],
-                       "verify": [RuntimeError("provider crashed")], "explore_frontier": []}
+    provider.script = {
+        "kss_select": [f"{chair}"] * 2,
+        "find_target": ["Continue Exploration", f"Object {chair}"],
+        "verify": [RuntimeError("provider crashed")],
+        "explore_frontier": [],
+    }
     agent.step(inputs(scene, 0, frontiers=[frontier(0, 0, 1.0)]))
     before = agent.memory.entries
     with pytest.raises(DecisionError) as raised:
@@ -195,7 +231,11 @@ def test_reset_subtask_clears_memory_but_keeps_graph_and_vocabulary(scene):
     objects = set(agent.graph.objects)
     assert len(agent.memory.entries) == 1
     agent.reset_subtask()
-    assert agent.memory.entries == () and set(agent.graph.objects) == objects and "table" in agent.graph.vocabulary
+    assert (
+        agent.memory.entries == ()
+        and set(agent.graph.objects) == objects
+        and "table" in agent.graph.vocabulary
+    )
 
 
 def test_memory_renders_choices_and_outcomes():

@@ -15,6 +15,7 @@ from _openai_server import (
     dropped,
     empty,
     free_port,
+    policy_violation,
     rate_limited,
     reply,
     server_error,
@@ -36,6 +37,7 @@ from msgnav_replay.reasoning import (
     count_text_tokens,
     parse_find_target,
     parse_yes_no,
+    price_usd,
     register_local_provider,
     render_prompt,
     unregister_local_provider,
@@ -187,8 +189,11 @@ def test_still_invalid_after_the_repair_uses_the_fallback(server, tmp_path):
     assert "Object 43" in answer.problem
 
 
-def test_content_filter_is_a_counted_refusal_that_is_not_cached(server, tmp_path):
-    server.push(content_filtered())
+@pytest.mark.parametrize(
+    "refusal", [content_filtered(), policy_violation()], ids=["filtered-reply", "http-400"]
+)
+def test_content_filter_is_a_counted_refusal_that_is_not_cached(server, tmp_path, refusal):
+    server.push(refusal)
     cache = ReplyCache(tmp_path)
     answer = VLMClient(config_for(server), cache=cache).ask(find_target_prompt(), parse_find_target)
     assert answer.refused and answer.fallback_used and not answer.valid
@@ -312,3 +317,10 @@ def test_failing_local_provider_is_not_retried(tmp_path):
 def test_unknown_local_provider_is_reported_with_the_known_ones():
     with pytest.raises(VLMError, match=r"no local provider 'local/nobody' \(known: .*local/oracle"):
         VLMClient(VLMConfig(model="local/nobody")).ask(find_target_prompt(), parse_find_target)
+
+
+def test_price_comes_from_litellms_cost_map():
+    # gpt-4o-2024-08-06 lists $2.50 per million input and $10 per million output tokens:
+    # 1000 * 2.5e-6 + 100 * 1e-5 = 0.0035
+    assert price_usd("openai/gpt-4o-2024-08-06", 1000, 100) == pytest.approx(0.0035)
+    assert price_usd("openai/scripted-vlm", 1000, 100) is None

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from _kss_graphs import make_graph
 
-from msgnav_replay.reasoning.kss import compress_graph, full_graph, greedy_image_cover, key_subgraph
+from msgnav_replay.reasoning.kss import (
+    compress_graph,
+    covered_graph,
+    full_graph,
+    greedy_image_cover,
+    key_subgraph,
+)
 
 # Objects 1..6; edges and the frames that show them (H is derived from E):
 #   frame 10: (1,2) (1,3)          frame 12: (1,4) (1,5)
@@ -71,13 +77,20 @@ def test_key_subgraph_of_object_without_edges_has_no_images():
     assert selected.images == ()
 
 
-def test_full_graph_covers_every_edge(graph):
-    # U = all 5 edges. Gains: f10 = 2, f11 = 3, f12 = 2, f13 = 1 -> f11 ((1,3),(1,4),(5,6)).
-    # Then U = {(1,2),(1,5)}: f10 = 1, f12 = 1, f13 = 1 -> f10, then f12.
+def test_full_graph_is_every_object_and_every_image(graph):
     everything = full_graph(graph)
     assert everything.object_ids == (1, 2, 3, 4, 5, 6)
-    assert everything.frame_ids == (11, 10, 12)
-    assert everything.uncovered_edges == ()
+    assert everything.frame_ids == (10, 11, 12, 13)
+    assert everything.images[1].covered_edges == ((1, 3), (1, 4), (5, 6))
+
+
+def test_covered_graph_shows_every_edge_once(graph):
+    # U = all 5 edges. Gains: f10 = 2, f11 = 3, f12 = 2, f13 = 1 -> f11 ((1,3),(1,4),(5,6)).
+    # Then U = {(1,2),(1,5)}: f10 = 1, f12 = 1, f13 = 1 -> f10, then f12.
+    covered = covered_graph(graph)
+    assert covered.object_ids == (1, 2, 3, 4, 5, 6)
+    assert covered.frame_ids == (11, 10, 12)
+    assert covered.uncovered_edges == ()
 
 
 def test_lazy_greedy_equals_plain_greedy_on_random_graphs():

@@ -9,7 +9,6 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 import numpy as np
 import pytest
-
 from msgnav_plugins.vlm.local_oracle import OracleProvider, hop_distances
 from msgnav_plugins.vlm.local_semantic import (
     SemanticBaselineProvider,
@@ -17,6 +16,7 @@ from msgnav_plugins.vlm.local_semantic import (
     hsv_histogram,
     object_phrase,
 )
+
 from msgnav_replay.config import PromptConfig, VLMConfig
 from msgnav_replay.reasoning import PromptImageInput, VLMClient, parse_find_target, render_prompt
 
@@ -31,8 +31,12 @@ COMPRESSED = [  # 1 - 2 - 3 - 4, and 5 alone
 
 def oracle(template, variables, **truth):
     truth.setdefault("target_object_ids", [])
-    context = {"template": template, "variables": variables, "ground_truth": truth,
-               "vocabulary": ["sofa", "table", "lamp", "tv", "bed"]}
+    context = {
+        "template": template,
+        "variables": variables,
+        "ground_truth": truth,
+        "vocabulary": ["sofa", "table", "lamp", "tv", "bed"],
+    }
     context.update(truth.pop("context", {}))
     return OracleProvider().complete([], context)
 
@@ -43,35 +47,63 @@ def test_hop_distances_by_breadth_first_search():
 
 def test_oracle_kss_lists_targets_then_nearest_objects():
     # Target 3: hops 3 -> 0; 2, 4 -> 1; 1 -> 2; 5 unreachable (last). top_k = 4 cuts 5.
-    answer = oracle("kss_select", {"goal": {"type": "object", "text": "lamp"}, "objects": COMPRESSED, "top_k": 4},
-                    target_object_ids=[3])
+    answer = oracle(
+        "kss_select",
+        {"goal": {"type": "object", "text": "lamp"}, "objects": COMPRESSED, "top_k": 4},
+        target_object_ids=[3],
+    )
     assert answer.splitlines() == ["3", "2", "4", "1"]
 
 
 def test_oracle_find_target_object_avu_and_continue():
-    variables = {"goal": {"type": "object", "text": "plant"}, "objects": [{"id": 2, "category": "table"}],
-                 "images": [{"index": 1, "objects": []}], "views": [{"index": 2, "objects": []}],
-                 "memory": [], "allow_new_category": True}
+    variables = {
+        "goal": {"type": "object", "text": "plant"},
+        "objects": [{"id": 2, "category": "table"}],
+        "images": [{"index": 1, "objects": []}],
+        "views": [{"index": 2, "objects": []}],
+        "memory": [],
+        "allow_new_category": True,
+    }
     assert oracle("find_target", variables, target_object_ids=[2, 9]) == "Object 2"
     # Target not in the graph, category not in the vocabulary, and Image 2 (frame 40) shows it: AVU answer.
     avu = {"image_frame_ids": {"1": 30, "2": 40}}
-    assert oracle("find_target", variables, target_category="plant", target_frame_ids=[40], context=avu) == \
-        "Image 2, plant"
-    assert oracle("find_target", variables, target_category="plant", target_frame_ids=[41], context=avu) == \
-        "Continue Exploration"
+    assert (
+        oracle("find_target", variables, target_category="plant", target_frame_ids=[40], context=avu)
+        == "Image 2, plant"
+    )
+    assert (
+        oracle("find_target", variables, target_category="plant", target_frame_ids=[41], context=avu)
+        == "Continue Exploration"
+    )
     no_avu = dict(variables, allow_new_category=False)
-    assert oracle("find_target", no_avu, target_category="plant", target_frame_ids=[40], context=avu) == \
-        "Continue Exploration"
+    assert (
+        oracle("find_target", no_avu, target_category="plant", target_frame_ids=[40], context=avu)
+        == "Continue Exploration"
+    )
 
 
 def test_oracle_frontier_and_verify():
-    variables = {"goal": {"type": "object", "text": "bed"}, "frontiers": [{"index": 1}, {"index": 2}, {"index": 3}],
-                 "memory": []}
-    # Prompt images 1..3 show frontiers 0..2; the distances are keyed by Frontier.index (as strings, from JSON).
+    variables = {
+        "goal": {"type": "object", "text": "bed"},
+        "frontiers": [{"index": 1}, {"index": 2}, {"index": 3}],
+        "memory": [],
+    }
+    # Prompt images 1..3 show frontiers 0..2; distances are keyed by Frontier.index (strings, from JSON).
     context = {"frontier_ids": {1: 0, 2: 1, 3: 2}}
-    assert oracle("explore_frontier", variables, frontier_goal_distances={"0": 4.0, "1": 1.5, "2": float("inf")},
-                  context=context) == "Frontier 2"
-    verify = {"goal": {"type": "object", "text": "bed"}, "candidate": {"id": 5, "category": "bed"}, "views": []}
+    assert (
+        oracle(
+            "explore_frontier",
+            variables,
+            frontier_goal_distances={"0": 4.0, "1": 1.5, "2": float("inf")},
+            context=context,
+        )
+        == "Frontier 2"
+    )
+    verify = {
+        "goal": {"type": "object", "text": "bed"},
+        "candidate": {"id": 5, "category": "bed"},
+        "views": [],
+    }
     assert oracle("verify", verify, target_object_ids=[5]) == "Yes"
     assert oracle("verify", verify, target_object_ids=[4]) == "No"
 
@@ -82,7 +114,10 @@ def test_oracle_without_ground_truth_is_an_error():
 
 
 def test_object_phrase_and_histogram_intersection_by_hand():
-    assert object_phrase("sofa", "living room", ["table", "lamp", "sofa"]) == "sofa in living room, near lamp, table"
+    assert (
+        object_phrase("sofa", "living room", ["table", "lamp", "sofa"])
+        == "sofa in living room, near lamp, table"
+    )
     assert object_phrase("bed", None, []) == "bed"
     red = np.zeros((4, 4, 3), np.uint8)
     red[..., 0] = 255
@@ -95,33 +130,57 @@ def test_object_phrase_and_histogram_intersection_by_hand():
 
 def test_semantic_kss_and_find_target_rank_by_sentence_similarity():
     provider = SemanticBaselineProvider()
-    objects = [{"id": 1, "category": "bed", "room": "bedroom", "neighbors": [2]},
-               {"id": 2, "category": "nightstand", "room": "bedroom", "neighbors": [1]},
-               {"id": 3, "category": "refrigerator", "room": "kitchen", "neighbors": []}]
-    kss = provider.complete([], {"template": "kss_select", "variables": {
-        "goal": {"type": "object", "text": "fridge"}, "objects": objects, "top_k": 2}})
+    objects = [
+        {"id": 1, "category": "bed", "room": "bedroom", "neighbors": [2]},
+        {"id": 2, "category": "nightstand", "room": "bedroom", "neighbors": [1]},
+        {"id": 3, "category": "refrigerator", "room": "kitchen", "neighbors": []},
+    ]
+    kss = provider.complete(
+        [],
+        {
+            "template": "kss_select",
+            "variables": {"goal": {"type": "object", "text": "fridge"}, "objects": objects, "top_k": 2},
+        },
+    )
     assert kss.splitlines()[0] == "3"
-    find = {"goal": {"type": "object", "text": "refrigerator"}, "objects": objects[:2], "images": [], "views": [],
-            "memory": [], "allow_new_category": True}
+    find = {
+        "goal": {"type": "object", "text": "refrigerator"},
+        "objects": objects[:2],
+        "images": [],
+        "views": [],
+        "memory": [],
+        "allow_new_category": True,
+    }
     assert provider.complete([], {"template": "find_target", "variables": find}) == "Continue Exploration"
     find["objects"] = objects
     assert provider.complete([], {"template": "find_target", "variables": find}) == "Object 3"
     # A rejected choice in the memory is not chosen again.
-    find["memory"] = [{"step": 0, "decision": "Object 3 (refrigerator)", "outcome": "rejected by verification"}]
+    find["memory"] = [
+        {"step": 0, "decision": "Object 3 (refrigerator)", "outcome": "rejected by verification"}
+    ]
     assert provider.complete([], {"template": "find_target", "variables": find}) == "Continue Exploration"
 
 
 def test_semantic_frontier_follows_the_categories_seen_in_each_frontier_image():
-    variables = {"goal": {"type": "object", "text": "toilet"}, "frontiers": [{"index": 1}, {"index": 2}],
-                 "memory": []}
-    context = {"template": "explore_frontier", "variables": variables,
-               "frontier_categories": {"1": ["sofa", "tv"], "2": ["sink", "toilet"]}}
+    variables = {
+        "goal": {"type": "object", "text": "toilet"},
+        "frontiers": [{"index": 1}, {"index": 2}],
+        "memory": [],
+    }
+    context = {
+        "template": "explore_frontier",
+        "variables": variables,
+        "frontier_categories": {"1": ["sofa", "tv"], "2": ["sink", "toilet"]},
+    }
     assert SemanticBaselineProvider().complete([], context) == "Frontier 2"
 
 
 def test_semantic_verify_needs_the_candidate_in_a_view():
-    variables = {"goal": {"type": "object", "text": "bed"}, "candidate": {"id": 4, "category": "bed"},
-                 "views": [{"index": 1}]}
+    variables = {
+        "goal": {"type": "object", "text": "bed"},
+        "candidate": {"id": 4, "category": "bed"},
+        "views": [{"index": 1}],
+    }
     seen = {"template": "verify", "variables": variables, "image_boxes": {"1": {"4": [0, 0, 1, 1]}}}
     unseen = {"template": "verify", "variables": variables, "image_boxes": {"1": {"7": [0, 0, 1, 1]}}}
     assert SemanticBaselineProvider().complete([], seen) == "Yes"
@@ -136,14 +195,21 @@ def test_semantic_image_goal_through_the_client_matches_crops_by_colour(goal_col
     scene_image = np.zeros((64, 128, 3), np.uint8)
     scene_image[:, :64] = (255, 0, 0)
     scene_image[:, 64:] = (0, 0, 255)
-    variables = {"goal": {"type": "image", "text": "the object shown in the goal image"},
-                 "objects": [{"id": 3, "category": "box", "room": None}, {"id": 4, "category": "box", "room": None}],
-                 "images": [{"index": 2, "objects": [{"id": 3, "category": "box"}, {"id": 4, "category": "box"}]}],
-                 "views": [], "memory": [], "allow_new_category": True}
+    variables = {
+        "goal": {"type": "image", "text": "the object shown in the goal image"},
+        "objects": [{"id": 3, "category": "box", "room": None}, {"id": 4, "category": "box", "room": None}],
+        "images": [{"index": 2, "objects": [{"id": 3, "category": "box"}, {"id": 4, "category": "box"}]}],
+        "views": [],
+        "memory": [],
+        "allow_new_category": True,
+    }
     images = [PromptImageInput(goal, "goal"), PromptImageInput(scene_image, "scene")]
     prompt = render_prompt("find_target", variables, images, PromptConfig())
     client = VLMClient(VLMConfig(model="local/semantic", cache_policy="off"), cache=None)
-    answer = client.ask(prompt, parse_find_target,
-                        provider_context={"image_boxes": {2: {3: [0.0, 0.0, 0.5, 1.0], 4: [0.5, 0.0, 1.0, 1.0]}}})
+    answer = client.ask(
+        prompt,
+        parse_find_target,
+        provider_context={"image_boxes": {2: {3: [0.0, 0.0, 0.5, 1.0], 4: [0.5, 0.0, 1.0, 1.0]}}},
+    )
     assert answer.valid and answer.raw_replies == [expected]
     assert answer.decision.object_id == int(expected.split()[1]) and answer.images_sent == 2

@@ -100,7 +100,9 @@ def test_nearest_navigable_snaps_blocked_and_off_map_positions():
 def test_agent_on_a_non_navigable_cell_is_snapped_not_refused():
     navmap = navmap_from(L_SHAPE, resolution=1.0)
     before = snap_counts["not navigable"]
-    on_obstacle = np.array([2.4, 0.0, 0.5])  # blocked cell (0, 2); nearest navigable centre (1.5, 0.5) of (0, 1)
+    on_obstacle = np.array(
+        [2.4, 0.0, 0.5]
+    )  # blocked cell (0, 2); nearest navigable centre (1.5, 0.5) of (0, 1)
     distance = geodesic_distance(navmap, on_obstacle, cell_centre(navmap, 0, 0)[None])
     assert snap_counts["not navigable"] == before + 1
     assert distance == pytest.approx(1.0)  # (0, 1) -> (0, 0): one straight step of 1 m
@@ -126,14 +128,17 @@ def wall_frame(frame_id: int = 7, *, depth: bool = True, pose_nan: bool = False)
     below = (v - size / 2) > 0
     floor_depth = np.where(below, 1.5 * focal / np.where(below, v - size / 2, 1.0), np.inf)
     image = np.minimum(floor_depth, 2.01).astype(np.float32)
-    record = FrameRecord(frame_id, 0, "rgb.png", "depth.png", None, pose, focal, focal, size / 2, size / 2,
-                         size, size, 1000.0)
+    record = FrameRecord(
+        frame_id, 0, "rgb.png", "depth.png", None, pose, focal, focal, size / 2, size / 2, size, size, 1000.0
+    )
     return Frame(record, np.zeros((size, size, 3), np.uint8), image if depth else None, None)
 
 
 def explored_map() -> ExploredMap:
     navmap = NavMap(np.ones((80, 80), bool), np.zeros(2), 0.05, 0.02)  # 4 m x 4 m
-    return ExploredMap(navmap, NavigationConfig(occupancy_resolution=0.1, depth_stride=1, frontier_min_cells=3))
+    return ExploredMap(
+        navmap, NavigationConfig(occupancy_resolution=0.1, depth_stride=1, frontier_min_cells=3)
+    )
 
 
 def state_at(explored: ExploredMap, x: float, z: float) -> int:

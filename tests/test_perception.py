@@ -158,3 +158,19 @@ def test_gt_plugin_observe_adds_seeded_depth_noise_and_pose_drift():
     np.testing.assert_array_equal(observed.depth, again.depth)
     np.testing.assert_array_equal(observed.record.pose, again.record.pose)  # drift cached per frame
     assert np.any(observed.record.pose[:3, 3] != 0) and np.array_equal(frame.record.pose, np.eye(4))
+
+
+def test_largest_cluster_matches_open3d_dbscan():
+    from msgnav_replay.perception import voxel_downsample as downsample
+    from msgnav_replay.perception._lifting import largest_cluster_open3d
+
+    rng = np.random.default_rng(1)
+    # A 1 m x 0.6 m plane and a 0.3 m cube 2 m away, voxelised at 5 cm, plus scattered outliers.
+    plane = np.stack(np.meshgrid(np.arange(0, 1, 0.01), np.arange(0, 0.6, 0.01), [0.0]), -1).reshape(-1, 3)
+    cube = rng.uniform(0, 0.3, size=(3000, 3)) + [2.0, 0, 0]
+    outliers = rng.uniform(-3, 3, size=(20, 3))
+    points = downsample(np.concatenate([plane, cube, outliers]).astype(np.float32), 0.05)
+    for eps, min_points in ((0.1, 10), (0.06, 3), (0.2, 40)):
+        ours = largest_cluster(points, eps, min_points)
+        reference = largest_cluster_open3d(points, eps, min_points)
+        assert sorted(map(tuple, ours.tolist())) == sorted(map(tuple, reference.tolist()))

@@ -1,4 +1,4 @@
-"""``msgnav-replay prompts render``: the prompt engineer's view of one MSGNav question, without calling a model.
+"""``msgnav-replay prompts render``: the prompt engineer's view of one MSGNav question, with no model called.
 
 The episode's recorded routes are replayed up to a station (earlier subtasks in full, the chosen subtask up to
 and including the station): the station's views go into the scene graph (perception plugin from the config,
@@ -34,20 +34,55 @@ def prompts() -> None:
 @prompts.command()
 @click.argument("dataset", type=click.Path(file_okay=False))
 @click.option("--episode", "episode_id", required=True, help="Episode id (episodes.jsonl).")
-@click.option("--subtask", "subtask_index", type=int, default=0, show_default=True, help="Subtask index (0-based).")
+@click.option(
+    "--subtask", "subtask_index", type=int, default=0, show_default=True, help="Subtask index (0-based)."
+)
 @click.option("--station", "station_id", type=int, required=True, help="A station on the subtask's route.")
-@click.option("--template", "template", type=click.Choice(TEMPLATES), required=True, help="The question to render.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Folder for the images, prompt.txt and variables.json (created).")
-@click.option("--related", default=None, metavar="IDS",
-              help="find_target: comma-separated object ids as the focus step's answer (default: ground truth).")
-@click.option("--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth).")
-@click.option("--config", "config_file", type=click.Path(dir_okay=False, exists=True), default=None,
-              help="JSON or TOML config file (sections as in msgnav_replay/config.py).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override one setting, e.g. --set prompts.overlay_ids=true (repeatable).")
-def render(dataset: str, episode_id: str, subtask_index: int, station_id: int, template: str, out_dir: str,
-           related: str | None, candidate: int | None, config_file: str | None, overrides: tuple[str, ...]) -> None:
+@click.option(
+    "--template", "template", type=click.Choice(TEMPLATES), required=True, help="The question to render."
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    required=True,
+    help="Folder for the images, prompt.txt and variables.json (created).",
+)
+@click.option(
+    "--related",
+    default=None,
+    metavar="IDS",
+    help="find_target: comma-separated object ids as the focus step's answer (default: ground truth).",
+)
+@click.option(
+    "--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth)."
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(dir_okay=False, exists=True),
+    default=None,
+    help="JSON or TOML config file (sections as in msgnav_replay/config.py).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override one setting, e.g. --set prompts.overlay_ids=true (repeatable).",
+)
+def render(
+    dataset: str,
+    episode_id: str,
+    subtask_index: int,
+    station_id: int,
+    template: str,
+    out_dir: str,
+    related: str | None,
+    candidate: int | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+) -> None:
     """Render TEMPLATE for EPISODE's subtask at STATION of DATASET: print the text, write the images."""
     from ..perception import PerceptionError
     from ..reasoning import PromptError
@@ -65,22 +100,35 @@ def render(dataset: str, episode_id: str, subtask_index: int, station_id: int, t
     for position, image in enumerate(prompt.images, start=1):
         (folder / f"image_{position:02d}.jpg").write_bytes(image.jpeg)
     (folder / "prompt.txt").write_text(prompt.text, encoding="utf-8")
-    manifest = {"template": prompt.template, "template_sha256": prompt.template_sha256, "episode": episode_id,
-                "subtask": subtask_index, "station": station_id, "model_called": False,
-                "images": [{"file": f"image_{i:02d}.jpg", "label": image.label, "sha256": image.sha256}
-                           for i, image in enumerate(prompt.images, start=1)],
-                "variables": prompt.context}
+    manifest = {
+        "template": prompt.template,
+        "template_sha256": prompt.template_sha256,
+        "episode": episode_id,
+        "subtask": subtask_index,
+        "station": station_id,
+        "model_called": False,
+        "images": [
+            {"file": f"image_{i:02d}.jpg", "label": image.label, "sha256": image.sha256}
+            for i, image in enumerate(prompt.images, start=1)
+        ],
+        "variables": prompt.context,
+    }
     (folder / "variables.json").write_text(json.dumps(manifest, indent=2, sort_keys=True), encoding="utf-8")
     click.echo(prompt.text, nl=False)
-    click.echo(f"\n[{len(prompt.images)} image(s) written to {folder}; template {prompt.template} "
-               f"sha256 {prompt.template_sha256[:12]}; no model was called]", err=True)
+    click.echo(
+        f"\n[{len(prompt.images)} image(s) written to {folder}; template {prompt.template} "
+        f"sha256 {prompt.template_sha256[:12]}; no model was called]",
+        err=True,
+    )
 
 
 def _parse_ids(text: str) -> list[int]:
     try:
         return [int(part) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise click.BadParameter(f"expected comma-separated integers, got '{text}'", param_hint="--related") from None
+        raise click.BadParameter(
+            f"expected comma-separated integers, got '{text}'", param_hint="--related"
+        ) from None
 
 
 class _Replay:
@@ -98,8 +146,9 @@ class _Replay:
         perception = load_perception(config.perception.plugin, config.perception, self.scene)
         self.builder = GraphBuilder(config.graph, perception, initial_vocabulary())
         self.explored = ExploredMap(self.scene.navmap, config.navigation)
-        self.agent = MSGNavAgent(config, VLMClient(config.vlm, cache=None), self.builder,
-                                 load_frame=self.scene.load_frame)
+        self.agent = MSGNavAgent(
+            config, VLMClient(config.vlm, cache=None), self.builder, load_frame=self.scene.load_frame
+        )
         self.frames_seen: list[int] = []
         self.current_frame_ids: list[int] = []
         self.route_so_far: list[int] = []
@@ -120,7 +169,7 @@ class _Replay:
         return frame_ids
 
     def recent_frame_ids(self) -> list[int]:
-        """Views of the last ``verify_steps`` distinct stations of the subtask's route so far, oldest first."""
+        """Views of the last ``verify_steps`` distinct stations of the route so far, oldest first."""
         stations: list[int] = []
         for station in reversed(self.route_so_far):
             if station not in stations:
@@ -141,11 +190,14 @@ def _replay_to_station(dataset_path: str, episode_id: str, subtask_index: int, s
     data = Dataset(dataset_path)
     episodes = {e.episode_id: e for e in data.episodes}
     if episode_id not in episodes:
-        raise click.ClickException(f"{dataset_path}: no episode '{episode_id}' (known: {', '.join(sorted(episodes))})")
+        raise click.ClickException(
+            f"{dataset_path}: no episode '{episode_id}' (known: {', '.join(sorted(episodes))})"
+        )
     episode = episodes[episode_id]
     if not 0 <= subtask_index < len(episode.subtasks):
-        raise click.ClickException(f"episode '{episode_id}' has subtasks 0..{len(episode.subtasks) - 1}, "
-                                   f"not {subtask_index}")
+        raise click.ClickException(
+            f"episode '{episode_id}' has subtasks 0..{len(episode.subtasks) - 1}, not {subtask_index}"
+        )
     replay = _Replay(data, episode, subtask_index, station_id, config)
     start = episode.start_station
     for index, subtask in enumerate(episode.subtasks[: subtask_index + 1]):
@@ -154,8 +206,10 @@ def _replay_to_station(dataset_path: str, episode_id: str, subtask_index: int, s
             route.insert(0, start)
         if index == subtask_index:
             if station_id not in route:
-                raise click.ClickException(f"station {station_id} is not on the route of subtask {subtask_index} "
-                                           f"of '{episode_id}' ({' '.join(map(str, route))})")
+                raise click.ClickException(
+                    f"station {station_id} is not on the route of subtask {subtask_index} "
+                    f"of '{episode_id}' ({' '.join(map(str, route))})"
+                )
             route = route[: route.index(station_id) + 1]
         for station in route:
             replay.current_frame_ids = replay.observe(station)
@@ -174,9 +228,14 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
     goal_image = replay.dataset.load_goal_image(goal) if goal.type == "image" else None
     position = replay.scene.stations[replay.station_id].position
     targets = replay.target_object_ids()
-    inputs = StepInputs(goal=goal, goal_image=goal_image, current_frame_ids=replay.current_frame_ids,
-                        recent_frame_ids=[], frontiers=replay.explored.frontiers(position, replay.frames_seen),
-                        step_index=0)
+    inputs = StepInputs(
+        goal=goal,
+        goal_image=goal_image,
+        current_frame_ids=replay.current_frame_ids,
+        recent_frame_ids=[],
+        frontiers=replay.explored.frontiers(position, replay.frames_seen),
+        step_index=0,
+    )
     if template == "kss_select":
         return agent.kss_prompt(inputs)[0]
     if template == "find_target":
@@ -185,24 +244,40 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         else:
             if related_ids is None:
                 variables = {"objects": compress_graph(graph), "top_k": config.kss.top_k}
-                answer = OracleProvider().complete([], {"template": "kss_select", "variables": variables,
-                                                        "ground_truth": {"target_object_ids": targets}})
+                answer = OracleProvider().complete(
+                    [],
+                    {
+                        "template": "kss_select",
+                        "variables": variables,
+                        "ground_truth": {"target_object_ids": targets},
+                    },
+                )
                 related_ids = [int(line) for line in answer.splitlines() if line.strip()]
             subgraph = key_subgraph(graph, related_ids, config.kss.max_images)
         return agent.find_target_prompt(inputs, subgraph)[0]
     if template == "explore_frontier":
         rendered = agent.explore_prompt(inputs)
         if rendered is None:
-            raise click.ClickException(f"no frontier with an image at station {replay.station_id} "
-                                       f"({len(inputs.frontiers)} frontier(s))")
+            raise click.ClickException(
+                f"no frontier with an image at station {replay.station_id} "
+                f"({len(inputs.frontiers)} frontier(s))"
+            )
         return rendered[0]
     if candidate is None:
         if not targets:
             raise click.ClickException("verify: no target object is in the graph yet; give --candidate ID")
         candidate = targets[0]
     if candidate not in graph.objects:
-        raise click.ClickException(f"verify: object {candidate} is not in the graph (ids: "
-                                   f"{', '.join(map(str, sorted(graph.objects)))})")
-    inputs = StepInputs(goal=goal, goal_image=goal_image, current_frame_ids=replay.current_frame_ids,
-                        recent_frame_ids=replay.recent_frame_ids(), frontiers=[], step_index=0)
+        raise click.ClickException(
+            f"verify: object {candidate} is not in the graph (ids: "
+            f"{', '.join(map(str, sorted(graph.objects)))})"
+        )
+    inputs = StepInputs(
+        goal=goal,
+        goal_image=goal_image,
+        current_frame_ids=replay.current_frame_ids,
+        recent_frame_ids=replay.recent_frame_ids(),
+        frontiers=[],
+        step_index=0,
+    )
     return agent.verify_prompt(candidate, inputs)[0]

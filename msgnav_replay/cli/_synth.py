@@ -20,32 +20,72 @@ def _parse_size(_ctx: click.Context, _param: click.Parameter, value: str) -> tup
 @click.command()
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--scenes", default=SynthConfig.scenes, show_default=True, help="Number of apartments.")
-@click.option("--episodes-per-scene", default=SynthConfig.episodes_per_scene, show_default=True,
-              help="Lifelong episodes (3-5 subtasks each) per scene.")
+@click.option(
+    "--episodes-per-scene",
+    default=SynthConfig.episodes_per_scene,
+    show_default=True,
+    help="Lifelong episodes (3-5 subtasks each) per scene.",
+)
 @click.option("--seed", default=SynthConfig.seed, show_default=True, help="Same seed, byte-identical files.")
-@click.option("--size", default=f"{SynthConfig.width}x{SynthConfig.height}", show_default=True,
-              callback=_parse_size, help="Image size WIDTHxHEIGHT of the recorded views.")
-@click.option("--hfov", "hfov_deg", default=SynthConfig.hfov_deg, show_default=True,
-              help="Horizontal field of view (degrees).")
-@click.option("--station-spacing", default=SynthConfig.station_spacing, show_default=True,
-              help="Distance between neighbouring stations (m).")
-@click.option("--jpeg-quality", default=SynthConfig.jpeg_quality, show_default=True, help="JPEG quality of RGB views.")
+@click.option(
+    "--size",
+    default=f"{SynthConfig.width}x{SynthConfig.height}",
+    show_default=True,
+    callback=_parse_size,
+    help="Image size WIDTHxHEIGHT of the recorded views.",
+)
+@click.option(
+    "--hfov",
+    "hfov_deg",
+    default=SynthConfig.hfov_deg,
+    show_default=True,
+    help="Horizontal field of view (degrees).",
+)
+@click.option(
+    "--station-spacing",
+    default=SynthConfig.station_spacing,
+    show_default=True,
+    help="Distance between neighbouring stations (m).",
+)
+@click.option(
+    "--jpeg-quality", default=SynthConfig.jpeg_quality, show_default=True, help="JPEG quality of RGB views."
+)
 @click.option("--name", default=SynthConfig.name, show_default=True, help="Dataset name in dataset.json.")
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in OUT.")
-def synth(out: Path, scenes: int, episodes_per_scene: int, seed: int, size: tuple[int, int], hfov_deg: float,
-          station_spacing: float, jpeg_quality: int, name: str, overwrite: bool) -> None:
+def synth(
+    out: Path,
+    scenes: int,
+    episodes_per_scene: int,
+    seed: int,
+    size: tuple[int, int],
+    hfov_deg: float,
+    station_spacing: float,
+    jpeg_quality: int,
+    name: str,
+    overwrite: bool,
+) -> None:
     """Generate a synthetic benchmark: multi-room apartments rendered by CPU ray casting, with
     GOAT-style episodes (object, description and image goals), viewpoints and recorded routes."""
     try:
-        config = SynthConfig(scenes=scenes, episodes_per_scene=episodes_per_scene, seed=seed, width=size[0],
-                             height=size[1], hfov_deg=hfov_deg, station_spacing=station_spacing,
-                             jpeg_quality=jpeg_quality, name=name)
+        config = SynthConfig(
+            scenes=scenes,
+            episodes_per_scene=episodes_per_scene,
+            seed=seed,
+            width=size[0],
+            height=size[1],
+            hfov_deg=hfov_deg,
+            station_spacing=station_spacing,
+            jpeg_quality=jpeg_quality,
+            name=name,
+        )
     except ValueError as error:
         raise click.BadParameter(str(error)) from None
 
     def report(summary: SceneSummary) -> None:
-        click.echo(f"{summary.scene_id}: {summary.objects} objects ({summary.categories} categories), "
-                   f"{summary.stations} stations, {summary.frames} frames, {summary.episodes} episodes")
+        click.echo(
+            f"{summary.scene_id}: {summary.objects} objects ({summary.categories} categories), "
+            f"{summary.stations} stations, {summary.frames} frames, {summary.episodes} episodes"
+        )
 
     try:
         path = synthesize(out, config, overwrite=overwrite, progress=report)

@@ -100,6 +100,7 @@ NONDETERMINISTIC_DECISION_FIELDS = ("latency_s",)
 _SECRET_KEY_WORDS = ("key", "token", "secret", "password")
 _SAFE_EPISODE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
+_ENV_NAME = re.compile(r"[A-Z_][A-Z0-9_]*")
 
 
 class SecretError(RecordError):
@@ -110,8 +111,8 @@ def find_secrets(value: Any, where: str = "") -> list[str]:
     """Paths of the values that look like secrets, in a JSON-like structure.
 
     A value looks like a secret when its key contains "key", "token", "secret" or "password"
-    (any case) and it is a non-empty string that is not a count (digits only), or when any string
-    (key or value) starts with "sk-".
+    (any case) and it is a non-empty string that is not a count (digits only) nor, under a key ending
+    in ``_env``, the name of an environment variable; or when any string (key or value) starts with "sk-".
     """
     found: list[str] = []
     if isinstance(value, dict):
@@ -120,7 +121,8 @@ def find_secrets(value: Any, where: str = "") -> list[str]:
             if str(key).startswith("sk-"):
                 found.append(path)
             secret_name = any(word in str(key).lower() for word in _SECRET_KEY_WORDS)
-            if secret_name and isinstance(item, str) and item and not item.isdigit():
+            names_a_variable = str(key).endswith("_env") and isinstance(item, str) and _ENV_NAME.fullmatch(item)
+            if secret_name and isinstance(item, str) and item and not item.isdigit() and not names_a_variable:
                 found.append(path)
             else:
                 found.extend(find_secrets(item, path))

@@ -88,29 +88,15 @@ def subsample_points(points: np.ndarray, max_points: int, seed: int) -> np.ndarr
     return points[np.sort(chosen)]
 
 
-def _segment_samples(viewpoint: np.ndarray, targets: np.ndarray, tau: float, max_step: float) -> np.ndarray:
-    """float64 [P, n, 3] samples of Q(v, p) for every target p: t = tau + s (|p - v| - 2 tau), s evenly
-    spaced in [0, 1] with n chosen so consecutive samples are at most ``max_step`` apart. Rays shorter
-    than 2 tau get all-NaN samples (an empty segment)."""
-    offsets = targets - viewpoint
-    lengths = np.linalg.norm(offsets, axis=1)
-    spans = lengths - 2.0 * tau
-    count = int(np.ceil(max(float(spans.max(initial=0.0)), 0.0) / max_step)) + 1
-    fractions = np.linspace(0.0, 1.0, count) if count > 1 else np.zeros(1)
-    t = tau + fractions[None, :] * spans[:, None]
-    directions = offsets / np.maximum(lengths, 1e-12)[:, None]
-    samples = viewpoint + t[:, :, None] * directions[:, None, :]
-    samples[spans < 0] = np.nan
-    return samples
-
-
 def visibility_scores_reference(
     candidates: np.ndarray, target_points: np.ndarray, scene_points: np.ndarray, tau: float
 ) -> np.ndarray:
     """Algorithm 2 point by point: for each candidate v and target point p, sample Q(v, p) at most
     tau/4 apart (both ends included), take each sample's nearest scene point (KD-tree) and call p
     visible iff every distance is >= tau. S_v = visible / |targets|. float64 [M]."""
-    tree = cKDTree(np.asarray(scene_points, dtype=np.float64)) if len(scene_points) else None
+    scene = np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
+    scene = scene[np.isfinite(scene).all(axis=1)]
+    tree = cKDTree(scene) if len(scene) else None
     targets = np.asarray(target_points, dtype=np.float64)
     scores = np.zeros(len(candidates))
     for index, viewpoint in enumerate(np.asarray(candidates, dtype=np.float64)):
@@ -138,15 +124,15 @@ def _ball_offsets(radius_cells: float) -> np.ndarray:
     return offsets[np.linalg.norm(offsets, axis=1) <= radius_cells]
 
 
-_FINE_CELLS_PER_TAU = 4
+_FINE_CELLS_PER_TAU = 3
 """The blocked lookup's cell is tau / this."""
 
 
 class _OcclusionGrids:
     """Two lookups that settle most ray samples without a nearest-point query, over a box holding every ray.
 
-    Both grids share the box corner ``low``; coordinates are in fine cells of size g = tau / 4.
-    - near (cell size tau = 4 g): cells holding a scene point, dilated by one cell. A sample outside it is
+    Both grids share the box corner ``low``; coordinates are in fine cells of size g = tau / 3.
+    - near (cell size tau = 3 g): cells holding a scene point, dilated by one cell. A sample outside it is
       farther than tau from every scene point (a point within tau lies in a neighbouring cell): clear.
     - inside (cell size g): cells b + o around the cell b of each scene point with |o| g + g sqrt(3) < tau;
       every point of such a cell is closer than tau to that scene point: blocked.
@@ -188,7 +174,7 @@ def visibility_scores(
     """Algorithm 2, vectorised over all candidates' rays at once.
 
     Every segment Q(v, p) is sampled at the same n fractions s_j = j / (n - 1) of its length, n chosen so
-    samples are at most tau apart on the longest segment. Samples are tested from the target end (where
+    samples are at most tau / 2 apart on the longest segment. Samples are tested from the target end (where
     the target's own surface occludes) one fraction per round, each round only for the rays not yet
     blocked. A sample is settled by the lookups of :class:`_OcclusionGrids` where they are certain and by
     the exact bounded nearest-point distance (KD-tree) elsewhere, so the result is the sampled test
@@ -200,8 +186,8 @@ def visibility_scores(
         return np.zeros(len(candidates))
     low = np.minimum(candidates.min(0), targets.min(0)) - 2.0 * tau
     high = np.maximum(candidates.max(0), targets.max(0)) + 2.0 * tau
-    scene = np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
-    scene = scene[((scene >= low) & (scene <= high)).all(1)]
+    scene = np.asarray(scene_points).reshape(-1, 3)
+    scene = scene[((scene >= low) & (scene <= high)).all(1)].astype(np.float64)  # drops NaN rows too
     if len(scene) == 0:
         return np.ones(len(candidates))
     grids = _OcclusionGrids(scene, low, high, tau)
@@ -288,7 +274,7 @@ def choose_viewpoint(
     scores[traversable] = scorer(
         candidates[traversable],
         scored,
-        _finite_points(scene_points, "scene points"),
+        np.asarray(scene_points).reshape(-1, 3),
         config.obstruction_distance,
     )
     best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties

@@ -3,13 +3,17 @@
 Pinhole back-projection with OpenCV camera axes (x right, y down, z forward),
 pixel (u, v) = (column, row) with integer coordinates at pixel centres, then
 the 4x4 camera-to-world pose. Points are then voxel down-sampled and denoised
-by DBSCAN keeping the largest cluster, as ConceptGraphs does.
+by DBSCAN keeping the largest cluster, as ConceptGraphs does (open3d's DBSCAN
+is kept as the reference the tests compare against).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 _KEY_OFFSET = 1 << 20
 """Voxel indices are packed into one int64 as three 21-bit fields, valid for |index| < 2^20."""
@@ -64,17 +68,54 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return (means / counts[:, None]).astype(np.float32)
 
 
+def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """DBSCAN cluster label per point (-1 = noise), single-threaded with a KD-tree.
+
+    A point is core if at least ``min_points`` points (itself included) lie within ``eps``; clusters are the
+    connected components of core points linked within ``eps``; a border point joins the cluster of its
+    lowest-index core neighbour. Labels match open3d's ``cluster_dbscan`` up to renumbering (and the choice
+    for border points between two clusters), without its OpenMP threads, which stall on a shared machine."""
+    count = len(points)
+    labels = np.full(count, -1, dtype=np.int64)
+    if count == 0:
+        return labels
+    pairs = cKDTree(points).query_pairs(eps, output_type="ndarray")
+    core = np.bincount(pairs.ravel(), minlength=count) + 1 >= min_points
+    if not core.any():
+        return labels
+    core_pairs = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
+    links = coo_matrix((np.ones(len(core_pairs)), (core_pairs[:, 0], core_pairs[:, 1])), shape=(count, count))
+    _, components = connected_components(links, directed=False)
+    labels[core] = components[core]
+    mixed = pairs[core[pairs[:, 0]] != core[pairs[:, 1]]]
+    if len(mixed):
+        border_first = ~core[mixed[:, 0]]
+        border = np.where(border_first, mixed[:, 0], mixed[:, 1])
+        anchor = np.where(border_first, mixed[:, 1], mixed[:, 0])
+        order = np.lexsort((anchor, border))
+        border, anchor = border[order], anchor[order]
+        first = np.r_[True, border[1:] != border[:-1]]
+        labels[border[first]] = components[anchor[first]]
+    return labels
+
+
 def largest_cluster(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
-    """The points of the largest DBSCAN cluster (open3d, radius ``eps`` m, ``min_points``); empty if all are noise."""
-    if len(points) < min_points:
+    """The points of the largest DBSCAN cluster (radius ``eps`` m, ``min_points``); empty if all are noise."""
+    labels = dbscan_labels(points, eps, min_points)
+    clustered = labels >= 0
+    if not clustered.any():
         return points[:0]
+    return points[labels == np.argmax(np.bincount(labels[clustered]))]
+
+
+def largest_cluster_open3d(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """The same with open3d's ``cluster_dbscan`` (the reference for tests)."""
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     labels = np.asarray(cloud.cluster_dbscan(eps=eps, min_points=min_points, print_progress=False))
     clustered = labels >= 0
     if not clustered.any():
         return points[:0]
-    largest = np.argmax(np.bincount(labels[clustered]))
-    return points[labels == largest]
+    return points[labels == np.argmax(np.bincount(labels[clustered]))]
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:

@@ -63,7 +63,7 @@ from .agent import (  # noqa: E402
 )
 from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update  # noqa: E402
 from .clr import DecisionMemory, MemoryEntry  # noqa: E402
-from .kss import KeyImage, KeySubgraph, compress_graph, full_graph, key_subgraph  # noqa: E402
+from .kss import KeyImage, KeySubgraph, compress_graph, covered_graph, full_graph, key_subgraph  # noqa: E402
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -123,5 +123,6 @@ __all__ = [
     "KeySubgraph",
     "compress_graph",
     "full_graph",
+    "covered_graph",
     "key_subgraph",
 ]

@@ -1,7 +1,8 @@
-"""One MSGNav decision step (paper section 3.3 and the supplementary's end-to-end flow), in the public code's order:
+"""One MSGNav decision step (paper 3.3, the supplementary's end-to-end flow), in the public code's order:
 
-1. **KSS focus** (``kss_select``, Prompt 1): the compressed graph goes to the VLM, which names the top-k related
-   objects; Algorithm 1 prunes the graph to the key subgraph (:mod:`.kss`). With KSS off the full graph is used.
+1. **KSS focus** (``kss_select``, Prompt 1): the compressed graph goes to the VLM, which names the top-k
+   related objects; Algorithm 1 prunes the graph to the key subgraph (:mod:`.kss`). With KSS off the full
+   graph is used.
 2. **Find target** (``find_target``, Prompt 2) over the key subgraph's objects and images, the current views,
    the goal and the decision memory (CLR, :mod:`.clr`). ``Image i, <category>`` triggers the Adaptive
    Vocabulary Update (:mod:`.avu`), whose new object becomes the candidate.
@@ -16,19 +17,20 @@ cache policy, template) raises :class:`DecisionError` after the step's memory ch
 from __future__ import annotations
 
 import logging
-from collections import OrderedDict, deque
+from collections import Counter, OrderedDict, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from ..dataset import DatasetError
 from ._images import PromptImageInput
 from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
 from ._templates import PromptError, RenderedPrompt, render_prompt
 from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update
 from .clr import DecisionMemory
-from .kss import KeySubgraph, compress_graph, full_graph, key_subgraph
+from .kss import KeySubgraph, compress_graph, covered_graph, full_graph, key_subgraph
 
 if TYPE_CHECKING:
     from ..config import MSGNavConfig
@@ -46,6 +48,8 @@ ORACLE_MODEL = "local/oracle"
 def model_uses_ground_truth(model: str) -> bool:
     """True only for ``local/oracle``: the one model the replay loop may hand ground truth to."""
     return model == ORACLE_MODEL
+
+
 IMAGE_GOAL_TEXT = "the object shown in the goal image"
 FRAME_CACHE_SIZE = 64
 
@@ -60,8 +64,14 @@ class DecisionError(RuntimeError):
         new_categories: categories AVU added before the failure (re-detection results stay in the graph).
     """
 
-    def __init__(self, template: str, step_index: int, cause: BaseException, calls: list[CallRecord],
-                 new_categories: list[str]):
+    def __init__(
+        self,
+        template: str,
+        step_index: int,
+        cause: BaseException,
+        calls: list[CallRecord],
+        new_categories: list[str],
+    ):
         self.template = template
         self.step_index = step_index
         self.cause = cause
@@ -80,7 +90,7 @@ class StepInputs:
     current_frame_ids: list[int]
     """The views taken at this step (already integrated into the graph)."""
     recent_frame_ids: list[int]
-    """Views of the last ``verify_steps`` steps, oldest first, for verification; empty: the agent's own record."""
+    """Views of the last ``verify_steps`` steps, oldest first, to verify with (empty: the agent's record)."""
     frontiers: list[Frontier]
     step_index: int
     ground_truth: dict | None = None
@@ -125,8 +135,13 @@ class StepOutcome:
 class MSGNavAgent:
     """MSGNav's reasoning over a growing scene graph; one :meth:`step` per decision."""
 
-    def __init__(self, config: MSGNavConfig, client: VLMClient, builder: GraphBuilder,
-                 load_frame: Callable[[int], Frame]):
+    def __init__(
+        self,
+        config: MSGNavConfig,
+        client: VLMClient,
+        builder: GraphBuilder,
+        load_frame: Callable[[int], Frame],
+    ):
         self.config = config
         self.client = client
         self.builder = builder
@@ -134,6 +149,8 @@ class MSGNavAgent:
         self._frames: OrderedDict[int, Frame] = OrderedDict()
         self.memory = DecisionMemory(enabled=config.reasoning.clr)
         self.vocabulary_log = VocabularyLog(initial_size=len(builder.graph.vocabulary))
+        self.skipped_frames: Counter[str] = Counter()
+        """Prompt images left out because their frame could not be read, by error."""
         self._views_by_step: deque[list[int]] = deque(maxlen=max(config.reasoning.verify_steps, 1))
 
     @property
@@ -187,8 +204,9 @@ class MSGNavAgent:
             outcome.verified = accepted
             if not accepted:
                 outcome.rejected_ids.append(candidate)
-                self.memory.record_target(inputs.step_index, candidate, self.graph.objects[candidate].category,
-                                          "rejected")
+                self.memory.record_target(
+                    inputs.step_index, candidate, self.graph.objects[candidate].category, "rejected"
+                )
                 reason = f"Object {candidate} rejected by verification"
                 candidate = None
         if candidate is not None:
@@ -203,7 +221,7 @@ class MSGNavAgent:
         """KSS (focus call + Algorithm 1) when enabled, else the full graph."""
         kss = self.config.kss
         if not kss.enabled:
-            return full_graph(self.graph)
+            return full_graph(self.graph) if kss.no_kss_images == "all" else covered_graph(self.graph)
         if not self.graph.objects:
             return key_subgraph(self.graph, [], kss.max_images)
         prompt, context = self.kss_prompt(inputs)
@@ -212,35 +230,47 @@ class MSGNavAgent:
 
     def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
         """Prompt 1: the compressed graph and top-k."""
-        variables = {"goal": self.goal_variables(inputs.goal), "objects": compress_graph(self.graph),
-                     "top_k": self.config.kss.top_k}
+        variables = {
+            "goal": self.goal_variables(inputs.goal),
+            "objects": compress_graph(self.graph),
+            "top_k": self.config.kss.top_k,
+        }
         images = self._goal_images(inputs)
         return self._render("kss_select", variables, images), self._provider_context(inputs, {})
 
     # ------------------------------------------------------------------------------------------ find target
-    def find_target_prompt(self, inputs: StepInputs, subgraph: KeySubgraph
-                           ) -> tuple[RenderedPrompt, dict, dict[int, int]]:
-        """Prompt 2 over ``subgraph``: returns the prompt, the provider context and {image index: frame id}."""
+    def find_target_prompt(
+        self, inputs: StepInputs, subgraph: KeySubgraph
+    ) -> tuple[RenderedPrompt, dict, dict[int, int]]:
+        """Prompt 2 over ``subgraph``: the prompt, the provider context and {image index: frame id}."""
         graph = self.graph
         key_ids = set(subgraph.object_ids)
         images = self._goal_images(inputs)
         image_frames: dict[int, int] = {}
         image_boxes: dict[int, dict[int, list[float]]] = {}
 
-        def add_image(frame_id: int, shown_ids: set[int] | None) -> dict:
+        def add_image(frame_id: int, shown_ids: set[int] | None) -> dict | None:
             frame = self.frame(frame_id)
-            objects = [i for i in sorted(graph.objects) if frame_id in graph.objects[i].boxes
-                       and (shown_ids is None or i in shown_ids)]
+            if frame is None:
+                return None
+            objects = [
+                i
+                for i in sorted(graph.objects)
+                if frame_id in graph.objects[i].boxes and (shown_ids is None or i in shown_ids)
+            ]
             boxes = {i: graph.objects[i].boxes[frame_id] for i in objects}
             images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
             index = len(images)
             image_frames[index] = frame_id
             image_boxes[index] = _normalised_boxes(boxes, frame.rgb.shape)
-            return {"index": index, "objects": [{"id": i, "category": graph.objects[i].category} for i in objects]}
+            return {
+                "index": index,
+                "objects": [{"id": i, "category": graph.objects[i].category} for i in objects],
+            }
 
-        key_images = [add_image(image.frame_id, key_ids) for image in subgraph.images]
+        key_images = [entry for image in subgraph.images if (entry := add_image(image.frame_id, key_ids))]
         view_ids = list(dict.fromkeys(inputs.current_frame_ids))[: self.config.reasoning.max_current_views]
-        views = [add_image(frame_id, None) for frame_id in view_ids]
+        views = [entry for frame_id in view_ids if (entry := add_image(frame_id, None))]
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": [self._object_entry(i) for i in subgraph.object_ids],
@@ -250,13 +280,21 @@ class MSGNavAgent:
             "allow_new_category": self.config.reasoning.avu,
         }
         shown = {o["id"] for entry in key_images + views for o in entry["objects"]} | key_ids
-        extra = {"image_boxes": image_boxes, "image_frame_ids": image_frames,
-                 "object_neighbors": self._neighbour_categories(shown),
-                 "vocabulary": list(graph.vocabulary)}
-        return self._render("find_target", variables, images), self._provider_context(inputs, extra), image_frames
+        extra = {
+            "image_boxes": image_boxes,
+            "image_frame_ids": image_frames,
+            "object_neighbors": self._neighbour_categories(shown),
+            "vocabulary": list(graph.vocabulary),
+        }
+        return (
+            self._render("find_target", variables, images),
+            self._provider_context(inputs, extra),
+            image_frames,
+        )
 
-    def _candidate(self, decision, image_frames: dict[int, int], inputs: StepInputs, outcome: StepOutcome
-                   ) -> tuple[int | None, str]:
+    def _candidate(
+        self, decision, image_frames: dict[int, int], inputs: StepInputs, outcome: StepOutcome
+    ) -> tuple[int | None, str]:
         """The target candidate of a find-target decision (running AVU for an image answer)."""
         if decision.kind == "continue":
             return None, "find_target: Continue Exploration"
@@ -270,15 +308,20 @@ class MSGNavAgent:
         if not self.config.reasoning.avu:
             return None, "find_target proposed a new category with AVU off"
         frame_id = image_frames[decision.image_index]
-        update = adaptive_vocabulary_update(self.builder, self.frame(frame_id), decision.category,
-                                            step=inputs.step_index)
+        frame = self.frame(frame_id)
+        if frame is None:
+            return None, f"AVU: frame {frame_id} cannot be read again"
+        update = adaptive_vocabulary_update(self.builder, frame, decision.category, step=inputs.step_index)
         self.vocabulary_log.updates.append(update)
         outcome.vocabulary_update = update
         if update.added:
             outcome.new_categories.append(update.category)
         if update.candidate_id is None:
             return None, f"AVU: no '{update.category}' detected in frame {frame_id}"
-        return update.candidate_id, f"AVU: '{update.category}' in frame {frame_id} -> Object {update.candidate_id}"
+        return (
+            update.candidate_id,
+            f"AVU: '{update.category}' in frame {frame_id} -> Object {update.candidate_id}",
+        )
 
     # ------------------------------------------------------------------------------------------ verify
     def verify_prompt(self, candidate: int, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
@@ -289,15 +332,25 @@ class MSGNavAgent:
         views = []
         for frame_id in self.recent_views(inputs):
             frame = self.frame(frame_id)
-            boxes = {i: obj.boxes[frame_id] for i, obj in sorted(graph.objects.items()) if frame_id in obj.boxes}
+            if frame is None:
+                continue
+            boxes = {
+                i: obj.boxes[frame_id] for i, obj in sorted(graph.objects.items()) if frame_id in obj.boxes
+            }
             images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
             image_boxes[len(images)] = _normalised_boxes(boxes, frame.rgb.shape)
             views.append({"index": len(images)})
         candidate_object = graph.objects[candidate]
-        variables = {"goal": self.goal_variables(inputs.goal),
-                     "candidate": {"id": candidate, "category": candidate_object.category}, "views": views}
-        extra = {"image_boxes": image_boxes, "object_neighbors": self._neighbour_categories({candidate}),
-                 "candidate_room": candidate_object.room}
+        variables = {
+            "goal": self.goal_variables(inputs.goal),
+            "candidate": {"id": candidate, "category": candidate_object.category},
+            "views": views,
+        }
+        extra = {
+            "image_boxes": image_boxes,
+            "object_neighbors": self._neighbour_categories({candidate}),
+            "candidate_room": candidate_object.room,
+        }
         return self._render("verify", variables, images), self._provider_context(inputs, extra)
 
     def recent_views(self, inputs: StepInputs) -> list[int]:
@@ -306,7 +359,7 @@ class MSGNavAgent:
         reasoning = self.config.reasoning
         frames = inputs.recent_frame_ids or [f for views in self._views_by_step for f in views]
         frames = list(dict.fromkeys(frames))
-        return frames[-max(reasoning.verify_steps, 1) * reasoning.max_current_views:]
+        return frames[-max(reasoning.verify_steps, 1) * reasoning.max_current_views :]
 
     def _verify(self, candidate: int, inputs: StepInputs, calls: list[CallRecord]) -> bool:
         prompt, context = self.verify_prompt(candidate, inputs)
@@ -317,7 +370,9 @@ class MSGNavAgent:
         """Prompt 3 over the frontiers that have an image (at most ``max_frontier_images``, in the loop's
         order); None when no frontier has one."""
         graph = self.graph
-        shown = [f for f in inputs.frontiers if f.frame_id is not None][: self.config.reasoning.max_frontier_images]
+        shown = [f for f in inputs.frontiers if f.frame_id is not None][
+            : self.config.reasoning.max_frontier_images
+        ]
         if not shown:
             return None
         images = self._goal_images(inputs)
@@ -326,18 +381,38 @@ class MSGNavAgent:
         entries = []
         for frontier in shown:
             frame = self.frame(frontier.frame_id)
-            images.append(PromptImageInput(frame.rgb, f"frontier {frontier.index} (frame {frontier.frame_id})"))
+            if frame is None:
+                continue
+            images.append(
+                PromptImageInput(frame.rgb, f"frontier {frontier.index} (frame {frontier.frame_id})")
+            )
             index = len(images)
             by_index[index] = frontier
-            categories[index] = sorted({o.category for o in graph.objects.values() if frontier.frame_id in o.boxes})
+            categories[index] = sorted(
+                {o.category for o in graph.objects.values() if frontier.frame_id in o.boxes}
+            )
             entries.append({"index": index})
-        variables = {"goal": self.goal_variables(inputs.goal), "frontiers": entries, "memory": self.memory.for_prompt()}
-        extra = {"frontier_categories": categories, "frontier_ids": {i: f.index for i, f in by_index.items()},
-                 "frontier_sizes": {i: f.size for i, f in by_index.items()}}
-        return self._render("explore_frontier", variables, images), self._provider_context(inputs, extra), by_index
+        if not entries:
+            return None
+        variables = {
+            "goal": self.goal_variables(inputs.goal),
+            "frontiers": entries,
+            "memory": self.memory.for_prompt(),
+        }
+        extra = {
+            "frontier_categories": categories,
+            "frontier_ids": {i: f.index for i, f in by_index.items()},
+            "frontier_sizes": {i: f.size for i, f in by_index.items()},
+        }
+        return (
+            self._render("explore_frontier", variables, images),
+            self._provider_context(inputs, extra),
+            by_index,
+        )
 
-    def _explore(self, inputs: StepInputs, calls: list[CallRecord], outcome: StepOutcome, reason: str
-                 ) -> StepOutcome:
+    def _explore(
+        self, inputs: StepInputs, calls: list[CallRecord], outcome: StepOutcome, reason: str
+    ) -> StepOutcome:
         if not inputs.frontiers:
             outcome.reason = f"{reason}; no frontiers left".lstrip("; ")
             return outcome
@@ -358,18 +433,24 @@ class MSGNavAgent:
 
     # ------------------------------------------------------------------------------------------ helpers
     def goal_variables(self, goal: Goal) -> dict[str, str]:
-        """The templates' ``goal``: what the goal type gives the agent (category, description, or the image)."""
+        """The templates' ``goal``: what the goal type gives the agent (category, description or image)."""
         if goal.type == "object":
             return {"type": "object", "text": goal.category}
         if goal.type == "description":
             return {"type": "description", "text": goal.text or goal.category}
         return {"type": "image", "text": IMAGE_GOAL_TEXT}
 
-    def frame(self, frame_id: int) -> Frame:
-        """A stored frame, through a small LRU cache (prompt images reuse frames across steps)."""
+    def frame(self, frame_id: int) -> Frame | None:
+        """A stored frame, through a small LRU cache (prompt images reuse frames across steps); None (logged,
+        counted in ``skipped_frames``) when it cannot be read: the prompt goes without that image."""
         frame = self._frames.get(frame_id)
         if frame is None:
-            frame = self._load_frame(frame_id)
+            try:
+                frame = self._load_frame(frame_id)
+            except DatasetError as error:
+                self.skipped_frames[error.describe()] += 1
+                logger.warning("prompt image skipped: %s", error.describe())
+                return None
             self._frames[frame_id] = frame
             if len(self._frames) > FRAME_CACHE_SIZE:
                 self._frames.popitem(last=False)
@@ -390,8 +471,11 @@ class MSGNavAgent:
 
     def _neighbour_categories(self, object_ids: set[int]) -> dict[int, list[str]]:
         graph = self.graph
-        return {i: sorted({graph.objects[n].category for n in graph.neighbors(i) if n in graph.objects})
-                for i in sorted(object_ids) if i in graph.objects}
+        return {
+            i: sorted({graph.objects[n].category for n in graph.neighbors(i) if n in graph.objects})
+            for i in sorted(object_ids)
+            if i in graph.objects
+        }
 
     def _provider_context(self, inputs: StepInputs, extra: dict[str, Any]) -> dict[str, Any]:
         """What local providers may read besides the prompt; ground truth only for ``local/oracle``."""
@@ -423,7 +507,9 @@ class _CallFailed(Exception):
         self.cause = cause
 
 
-def _normalised_boxes(boxes: dict[int, tuple[int, int, int, int]], shape: tuple[int, ...]) -> dict[int, list[float]]:
+def _normalised_boxes(
+    boxes: dict[int, tuple[int, int, int, int]], shape: tuple[int, ...]
+) -> dict[int, list[float]]:
     """Pixel boxes -> (x0 / W, y0 / H, x1 / W, y1 / H): valid in the square prompt image (a plain resize)."""
     height, width = shape[:2]
     return {i: [x0 / width, y0 / height, x1 / width, y1 / height] for i, (x0, y0, x1, y1) in boxes.items()}

@@ -3,7 +3,8 @@
 When the find-target answer is ``Image i, <category>`` (the target is visible in a stored image but is not
 one of the graph's objects), the category joins the detection vocabulary, detection re-runs on that stored
 image with it (``GraphBuilder.redetect``), and the object it yields joins the graph and becomes the target
-candidate. Every update is kept in a :class:`VocabularyLog`, the per-episode record of the vocabulary's growth.
+candidate. Every update is kept in a :class:`VocabularyLog`, the per-episode record of the vocabulary's
+growth.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class VocabularyUpdate:
     new_object_ids: tuple[int, ...]
     """Of those, the objects that did not exist before the re-detection."""
     candidate_id: int | None
-    """The target candidate: the largest detection of the category in the frame; None when nothing was found."""
+    """The target candidate: the category's largest detection in the frame; None when nothing was found."""
 
 
 @dataclass
@@ -53,8 +54,12 @@ class VocabularyLog:
             "added": self.added_categories,
             "updates": [
                 {
-                    "step": u.step, "frame_id": u.frame_id, "category": u.category, "added": u.added,
-                    "detected_object_ids": list(u.detected_object_ids), "new_object_ids": list(u.new_object_ids),
+                    "step": u.step,
+                    "frame_id": u.frame_id,
+                    "category": u.category,
+                    "added": u.added,
+                    "detected_object_ids": list(u.detected_object_ids),
+                    "new_object_ids": list(u.new_object_ids),
                     "candidate_id": u.candidate_id,
                 }
                 for u in self.updates
@@ -63,7 +68,7 @@ class VocabularyLog:
 
 
 def normalise_category(text: str) -> str:
-    """Lower case, single spaces, no surrounding quotes or punctuation: ``' Potted  Plant.'`` -> ``'potted plant'``."""
+    """Lower case, single spaces, no quotes or end punctuation: ``' Potted  Plant.'`` -> ``potted plant``."""
     return " ".join(text.lower().strip().strip("\"'.,;:!?").split())
 
 
@@ -74,7 +79,7 @@ def box_area(box: tuple[int, int, int, int]) -> int:
 
 
 def choose_candidate(graph: SceneGraph, object_ids: list[int], category: str, frame_id: int) -> int | None:
-    """Among ``object_ids`` of ``category``, the one with the largest box in ``frame_id`` (smallest id on ties)."""
+    """Of ``object_ids`` of ``category``, the largest box in ``frame_id`` (smallest id on ties)."""
     matching = [
         object_id
         for object_id in object_ids
@@ -89,7 +94,8 @@ def adaptive_vocabulary_update(builder, frame: Frame, category: str, *, step: in
     """Add ``category`` to the vocabulary (if new), re-detect ``frame`` with it, and pick the candidate.
 
     Args:
-        builder: the ``GraphBuilder`` whose graph (and vocabulary) grows; ``builder.redetect(frame, categories)``
+        builder: the ``GraphBuilder`` whose graph (and vocabulary) grows;
+            ``builder.redetect(frame, categories)``
             returns the ids of the objects detected in the frame for those categories.
         frame: the stored image the answer named.
         category: the proposed category (normalised here).

@@ -2,13 +2,13 @@
 
 ``M_t = M_{t-1} ∪ R_t``, ``M_0 = ∅``: every response of the decision step (a target object or a frontier)
 is remembered together with what came of it, and the memory goes into the later ``find_target`` and
-``explore_frontier`` prompts, whose templates tell the model not to choose rejected or abandoned choices
-again. With CLR off the memory renders empty. The memory lives for one subtask.
+``explore_frontier`` prompts, whose templates tell the model not to choose rejected choices again.
+With CLR off the memory renders empty. The memory lives for one subtask.
 
 Outcomes: ``pending`` (just chosen), ``explored`` (a frontier the agent went toward; the views taken there
 did not end the subtask), ``rejected`` (a target the verification step rejected), ``reached`` (the agent
-stopped at it), ``abandoned`` (the agent gave it up, e.g. the subtask ran out of steps). The templates turn entries whose outcome starts with "rejected" into
-the "do not choose these again" list.
+stopped at it), ``abandoned`` (the agent gave it up, e.g. the subtask ran out of steps). The templates
+turn entries whose outcome starts with "rejected" into the "do not choose these again" list.
 """
 
 from __future__ import annotations

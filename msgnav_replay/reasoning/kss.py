@@ -8,7 +8,8 @@
   uncovered edges, ``argmax_I |H[I] ∩ U|``, is chosen and the edges it covers are assigned to it.
 
 :func:`full_graph` is the counterpart without KSS (``--no-kss``, and the baseline of the token comparison):
-every object, and a greedy cover of every edge with no cap on images.
+the whole graph, every object and every image; :func:`covered_graph` keeps every object but shows each edge
+once, through the same greedy cover without a cap.
 """
 
 from __future__ import annotations
@@ -108,13 +109,32 @@ def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int 
 
 
 def full_graph(graph: SceneGraph) -> KeySubgraph:
-    """No KSS: every object (sorted by id) and a greedy cover of every edge, uncapped."""
+    """No KSS, no pruning: the whole M3DSG, every object (by id) and every image of ``H`` (by frame id) with
+    all the pairs it shows. The ``--no-kss`` prompt (``KSSConfig.no_kss_images = "all"``, the paper's
+    ablation) and the baseline of the token comparison."""
+    all_ids = tuple(sorted(graph.objects))
+    images = tuple(
+        KeyImage(frame_id=frame_id, covered_edges=tuple(sorted(graph.frame_pairs[frame_id])))
+        for frame_id in sorted(graph.frame_pairs)
+        if graph.frame_pairs[frame_id]
+    )
+    return KeySubgraph(related_ids=all_ids, object_ids=all_ids, images=images, candidate_images=len(images))
+
+
+def covered_graph(graph: SceneGraph, max_images: int | None = None) -> KeySubgraph:
+    """No focus, pruning only: every object (by id) and a greedy cover of every edge (``no_kss_images =
+    "cover"``): each relation shown once, in far fewer images than :func:`full_graph`."""
     edges = set(graph.edges)
     candidate_frames = sorted({frame_id for edge in edges for frame_id in graph.edges[edge]})
-    images, _ = greedy_image_cover(graph.frame_pairs, edges, candidate_frames, None)
+    images, left = greedy_image_cover(graph.frame_pairs, edges, candidate_frames, max_images)
     all_ids = tuple(sorted(graph.objects))
     return KeySubgraph(
-        related_ids=all_ids, object_ids=all_ids, images=images, candidate_images=len(candidate_frames)
+        related_ids=all_ids,
+        object_ids=all_ids,
+        images=images,
+        uncovered_edges=tuple(sorted(left)),
+        candidate_images=len(candidate_frames),
+        max_images=max_images,
     )
 
 

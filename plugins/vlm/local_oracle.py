@@ -54,7 +54,9 @@ class OracleProvider:
     def complete(self, messages: Sequence[dict], context: dict[str, Any]) -> str:
         truth = context.get("ground_truth")
         if not isinstance(truth, dict):
-            raise ValueError(f"{LABEL}: the provider context carries no ground_truth (only the replay loop passes it)")
+            raise ValueError(
+                f"{LABEL}: the provider context carries no ground_truth (only the replay loop passes it)"
+            )
         template, variables = context["template"], context["variables"]
         targets = {int(i) for i in truth.get("target_object_ids", [])}
         if template == "kss_select":

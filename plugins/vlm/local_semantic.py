@@ -90,7 +90,7 @@ def hsv_histogram(rgb: np.ndarray) -> np.ndarray:
 
 
 def histogram_intersection(a: np.ndarray, b: np.ndarray) -> float:
-    """``sum_k min(a_k, b_k)`` of two L1-normalised histograms: 1 for equal colour statistics, 0 for disjoint."""
+    """``sum_k min(a_k, b_k)`` of two L1-normalised histograms: 1 for equal colour statistics, 0 disjoint."""
     return float(np.minimum(a, b).sum())
 
 
@@ -119,7 +119,7 @@ def crop(image: np.ndarray, box: Sequence[float]) -> np.ndarray | None:
 
 
 def rejected_object_ids(memory: Sequence[dict]) -> set[int]:
-    """Objects whose earlier choice the memory marks as rejected (the prompt says not to choose them again)."""
+    """Objects the memory marks as rejected (the prompt says not to choose them again)."""
     rejected = set()
     for entry in memory:
         match = re.match(r"\s*Object\s+(\d+)", str(entry.get("decision", "")))
@@ -174,7 +174,9 @@ class SemanticBaselineProvider:
                 for o in objects
             ]
             scores = text_scores(variables["goal"]["text"], [o["category"] for o in objects], phrases)
-            order = [objects[i] for i in sorted(range(len(objects)), key=lambda i: (-scores[i], objects[i]["id"]))]
+            order = [
+                objects[i] for i in sorted(range(len(objects)), key=lambda i: (-scores[i], objects[i]["id"]))
+            ]
         return "\n".join(str(o["id"]) for o in order[:top_k])
 
     # find_target -------------------------------------------------------------------------------------
@@ -189,7 +191,9 @@ class SemanticBaselineProvider:
             threshold = self.colour_threshold
         else:
             neighbours = _int_keys(context.get("object_neighbors"))
-            phrases = [object_phrase(o["category"], o.get("room"), neighbours.get(o["id"], [])) for o in objects]
+            phrases = [
+                object_phrase(o["category"], o.get("room"), neighbours.get(o["id"], [])) for o in objects
+            ]
             scores = text_scores(variables["goal"]["text"], [o["category"] for o in objects], phrases)
             threshold = self.object_threshold
         best = min(range(len(objects)), key=lambda i: (-scores[i], objects[i]["id"]))
@@ -227,7 +231,9 @@ class SemanticBaselineProvider:
             scores = []
             for index in indices:
                 categories = sorted(set(seen.get(index, [])))
-                similarity = embed(categories) @ embed([variables["goal"]["text"]])[0] if categories else [0.0]
+                similarity = (
+                    embed(categories) @ embed([variables["goal"]["text"]])[0] if categories else [0.0]
+                )
                 scores.append(float(np.max(similarity)))
         best = min(range(len(indices)), key=lambda i: (-scores[i], indices[i]))
         return f"Frontier {indices[best]}"

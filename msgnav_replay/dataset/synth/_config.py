@@ -51,7 +51,7 @@ class SynthConfig:
     viewpoint_step: float = 0.1
     """Spacing of the candidate viewpoint positions (m)."""
     visible_fraction: float = 0.55
-    """A viewpoint sees the object well if this fraction of its camera-facing surface samples is unoccluded."""
+    """A viewpoint sees the object well if this fraction of its camera-facing samples is unoccluded."""
     surface_samples: int = 96
     """Surface points sampled per object for the viewpoint visibility test."""
     station_sight_fraction: float = 0.002

@@ -31,7 +31,11 @@ def describe(target: SceneObject, objects: list[SceneObject]) -> str:
         text += f" on the {parent.category}"
     text += f" in the {target.room}"
     ranked = sorted(
-        (o for o in objects if o.category != target.category and (parent is None or o.category != parent.category)),
+        (
+            o
+            for o in objects
+            if o.category != target.category and (parent is None or o.category != parent.category)
+        ),
         key=lambda o: (o.room != target.room, float(np.linalg.norm(o.center - target.center)), o.instance_id),
     )
     names: list[str] = []
@@ -85,12 +89,17 @@ class RoutePlanner:
         mean = self.stations.positions[members].mean(axis=0)
         return min(members, key=lambda i: (float(np.linalg.norm(self.stations.positions[i] - mean)), i))
 
-    def route(self, start: int, goal_stations: set[int], viewpoints: np.ndarray, rng: np.random.Generator) -> list[int]:
+    def route(
+        self, start: int, goal_stations: set[int], viewpoints: np.ndarray, rng: np.random.Generator
+    ) -> list[int]:
         """Start -> up to two other rooms' anchors -> the goal station scored by
         (distance to the nearest viewpoint) + 0.25 (graph distance from start)."""
         goals = sorted(goal_stations)
         near = [float(np.min(np.linalg.norm(viewpoints - self.stations.positions[s], axis=1))) for s in goals]
-        end = min(zip(goals, near), key=lambda item: (item[1] + 0.25 * self.distance[start, item[0]], item[0]))[0]
+        end = min(
+            zip(goals, near, strict=True),
+            key=lambda item: (item[1] + 0.25 * self.distance[start, item[0]], item[0]),
+        )[0]
         skip = {self.stations.rooms[start], self.stations.rooms[end]}
         rooms = sorted(set(self.stations.rooms) - skip)
         detours = int(rng.choice([0, 1, 1, 2]))
@@ -123,8 +132,9 @@ def _goal_types(count: int, rng: np.random.Generator) -> list[str]:
     return order[:count]
 
 
-def plan_episode(scene: SceneTargets, planner: RoutePlanner, start: int, count: int,
-                 rng: np.random.Generator) -> list[PlannedSubtask]:
+def plan_episode(
+    scene: SceneTargets, planner: RoutePlanner, start: int, count: int, rng: np.random.Generator
+) -> list[PlannedSubtask]:
     """Subtasks of one episode, each routed from where the previous ended."""
     eligible = sorted(i for i in scene.viewpoints if scene.seen_from.get(i))
     by_category: dict[str, list[int]] = {}
@@ -135,8 +145,11 @@ def plan_episode(scene: SceneTargets, planner: RoutePlanner, start: int, count: 
     used: set[int] = set()
     current = start
     for goal_type in _goal_types(count, rng):
-        fresh = [i for i in eligible if i not in used and current not in scene.seen_from[i]] or \
-                [i for i in eligible if i not in used] or eligible
+        fresh = (
+            [i for i in eligible if i not in used and current not in scene.seen_from[i]]
+            or [i for i in eligible if i not in used]
+            or eligible
+        )
         if goal_type != "object":
             ambiguous = [i for i in fresh if len(by_category[by_id[i].category]) > 1]
             if ambiguous and rng.random() < 0.7:
@@ -151,11 +164,17 @@ def plan_episode(scene: SceneTargets, planner: RoutePlanner, start: int, count: 
         viewpoints = np.concatenate([scene.viewpoints[t] for t in with_views])
         goal_stations = set().union(*(scene.seen_from.get(t, set()) for t in with_views))
         route = planner.route(current, goal_stations, viewpoints, rng)
-        subtasks.append(PlannedSubtask(
-            goal_type=goal_type, category=category, target_ids=targets, viewpoints=viewpoints, route=route,
-            text=describe(by_id[pick], scene.objects) if goal_type == "description" else None,
-            image_target=pick if goal_type == "image" else None,
-        ))
+        subtasks.append(
+            PlannedSubtask(
+                goal_type=goal_type,
+                category=category,
+                target_ids=targets,
+                viewpoints=viewpoints,
+                route=route,
+                text=describe(by_id[pick], scene.objects) if goal_type == "description" else None,
+                image_target=pick if goal_type == "image" else None,
+            )
+        )
         used.update(targets)
         current = route[-1]
     return subtasks

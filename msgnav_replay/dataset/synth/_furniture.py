@@ -21,11 +21,20 @@ from ._mesh import Part, Pattern, Surface
 from ._shapes import KINDS, build_shape
 
 PALETTE: dict[str, tuple[float, float, float]] = {
-    "red": (0.80, 0.13, 0.12), "orange": (0.95, 0.50, 0.10), "yellow": (0.95, 0.85, 0.20),
-    "green": (0.20, 0.62, 0.25), "teal": (0.10, 0.56, 0.56), "blue": (0.15, 0.30, 0.82),
-    "purple": (0.50, 0.22, 0.66), "pink": (0.96, 0.55, 0.72), "brown": (0.46, 0.28, 0.15),
-    "black": (0.12, 0.12, 0.12), "white": (0.94, 0.94, 0.90), "grey": (0.52, 0.52, 0.52),
-    "beige": (0.86, 0.78, 0.60), "olive": (0.50, 0.52, 0.16),
+    "red": (0.80, 0.13, 0.12),
+    "orange": (0.95, 0.50, 0.10),
+    "yellow": (0.95, 0.85, 0.20),
+    "green": (0.20, 0.62, 0.25),
+    "teal": (0.10, 0.56, 0.56),
+    "blue": (0.15, 0.30, 0.82),
+    "purple": (0.50, 0.22, 0.66),
+    "pink": (0.96, 0.55, 0.72),
+    "brown": (0.46, 0.28, 0.15),
+    "black": (0.12, 0.12, 0.12),
+    "white": (0.94, 0.94, 0.90),
+    "grey": (0.52, 0.52, 0.52),
+    "beige": (0.86, 0.78, 0.60),
+    "olive": (0.50, 0.52, 0.16),
 }
 _WALL_GAP = 0.02
 _MOUNT_GAP = 0.005
@@ -91,7 +100,7 @@ class _Placed:
 
 
 class _Placer:
-    """Rejection-sampling placement of objects into an apartment (indices into ``placed`` are instance ids - 1)."""
+    """Rejection-sampling placement into an apartment (index in ``placed`` = instance id - 1)."""
 
     def __init__(self, apartment: Apartment, rng: np.random.Generator):
         self.apartment = apartment
@@ -108,8 +117,10 @@ class _Placer:
 
         def to_world(lo, hi):
             (ax, az), (bx, bz) = _turn(lo[0], lo[2], turns), _turn(hi[0], hi[2], turns)
-            return ((cx + min(ax, bx), base_y + lo[1], cz + min(az, bz)),
-                    (cx + max(ax, bx), base_y + hi[1], cz + max(az, bz)))
+            return (
+                (cx + min(ax, bx), base_y + lo[1], cz + min(az, bz)),
+                (cx + max(ax, bx), base_y + hi[1], cz + max(az, bz)),
+            )
 
         parts = tuple(Part(p.kind, *to_world(p.lo, p.hi)) for p in built.parts)
         w, d, _ = size
@@ -121,8 +132,19 @@ class _Placer:
             top = (Rect(tx0, tz0, tx1, tz1), base_y + height)
         return parts, top, Rect(fx0, fz0, fx1, fz1)
 
-    def place(self, kind: str, room: Room, cx: float, cz: float, turns: int, *, size=None, base_y: float = 0.0,
-              margin: float = 0.08, parent: int | None = None) -> int | None:
+    def place(
+        self,
+        kind: str,
+        room: Room,
+        cx: float,
+        cz: float,
+        turns: int,
+        *,
+        size=None,
+        base_y: float = 0.0,
+        margin: float = 0.08,
+        parent: int | None = None,
+    ) -> int | None:
         """Add an object if it fits the room and collides with nothing; its index, else None."""
         size = size or self.size_of(kind)
         parts, top, footprint = self._boxes(kind, cx, cz, base_y, turns, size)
@@ -134,15 +156,32 @@ class _Placer:
         for index, other in enumerate(self.placed):
             if index == parent:
                 continue
-            if footprint.overlaps(other.footprint, margin) and y0 < other.base_y + other.size[2] and other.base_y < y1:
+            if (
+                footprint.overlaps(other.footprint, margin)
+                and y0 < other.base_y + other.size[2]
+                and other.base_y < y1
+            ):
                 return None
-        if parent is None and any(footprint.overlaps(zone) and y0 < zy1 and zy0 < y1 for zone, zy0, zy1 in self.zones):
+        if parent is None and any(
+            footprint.overlaps(zone) and y0 < zy1 and zy0 < y1 for zone, zy0, zy1 in self.zones
+        ):
             return None
-        self.placed.append(_Placed(kind, room.name, cx, cz, base_y, turns, size, parts, top, footprint, parent))
+        self.placed.append(
+            _Placed(kind, room.name, cx, cz, base_y, turns, size, parts, top, footprint, parent)
+        )
         return len(self.placed) - 1
 
-    def against_wall(self, kind: str, room: Room, *, sides=_SIDES, base_y: float = 0.0, gap: float = _WALL_GAP,
-                     tries: int = 30, margin: float = 0.08) -> int | None:
+    def against_wall(
+        self,
+        kind: str,
+        room: Room,
+        *,
+        sides=_SIDES,
+        base_y: float = 0.0,
+        gap: float = _WALL_GAP,
+        tries: int = 30,
+        margin: float = 0.08,
+    ) -> int | None:
         """Back against one of the room's walls, at a random position along it."""
         r = room.interior
         for _ in range(tries):
@@ -200,7 +239,9 @@ class _Placer:
                 continue
             cx = float(self.rng.uniform(rect.x0 + w / 2, rect.x1 - w / 2))
             cz = float(self.rng.uniform(rect.z0 + d / 2, rect.z1 - d / 2))
-            index = self.place(kind, room, cx, cz, host.turns, size=size, base_y=top_y, margin=0.02, parent=parent)
+            index = self.place(
+                kind, room, cx, cz, host.turns, size=size, base_y=top_y, margin=0.02, parent=parent
+            )
             if index is not None:
                 return index
         return None
@@ -212,26 +253,49 @@ class _Placer:
         offset = host.size[1] / 2 + gap + size[1] / 2
         fx, fz = host.front
         turns = host.turns + (2 if facing else 0)
-        return self.place(kind, self.apartment.room(host.room), host.cx + fx * offset, host.cz + fz * offset, turns,
-                          size=size, margin=0.05)
+        return self.place(
+            kind,
+            self.apartment.room(host.room),
+            host.cx + fx * offset,
+            host.cz + fz * offset,
+            turns,
+            size=size,
+            margin=0.05,
+        )
 
-    def beside(self, kind: str, anchor: int, sign: int, *, gap: float = 0.05, base_y: float = 0.0) -> int | None:
+    def beside(
+        self, kind: str, anchor: int, sign: int, *, gap: float = 0.05, base_y: float = 0.0
+    ) -> int | None:
         """Next to the anchor along its wall, backs aligned."""
         host = self.placed[anchor]
         size = self.size_of(kind)
         ax, az = host.along
         fx, fz = host.front
         step, back = host.size[0] / 2 + gap + size[0] / 2, size[1] / 2 - host.size[1] / 2
-        return self.place(kind, self.apartment.room(host.room), host.cx + sign * ax * step + fx * back,
-                          host.cz + sign * az * step + fz * back, host.turns, size=size, base_y=base_y, margin=0.02)
+        return self.place(
+            kind,
+            self.apartment.room(host.room),
+            host.cx + sign * ax * step + fx * back,
+            host.cz + sign * az * step + fz * back,
+            host.turns,
+            size=size,
+            base_y=base_y,
+            margin=0.02,
+        )
 
     def around_table(self, kind: str, table: int) -> list[int]:
         """Chairs at the table's sides, facing it."""
         host = self.placed[table]
         f = host.footprint
         chairs = []
-        for turns, (cx, cz, reach) in enumerate([((f.x0 + f.x1) / 2, f.z0, -1), (f.x1, (f.z0 + f.z1) / 2, 1),
-                                                 ((f.x0 + f.x1) / 2, f.z1, 1), (f.x0, (f.z0 + f.z1) / 2, -1)]):
+        for turns, (cx, cz, reach) in enumerate(
+            [
+                ((f.x0 + f.x1) / 2, f.z0, -1),
+                (f.x1, (f.z0 + f.z1) / 2, 1),
+                ((f.x0 + f.x1) / 2, f.z1, 1),
+                (f.x0, (f.z0 + f.z1) / 2, -1),
+            ]
+        ):
             if self.rng.random() < 0.25:
                 continue
             size = self.size_of(kind)
@@ -243,7 +307,7 @@ class _Placer:
         return chairs
 
     def hidden_behind(self, kind: str, occluder: str, room: Room, *, tries: int = 8) -> int | None:
-        """An object against a wall with a freestanding occluder 0.2-0.3 m in front of it (too narrow to enter)."""
+        """An object against a wall, a freestanding occluder 0.2-0.3 m in front (too narrow to enter)."""
         for _ in range(tries):
             hidden = self.against_wall(kind, room, tries=5)
             if hidden is None:
@@ -261,8 +325,13 @@ def _furnish_kitchen(p: _Placer, room: Room) -> None:
     p.against_wall("refrigerator", room)
     counter = p.against_wall("kitchen counter", room)
     if counter is not None:
-        for kind, probability in (("sink", 1.0), ("microwave", 0.8), ("coffee maker", 0.7), ("toaster", 0.5),
-                                  ("bottle", 0.6)):
+        for kind, probability in (
+            ("sink", 1.0),
+            ("microwave", 0.8),
+            ("coffee maker", 0.7),
+            ("toaster", 0.5),
+            ("bottle", 0.6),
+        ):
             if p.maybe(probability):
                 p.on(kind, counter)
     stove = p.against_wall("stove", room)
@@ -355,7 +424,9 @@ def _furnish_bathroom(p: _Placer, room: Room) -> None:
         host = p.placed[vanity]
         fx, fz = host.front
         back = host.size[1] / 2 + _WALL_GAP - _MOUNT_GAP - 0.02
-        p.place("mirror", room, host.cx - fx * back, host.cz - fz * back, host.turns, base_y=1.15, margin=0.02)
+        p.place(
+            "mirror", room, host.cx - fx * back, host.cz - fz * back, host.turns, base_y=1.15, margin=0.02
+        )
     if p.maybe(0.7):
         p.against_wall("bathroom cabinet", room)
     if p.maybe(0.5):
@@ -369,8 +440,13 @@ def _furnish_bathroom(p: _Placer, room: Room) -> None:
 
 def _furnish_corridor(p: _Placer, room: Room) -> None:
     side = ("north", "south")[int(p.rng.integers(2))]
-    for kind, probability in (("coat rack", 0.8), ("cabinet", 0.8), ("bench", 0.5), ("plant", 0.6),
-                              ("trash can", 0.3)):
+    for kind, probability in (
+        ("coat rack", 0.8),
+        ("cabinet", 0.8),
+        ("bench", 0.5),
+        ("plant", 0.6),
+        ("trash can", 0.3),
+    ):
         if p.maybe(probability):
             p.against_wall(kind, room, sides=(side,))
     for _ in range(int(p.rng.integers(1, 3))):
@@ -391,8 +467,15 @@ def _decorate(p: _Placer, room: Room) -> None:
                 ax, az = host.along
                 step = host.size[0] / 2 + 0.02 + size[0] / 2
                 shift = size[1] / 2 + _WALL_GAP - host.size[1] / 2 - _MOUNT_GAP
-                p.place("curtain", room, host.cx + sign * ax * step + fx * shift, host.cz + sign * az * step + fz * shift,
-                        host.turns, size=size, margin=0.01)
+                p.place(
+                    "curtain",
+                    room,
+                    host.cx + sign * ax * step + fx * shift,
+                    host.cz + sign * az * step + fz * shift,
+                    host.turns,
+                    size=size,
+                    margin=0.01,
+                )
     if room.name != "bathroom":
         for _ in range(int(p.rng.integers(1, 3))):
             p.mounted("picture", room, float(p.rng.uniform(1.3, 1.6)))
@@ -403,8 +486,11 @@ def _decorate(p: _Placer, room: Room) -> None:
 
 
 _FURNISHERS = {
-    "kitchen": _furnish_kitchen, "living room": _furnish_living_room, "bedroom": _furnish_bedroom,
-    "bathroom": _furnish_bathroom, "corridor": _furnish_corridor,
+    "kitchen": _furnish_kitchen,
+    "living room": _furnish_living_room,
+    "bedroom": _furnish_bedroom,
+    "bathroom": _furnish_bathroom,
+    "corridor": _furnish_corridor,
 }
 
 
@@ -421,8 +507,15 @@ def furnish(apartment: Apartment, rng: np.random.Generator) -> list[SceneObject]
         kind = KINDS[item.kind]
         order = colour_orders.setdefault(kind.category, [names[i] for i in rng.permutation(len(names))])
         used = sum(1 for o in objects if o.category == kind.category)
-        objects.append(SceneObject(
-            instance_id=index + 1, category=kind.category, room=item.room, colour_name=order[used % len(order)],
-            parts=item.parts, pattern=kind.pattern, parent_id=None if item.parent is None else item.parent + 1,
-        ))
+        objects.append(
+            SceneObject(
+                instance_id=index + 1,
+                category=kind.category,
+                room=item.room,
+                colour_name=order[used % len(order)],
+                parts=item.parts,
+                pattern=kind.pattern,
+                parent_id=None if item.parent is None else item.parent + 1,
+            )
+        )
     return objects

@@ -37,8 +37,12 @@ class Rect:
         return (x >= self.x0) & (x <= self.x1) & (z >= self.z0) & (z <= self.z1)
 
     def overlaps(self, other: Rect, margin: float = 0.0) -> bool:
-        return (self.x0 < other.x1 + margin and other.x0 < self.x1 + margin
-                and self.z0 < other.z1 + margin and other.z0 < self.z1 + margin)
+        return (
+            self.x0 < other.x1 + margin
+            and other.x0 < self.x1 + margin
+            and self.z0 < other.z1 + margin
+            and other.z0 < self.z1 + margin
+        )
 
     def inside(self, other: Rect) -> bool:
         return self.x0 >= other.x0 and self.x1 <= other.x1 and self.z0 >= other.z0 and self.z1 <= other.z1
@@ -113,7 +117,13 @@ def _wall_run(axis: str, at: float, start: float, end: float, gaps: list[tuple[f
     return [Part("box", (at - half, y0, a), (at + half, y1, b)) for a, b, y0, y1 in parts]
 
 
-_WALL_COLOURS = [(0.86, 0.84, 0.78), (0.80, 0.85, 0.86), (0.88, 0.82, 0.76), (0.82, 0.86, 0.80), (0.9, 0.88, 0.86)]
+_WALL_COLOURS = [
+    (0.86, 0.84, 0.78),
+    (0.80, 0.85, 0.86),
+    (0.88, 0.82, 0.76),
+    (0.82, 0.86, 0.80),
+    (0.9, 0.88, 0.86),
+]
 _FLOORS = {
     "living room": ((0.55, 0.38, 0.22), Pattern.PLANKS),
     "bedroom": ((0.62, 0.46, 0.30), Pattern.PLANKS),
@@ -125,8 +135,8 @@ _FLOORS = {
 
 def generate_apartment(rng: np.random.Generator) -> Apartment:
     """A seeded five-room plan: living room + kitchen | corridor | bedroom + bathroom."""
-    width = float(rng.uniform(7.6, 8.8))
-    north_depth = float(rng.uniform(3.8, 4.4))
+    width = float(rng.uniform(7.2, 8.4))
+    north_depth = float(rng.uniform(3.7, 4.2))
     corridor_depth = float(rng.uniform(1.4, 1.6))
     south_depth = float(rng.uniform(3.2, 3.8))
     living_width = float(rng.uniform(0.52, 0.6) * width)
@@ -166,7 +176,10 @@ def generate_apartment(rng: np.random.Generator) -> Apartment:
         start = float(rng.uniform(lo, max(lo, hi)))
         return start, start + door_width
 
-    gaps_c0 = {"living room": door_on(x_living, float(rng.uniform(1.4, 1.8))), "kitchen": door_on(x_kitchen, 1.0)}
+    gaps_c0 = {
+        "living room": door_on(x_living, float(rng.uniform(1.4, 1.8))),
+        "kitchen": door_on(x_kitchen, 1.0),
+    }
     gaps_c1 = {"bedroom": door_on(x_bedroom, 1.0), "bathroom": door_on(x_bathroom, 0.95)}
     x_split_north = x_living[1] if not mirrored else x_living[0]
     z_open = float(rng.uniform(0.5, max(0.6, z_c0 - 1.8)))
@@ -174,10 +187,21 @@ def generate_apartment(rng: np.random.Generator) -> Apartment:
     x_split_south = x_bedroom[1] if not mirrored else x_bedroom[0]
 
     doorways = tuple(
-        [Doorway(("corridor", r), Rect(g[0], z_c0 - half, g[1], z_c0 + half), "x") for r, g in sorted(gaps_c0.items())]
-        + [Doorway(("corridor", r), Rect(g[0], z_c1 - half, g[1], z_c1 + half), "x") for r, g in sorted(gaps_c1.items())]
-        + [Doorway(("living room", "kitchen"), Rect(x_split_north - half, gap_split[0], x_split_north + half,
-                                                   gap_split[1]), "z")]
+        [
+            Doorway(("corridor", r), Rect(g[0], z_c0 - half, g[1], z_c0 + half), "x")
+            for r, g in sorted(gaps_c0.items())
+        ]
+        + [
+            Doorway(("corridor", r), Rect(g[0], z_c1 - half, g[1], z_c1 + half), "x")
+            for r, g in sorted(gaps_c1.items())
+        ]
+        + [
+            Doorway(
+                ("living room", "kitchen"),
+                Rect(x_split_north - half, gap_split[0], x_split_north + half, gap_split[1]),
+                "z",
+            )
+        ]
     )
     walls = (
         _wall_run("x", 0.0, -half, width + half, [])
@@ -194,10 +218,25 @@ def generate_apartment(rng: np.random.Generator) -> Apartment:
     for room in rooms:
         colour, pattern = _FLOORS[room.name]
         r = room.interior
-        surfaces.append(Surface(0, (Part("box", (r.x0 - half, -0.05, r.z0 - half), (r.x1 + half, 0.0, r.z1 + half)),),
-                                colour, pattern))
-    surfaces.append(Surface(0, (Part("box", (-half, WALL_HEIGHT, -half), (width + half, WALL_HEIGHT + 0.05,
-                                                                         depth + half)),),
-                            (0.95, 0.95, 0.93), Pattern.PAINT))
-    return Apartment(rooms=rooms, doorways=doorways, extent=Rect(-half, -half, width + half, depth + half),
-                     surfaces=tuple(surfaces))
+        surfaces.append(
+            Surface(
+                0,
+                (Part("box", (r.x0 - half, -0.05, r.z0 - half), (r.x1 + half, 0.0, r.z1 + half)),),
+                colour,
+                pattern,
+            )
+        )
+    surfaces.append(
+        Surface(
+            0,
+            (Part("box", (-half, WALL_HEIGHT, -half), (width + half, WALL_HEIGHT + 0.05, depth + half)),),
+            (0.95, 0.95, 0.93),
+            Pattern.PAINT,
+        )
+    )
+    return Apartment(
+        rooms=rooms,
+        doorways=doorways,
+        extent=Rect(-half, -half, width + half, depth + half),
+        surfaces=tuple(surfaces),
+    )

@@ -72,8 +72,20 @@ class SceneMesh:
 
 
 _BOX_FACES = np.array(
-    [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-     [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]],
+    [
+        [0, 1, 3],
+        [0, 3, 2],
+        [4, 6, 7],
+        [4, 7, 5],
+        [0, 4, 5],
+        [0, 5, 1],
+        [2, 3, 7],
+        [2, 7, 6],
+        [0, 2, 6],
+        [0, 6, 4],
+        [1, 5, 7],
+        [1, 7, 3],
+    ],
     dtype=np.int64,
 )
 _CYLINDER_SEGMENTS = 16
@@ -102,7 +114,9 @@ def triangulate_part(part: Part) -> tuple[np.ndarray, np.ndarray]:
     return vertices, np.concatenate([sides, bottom_cap, top_cap])
 
 
-def _outward(vertices: np.ndarray, triangles: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _outward(
+    vertices: np.ndarray, triangles: np.ndarray, centre: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Flip triangles whose normal points toward the part's centre (parts are convex); unit normals."""
     a, b, c = (vertices[triangles[:, k]] for k in range(3))
     normals = np.cross(b - a, c - a)
@@ -143,7 +157,9 @@ def build_scene_mesh(surfaces: list[Surface]) -> SceneMesh:
     )
 
 
-def sample_surface(mesh: SceneMesh, instance_id: int, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_surface(
+    mesh: SceneMesh, instance_id: int, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """``count`` points drawn uniformly by area on an instance's triangles, with their outward normals.
 
     p = a + u (b - a) + v (c - a) with (u, v) folded into the triangle (u + v <= 1)."""

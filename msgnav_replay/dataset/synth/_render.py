@@ -80,13 +80,17 @@ def camera_rays(camera: Camera) -> np.ndarray:
     rays[:, :3] = camera.pose[:3, 3]
     rotation = camera.pose[:3, :3].astype(np.float32)
     # d_world = R d_cam, written out per column (a 3x3 product needs no BLAS threads).
-    rays[:, 3:] = local[:, :1] * rotation[:, 0] + local[:, 1:2] * rotation[:, 1] + local[:, 2:] * rotation[:, 2]
+    rays[:, 3:] = (
+        local[:, :1] * rotation[:, 0] + local[:, 1:2] * rotation[:, 1] + local[:, 2:] * rotation[:, 2]
+    )
     return rays
 
 
 def _hash(cells: np.ndarray) -> np.ndarray:
-    """Value noise in [0, 1) per integer cell: frac(|sin(c . (12.9898, 78.233, 37.719))| * 43758.5453)."""
-    return np.modf(np.abs(np.sin(cells.astype(np.float64) @ np.array([12.9898, 78.233, 37.719]))) * 43758.5453)[0]
+    """Value noise in [0, 1) per integer cell: ((i * 73856093) ^ (j * 19349663) ^ (k * 83492791)) mod 1024 / 1024."""
+    c = cells.astype(np.int64)
+    mixed = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791)
+    return ((mixed & 1023) / 1024.0).astype(np.float32)
 
 
 def texture(pattern: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -103,8 +107,11 @@ def texture(pattern: np.ndarray, points: np.ndarray) -> np.ndarray:
     planks = pattern == Pattern.PLANKS
     plank = np.floor(z[planks] / 0.16)
     seam = np.modf(z[planks] / 0.16)[0] < 0.05
-    value[planks] = (0.82 + 0.25 * _hash(np.stack([plank, plank * 0.0, plank], 1))
-                     + 0.04 * np.sin(x[planks] * 40.0 + plank)) * np.where(seam, 0.6, 1.0)
+    value[planks] = (
+        0.82
+        + 0.25 * _hash(np.stack([plank, plank * 0.0, plank], 1))
+        + 0.04 * np.sin(x[planks] * 40.0 + plank)
+    ) * np.where(seam, 0.6, 1.0)
     tiles = pattern == Pattern.TILES
     fx, fz = np.modf(np.abs(x[tiles]) / 0.3)[0], np.modf(np.abs(z[tiles]) / 0.3)[0]
     grout = (fx < 0.04) | (fz < 0.04)
@@ -113,11 +120,15 @@ def texture(pattern: np.ndarray, points: np.ndarray) -> np.ndarray:
     return value
 
 
-def shade(mesh: SceneMesh, triangle: np.ndarray, points: np.ndarray, directions: np.ndarray, depth: np.ndarray) -> np.ndarray:
+def shade(
+    mesh: SceneMesh, triangle: np.ndarray, points: np.ndarray, directions: np.ndarray, depth: np.ndarray
+) -> np.ndarray:
     """Linear RGB of hits: colour * texture * (0.25 + 0.35 max(0, n.sun) + 0.45 |n.view|) / (1 + 0.02 t^2),
     with n turned toward the camera. Stored images apply a gamma of 2 (sqrt)."""
     normals = mesh.normals[triangle]
-    facing = np.einsum("ij,ij->i", normals, directions) / np.sqrt(np.einsum("ij,ij->i", directions, directions))
+    facing = np.einsum("ij,ij->i", normals, directions) / np.sqrt(
+        np.einsum("ij,ij->i", directions, directions)
+    )
     sun = (normals @ _SUN) * -np.sign(facing)
     light = 0.25 + 0.35 * np.clip(sun, 0.0, None) + 0.45 * np.abs(facing)
     light *= texture(mesh.pattern[triangle], points) / (1.0 + 0.02 * depth**2)
@@ -130,7 +141,7 @@ def render(mesh: SceneMesh, camera: Camera, max_depth: float) -> View:
     hits = mesh.raycasting.cast_rays(o3d.core.Tensor(rays))
     t_hit = hits["t_hit"].numpy()
     hit = np.isfinite(t_hit)
-    triangle = np.where(hit, hits["primitive_ids"].numpy(), 0).astype(np.int64)
+    triangle = np.where(hit, hits["primitive_ids"].numpy(), 0)
     depth = np.where(hit, t_hit, 0.0).astype(np.float32)
     points = rays[:, :3] + rays[:, 3:] * depth[:, None]
     rgb = shade(mesh, triangle, points, rays[:, 3:], depth) * hit[:, None]

@@ -52,55 +52,108 @@ def build_shape(shape: str, w: float, d: float, h: float) -> Built:
     if shape == "table":
         leg, inset = 0.05, 0.03
         legs = tuple(
-            _box(sx * (x - inset) - leg / 2, sx * (x - inset) + leg / 2, 0.0, h - 0.04,
-                 sz * (z - inset) - leg / 2, sz * (z - inset) + leg / 2)
-            for sx in (-1, 1) for sz in (-1, 1)
+            _box(
+                sx * (x - inset) - leg / 2,
+                sx * (x - inset) + leg / 2,
+                0.0,
+                h - 0.04,
+                sz * (z - inset) - leg / 2,
+                sz * (z - inset) + leg / 2,
+            )
+            for sx in (-1, 1)
+            for sz in (-1, 1)
         )
         return Built((_box(-x, x, h - 0.04, h, -z, z),) + legs, (_inset(w, d, 0.04), h))
     if shape == "chair":
         seat, leg = 0.45, 0.04
-        legs = tuple(_box(sx * (x - leg) - leg / 2, sx * (x - leg) + leg / 2, 0.0, seat - 0.05,
-                          sz * (z - leg) - leg / 2, sz * (z - leg) + leg / 2) for sx in (-1, 1) for sz in (-1, 1))
-        return Built((_box(-x, x, seat - 0.05, seat, -z, z), _box(-x, x, seat, h, -z, -z + 0.05)) + legs, None)
+        legs = tuple(
+            _box(
+                sx * (x - leg) - leg / 2,
+                sx * (x - leg) + leg / 2,
+                0.0,
+                seat - 0.05,
+                sz * (z - leg) - leg / 2,
+                sz * (z - leg) + leg / 2,
+            )
+            for sx in (-1, 1)
+            for sz in (-1, 1)
+        )
+        return Built(
+            (_box(-x, x, seat - 0.05, seat, -z, z), _box(-x, x, seat, h, -z, -z + 0.05)) + legs, None
+        )
     if shape == "couch":
         seat, back, arm = 0.42, 0.22, 0.15
-        parts = (_box(-x, x, 0.0, seat, -z, z), _box(-x, x, seat, h, -z, -z + back),
-                 _box(-x, -x + arm, seat, seat + 0.2, -z + back, z), _box(x - arm, x, seat, seat + 0.2, -z + back, z))
+        parts = (
+            _box(-x, x, 0.0, seat, -z, z),
+            _box(-x, x, seat, h, -z, -z + back),
+            _box(-x, -x + arm, seat, seat + 0.2, -z + back, z),
+            _box(x - arm, x, seat, seat + 0.2, -z + back, z),
+        )
         return Built(parts, (Rect(-x + arm + 0.03, -z + back + 0.03, x - arm - 0.03, z - 0.05), seat))
     if shape == "bed":
-        return Built((_box(-x, x, 0.0, h, -z + 0.06, z), _box(-x, x, 0.0, 1.0, -z, -z + 0.06)),
-                     (Rect(-x + 0.05, -z + 0.1, x - 0.05, -z + 0.55), h))
+        return Built(
+            (_box(-x, x, 0.0, h, -z + 0.06, z), _box(-x, x, 0.0, 1.0, -z, -z + 0.06)),
+            (Rect(-x + 0.05, -z + 0.1, x - 0.05, -z + 0.55), h),
+        )
     if shape == "shelf":
         side, board = 0.03, 0.025
         levels = max(3, int(h / 0.38))
-        boards = tuple(_box(-x + side, x - side, i * h / levels, i * h / levels + board, -z + 0.02, z)
-                       for i in range(levels))
-        parts = (_box(-x + side, x - side, 0.0, h, -z, -z + 0.02), _box(-x, -x + side, 0.0, h, -z, z),
-                 _box(x - side, x, 0.0, h, -z, z), _box(-x + side, x - side, h - board, h, -z + 0.02, z))
+        boards = tuple(
+            _box(-x + side, x - side, i * h / levels, i * h / levels + board, -z + 0.02, z)
+            for i in range(levels)
+        )
+        parts = (
+            _box(-x + side, x - side, 0.0, h, -z, -z + 0.02),
+            _box(-x, -x + side, 0.0, h, -z, z),
+            _box(x - side, x, 0.0, h, -z, z),
+            _box(-x + side, x - side, h - board, h, -z + 0.02, z),
+        )
         return Built(parts + boards, (_inset(w, d, 0.03), h))
     if shape == "lamp":
         shade = min(0.3, 0.45 * h)
-        parts = (_box(-0.6 * x, 0.6 * x, 0.0, 0.03, -0.6 * z, 0.6 * z, "cylinder"),
-                 _box(-0.015, 0.015, 0.03, h - shade, -0.015, 0.015),
-                 _box(-x, x, h - shade, h, -z, z, "cylinder"))
+        parts = (
+            _box(-0.6 * x, 0.6 * x, 0.0, 0.03, -0.6 * z, 0.6 * z, "cylinder"),
+            _box(-0.015, 0.015, 0.03, h - shade, -0.015, 0.015),
+            _box(-x, x, h - shade, h, -z, z, "cylinder"),
+        )
         return Built(parts, None)
     if shape == "plant":
         pot = 0.3 * h
-        return Built((_box(-0.6 * x, 0.6 * x, 0.0, pot, -0.6 * z, 0.6 * z, "cylinder"),
-                      _box(-x, x, pot, h, -z, z, "cylinder")), None)
+        return Built(
+            (
+                _box(-0.6 * x, 0.6 * x, 0.0, pot, -0.6 * z, 0.6 * z, "cylinder"),
+                _box(-x, x, pot, h, -z, z, "cylinder"),
+            ),
+            None,
+        )
     if shape == "toilet":
         tank = 0.2
-        return Built((_box(-0.9 * x, 0.9 * x, 0.0, 0.42, -z + tank, z), _box(-x, x, 0.0, h, -z, -z + tank)),
-                     (Rect(-x + 0.03, -z + 0.03, x - 0.03, -z + tank - 0.03), h))
+        return Built(
+            (_box(-0.9 * x, 0.9 * x, 0.0, 0.42, -z + tank, z), _box(-x, x, 0.0, h, -z, -z + tank)),
+            (Rect(-x + 0.03, -z + 0.03, x - 0.03, -z + tank - 0.03), h),
+        )
     if shape == "tub":
         wall = 0.07
-        return Built((_box(-x, x, 0.0, 0.1, -z, z), _box(-x, x, 0.1, h, -z, -z + wall),
-                      _box(-x, x, 0.1, h, z - wall, z), _box(-x, -x + wall, 0.1, h, -z + wall, z - wall),
-                      _box(x - wall, x, 0.1, h, -z + wall, z - wall)), None)
+        return Built(
+            (
+                _box(-x, x, 0.0, 0.1, -z, z),
+                _box(-x, x, 0.1, h, -z, -z + wall),
+                _box(-x, x, 0.1, h, z - wall, z),
+                _box(-x, -x + wall, 0.1, h, -z + wall, z - wall),
+                _box(x - wall, x, 0.1, h, -z + wall, z - wall),
+            ),
+            None,
+        )
     if shape == "rack":
-        return Built((_box(-0.5 * x, 0.5 * x, 0.0, 0.04, -0.5 * z, 0.5 * z, "cylinder"),
-                      _box(-0.02, 0.02, 0.04, h, -0.02, 0.02),
-                      _box(-x, x, h - 0.15, h - 0.11, -0.02, 0.02), _box(-0.02, 0.02, h - 0.15, h - 0.11, -z, z)), None)
+        return Built(
+            (
+                _box(-0.5 * x, 0.5 * x, 0.0, 0.04, -0.5 * z, 0.5 * z, "cylinder"),
+                _box(-0.02, 0.02, 0.04, h, -0.02, 0.02),
+                _box(-x, x, h - 0.15, h - 0.11, -0.02, 0.02),
+                _box(-0.02, 0.02, h - 0.15, h - 0.11, -z, z),
+            ),
+            None,
+        )
     raise ValueError(f"unknown shape {shape!r}")
 
 
@@ -159,7 +212,9 @@ KINDS: dict[str, Kind] = {
     "laptop": Kind("laptop", "block", (0.32, 0.36), (0.22, 0.25), (0.02, 0.03)),
     "keyboard": Kind("keyboard", "block", (0.42, 0.46), (0.13, 0.15), (0.02, 0.03)),
     "pillow": Kind("pillow", "block", (0.5, 0.6), (0.3, 0.36), (0.12, 0.15), _FABRIC),
-    "laundry basket": Kind("laundry basket", "cylinder", (0.4, 0.5), (0.4, 0.5), (0.45, 0.55), Pattern.CHECKER),
+    "laundry basket": Kind(
+        "laundry basket", "cylinder", (0.4, 0.5), (0.4, 0.5), (0.45, 0.55), Pattern.CHECKER
+    ),
     "suitcase": Kind("suitcase", "block", (0.45, 0.55), (0.22, 0.28), (0.65, 0.75)),
     "toilet": Kind("toilet", "toilet", (0.38, 0.42), (0.65, 0.7), (0.75, 0.8)),
     "bathtub": Kind("bathtub", "tub", (1.6, 1.7), (0.7, 0.8), (0.55, 0.6)),

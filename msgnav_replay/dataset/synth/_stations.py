@@ -1,13 +1,14 @@
 """The nav map, the stations on the free floor and the nav graph between them.
 
 Nav map: floor cells (room interiors and doorway gaps) at ``nav_resolution``,
-minus object footprints, minus every cell closer than the agent radius to a
-blocked cell (clearance = EDT * res - res / 2, the distance from a cell centre
-to the nearest blocked cell's edge), restricted to the largest 4-connected
-component. Stations: a lattice about ``station_spacing`` apart in every room
-plus one at every doorway, each snapped to the nearest navigable cell; nav-graph
-links join stations up to 1.5 spacings apart whose straight segment stays on
-navigable cells.
+minus every cell that touches an object footprint, minus every cell closer
+than the agent radius to a blocked cell (clearance = EDT * res - res * sqrt(2) / 2,
+a lower bound of the distance from a cell centre to anything inside the nearest
+blocked cell), restricted to the largest 4-connected component.
+Stations: a lattice about ``station_spacing`` apart in every room plus one at
+every doorway, each snapped to the nearest navigable cell; nav-graph links join
+stations up to 1.5 spacings apart whose straight segment stays on navigable
+cells.
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ _FLAT_OBJECT = 0.03
 """Objects lower than this (mats, m) do not block the agent."""
 
 
-def _rasterise(navmap_shape: tuple[int, int], origin: np.ndarray, res: float, rects: list[Rect]) -> np.ndarray:
+def _rasterise(
+    navmap_shape: tuple[int, int], origin: np.ndarray, res: float, rects: list[Rect]
+) -> np.ndarray:
     """bool [H, W]: cells whose centre lies in any rectangle."""
     rows, cols = navmap_shape
     x = origin[0] + (np.arange(cols) + 0.5) * res
@@ -45,12 +48,20 @@ def build_navmap(apartment: Apartment, objects: list[SceneObject], config: Synth
     e = apartment.extent
     origin = np.array([e.x0 - 0.25, e.z0 - 0.25])
     shape = (int(np.ceil((e.z1 - e.z0 + 0.5) / res)), int(np.ceil((e.x1 - e.x0 + 0.5) / res)))
-    floor = _rasterise(shape, origin, res, [room.interior for room in apartment.rooms]
-                       + [door.gap for door in apartment.doorways])
-    obstacles = [Rect(o.bbox_min[0], o.bbox_min[2], o.bbox_max[0], o.bbox_max[2]) for o in objects
-                 if o.bbox_min[1] < config.camera_height and o.bbox_max[1] > _FLAT_OBJECT]
+    floor = _rasterise(
+        shape,
+        origin,
+        res,
+        [room.interior for room in apartment.rooms] + [door.gap for door in apartment.doorways],
+    )
+    grow = res / 2.0  # a cell is blocked when it touches the footprint, not only when its centre is inside
+    obstacles = [
+        Rect(o.bbox_min[0] - grow, o.bbox_min[2] - grow, o.bbox_max[0] + grow, o.bbox_max[2] + grow)
+        for o in objects
+        if o.bbox_min[1] < config.camera_height and o.bbox_max[1] > _FLAT_OBJECT
+    ]
     free = floor & ~_rasterise(shape, origin, res, obstacles)
-    clearance = ndimage.distance_transform_edt(free) * res - res / 2.0
+    clearance = ndimage.distance_transform_edt(free) * res - res * np.sqrt(2.0) / 2.0
     navigable = free & (clearance >= config.agent_radius)
     labels, count = ndimage.label(navigable)
     if count > 1:
@@ -60,7 +71,7 @@ def build_navmap(apartment: Apartment, objects: list[SceneObject], config: Synth
 
 
 def segment_clear(navmap: NavMap, a: np.ndarray, b: np.ndarray, step: float = 0.025) -> bool:
-    """True when every point a + s (b - a), sampled every ``step`` m, is on a navigable cell ((x, z) inputs)."""
+    """True when every point a + s (b - a) (x, z), sampled every ``step`` m, is on a navigable cell."""
     count = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
     s = np.linspace(0.0, 1.0, count)[:, None]
     return bool(navmap.is_navigable(a + s * (b - a)).all())
@@ -84,7 +95,7 @@ def _lattice(rect: Rect, spacing: float) -> np.ndarray:
 
 
 def place_stations(apartment: Apartment, navmap: NavMap, config: SynthConfig) -> StationGraph:
-    """Stations on the free floor about ``station_spacing`` apart, linked where the straight passage is clear."""
+    """Stations on the free floor about ``station_spacing`` apart, linked where straight passage is clear."""
     spacing = config.station_spacing
     candidates = [np.array([door.centre for door in apartment.doorways])]
     candidates += [_lattice(room.interior, spacing) for room in apartment.rooms]
@@ -103,10 +114,16 @@ def place_stations(apartment: Apartment, navmap: NavMap, config: SynthConfig) ->
             kept.append(point)
     xz = np.array(sorted(kept, key=lambda p: (round(p[1], 6), round(p[0], 6))))
     distance = np.linalg.norm(xz[:, None] - xz[None], axis=-1)
-    edges = {(i, j) for i in range(len(xz)) for j in range(i + 1, len(xz))
-             if distance[i, j] <= 1.5 * spacing and segment_clear(navmap, xz[i], xz[j])}
+    edges = {
+        (i, j)
+        for i in range(len(xz))
+        for j in range(i + 1, len(xz))
+        if distance[i, j] <= 1.5 * spacing and segment_clear(navmap, xz[i], xz[j])
+    }
     edges = _join_components(xz, edges, distance, navmap, spacing)
-    adjacency = csr_matrix((np.ones(len(edges)), ([i for i, _ in edges], [j for _, j in edges])), shape=(len(xz),) * 2)
+    adjacency = csr_matrix(
+        (np.ones(len(edges)), ([i for i, _ in edges], [j for _, j in edges])), shape=(len(xz),) * 2
+    )
     _, labels = connected_components(adjacency, directed=False)
     main = np.flatnonzero(labels == np.bincount(labels).argmax())
     renumber = {int(old): new for new, old in enumerate(main)}
@@ -117,12 +134,15 @@ def place_stations(apartment: Apartment, navmap: NavMap, config: SynthConfig) ->
             neighbors[renumber[j]].add(renumber[i])
     positions = np.stack([xz[main, 0], np.full(len(main), navmap.floor_y), xz[main, 1]], axis=1)
     rooms = tuple(apartment.room_at(x, z) or "corridor" for x, _, z in positions)
-    return StationGraph(positions=positions, neighbors=tuple(tuple(sorted(n)) for n in neighbors), rooms=rooms)
+    return StationGraph(
+        positions=positions, neighbors=tuple(tuple(sorted(n)) for n in neighbors), rooms=rooms
+    )
 
 
-def _join_components(xz: np.ndarray, edges: set[tuple[int, int]], distance: np.ndarray, navmap: NavMap,
-                     spacing: float) -> set[tuple[int, int]]:
-    """Add the shortest clear links (up to 3 spacings) between nav-graph components until none joins more."""
+def _join_components(
+    xz: np.ndarray, edges: set[tuple[int, int]], distance: np.ndarray, navmap: NavMap, spacing: float
+) -> set[tuple[int, int]]:
+    """Add the shortest clear links (up to 2.5 spacings) between nav-graph components while any joins."""
     edges = set(edges)
     while True:
         rows = [i for i, _ in edges]
@@ -131,8 +151,12 @@ def _join_components(xz: np.ndarray, edges: set[tuple[int, int]], distance: np.n
         count, labels = connected_components(graph, directed=False)
         if count == 1:
             return edges
-        pairs = sorted((distance[i, j], i, j) for i in range(len(xz)) for j in range(i + 1, len(xz))
-                       if labels[i] != labels[j] and distance[i, j] <= 3.0 * spacing)
+        pairs = sorted(
+            (distance[i, j], i, j)
+            for i in range(len(xz))
+            for j in range(i + 1, len(xz))
+            if labels[i] != labels[j] and distance[i, j] <= 2.5 * spacing
+        )
         link = next(((i, j) for _, i, j in pairs if segment_clear(navmap, xz[i], xz[j])), None)
         if link is None:
             return edges

@@ -43,8 +43,9 @@ def view_yaws(config: SynthConfig) -> np.ndarray:
     return (np.arange(config.views_per_station) - (config.views_per_station - 1) / 2.0) * config.view_step_deg
 
 
-def _record_frames(scene_dir: Path, mesh: SceneMesh, stations: StationGraph, config: SynthConfig,
-                   object_count: int) -> tuple[list[dict], dict[int, set[int]]]:
+def _record_frames(
+    scene_dir: Path, mesh: SceneMesh, stations: StationGraph, config: SynthConfig, object_count: int
+) -> tuple[list[dict], dict[int, set[int]]]:
     """Render and write every station's views; frame rows and, per instance, the stations that see it well."""
     fx, fy, cx, cy = intrinsics_from_hfov(config.width, config.height, config.hfov_deg)
     for folder in (schema.RGB_DIR, schema.DEPTH_DIR, schema.INSTANCES_DIR):
@@ -58,25 +59,49 @@ def _record_frames(scene_dir: Path, mesh: SceneMesh, stations: StationGraph, con
             frame_id = station_id * config.views_per_station + view
             pose = look_pose(eye, float(yaw), config.pitch_deg)
             image = render(mesh, Camera(pose, fx, fy, cx, cy, config.width, config.height), config.max_depth)
-            names = {kind: f"{kind}/{frame_id:06d}.{ext}" for kind, ext in
-                     ((schema.RGB_DIR, "jpg"), (schema.DEPTH_DIR, "png"), (schema.INSTANCES_DIR, "png"))}
+            names = {
+                kind: f"{kind}/{frame_id:06d}.{ext}"
+                for kind, ext in (
+                    (schema.RGB_DIR, "jpg"),
+                    (schema.DEPTH_DIR, "png"),
+                    (schema.INSTANCES_DIR, "png"),
+                )
+            }
             write_jpeg(scene_dir / names[schema.RGB_DIR], image.rgb, config.jpeg_quality)
             write_png(scene_dir / names[schema.DEPTH_DIR], image.depth_mm)
             write_png(scene_dir / names[schema.INSTANCES_DIR], image.instances)
             best = np.maximum(best, np.bincount(image.instances.ravel(), minlength=object_count + 1))
-            rows.append({
-                "frame_id": frame_id, "station_id": station_id, "rgb": names[schema.RGB_DIR],
-                "depth": names[schema.DEPTH_DIR], "instances": names[schema.INSTANCES_DIR],
-                "pose": [float(v) for v in pose.ravel()], "fx": fx, "fy": fy, "cx": cx, "cy": cy,
-                "width": config.width, "height": config.height, "depth_scale": 1000.0,
-            })
+            rows.append(
+                {
+                    "frame_id": frame_id,
+                    "station_id": station_id,
+                    "rgb": names[schema.RGB_DIR],
+                    "depth": names[schema.DEPTH_DIR],
+                    "instances": names[schema.INSTANCES_DIR],
+                    "pose": [float(v) for v in pose.ravel()],
+                    "fx": fx,
+                    "fy": fy,
+                    "cx": cx,
+                    "cy": cy,
+                    "width": config.width,
+                    "height": config.height,
+                    "depth_scale": 1000.0,
+                }
+            )
         for instance_id in np.flatnonzero(best[1:] >= min_pixels) + 1:
             seen_from.setdefault(int(instance_id), set()).add(station_id)
     return rows, seen_from
 
 
-def _goal_image(path: Path, mesh: SceneMesh, target: SceneObject, viewpoints: np.ndarray, fractions: np.ndarray,
-                config: SynthConfig, rng: np.random.Generator) -> None:
+def _goal_image(
+    path: Path,
+    mesh: SceneMesh,
+    target: SceneObject,
+    viewpoints: np.ndarray,
+    fractions: np.ndarray,
+    config: SynthConfig,
+    rng: np.random.Generator,
+) -> None:
     """A picture of the target from one of its best viewpoints, looking at its centre."""
     best = np.argsort(-fractions, kind="stable")[:5]
     viewpoint = viewpoints[best[int(rng.integers(len(best)))]]
@@ -115,20 +140,39 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
     navmap = build_navmap(apartment, objects, config)
     stations = place_stations(apartment, navmap, config)
 
-    write_npz(scene_dir / schema.NAVMAP_NPZ, {
-        "navigable": navmap.navigable, "origin": navmap.origin.astype(np.float64),
-        "resolution": np.float64(navmap.resolution), "floor_y": np.float64(navmap.floor_y),
-    })
-    write_table(scene_dir / schema.STATIONS_PARQUET, [
-        {"station_id": i, "position": [float(v) for v in p], "neighbors": list(stations.neighbors[i])}
-        for i, p in enumerate(stations.positions)
-    ], schema.STATIONS_SCHEMA)
-    write_table(scene_dir / schema.OBJECTS_PARQUET, [
-        {"instance_id": o.instance_id, "category": o.category, "room": o.room,
-         "center": [float(v) for v in o.center], "bbox_min": [float(v) for v in o.bbox_min],
-         "bbox_max": [float(v) for v in o.bbox_max], "description": describe(o, objects)}
-        for o in objects
-    ], schema.OBJECTS_SCHEMA)
+    write_npz(
+        scene_dir / schema.NAVMAP_NPZ,
+        {
+            "navigable": navmap.navigable,
+            "origin": navmap.origin.astype(np.float64),
+            "resolution": np.float64(navmap.resolution),
+            "floor_y": np.float64(navmap.floor_y),
+        },
+    )
+    write_table(
+        scene_dir / schema.STATIONS_PARQUET,
+        [
+            {"station_id": i, "position": [float(v) for v in p], "neighbors": list(stations.neighbors[i])}
+            for i, p in enumerate(stations.positions)
+        ],
+        schema.STATIONS_SCHEMA,
+    )
+    write_table(
+        scene_dir / schema.OBJECTS_PARQUET,
+        [
+            {
+                "instance_id": o.instance_id,
+                "category": o.category,
+                "room": o.room,
+                "center": [float(v) for v in o.center],
+                "bbox_min": [float(v) for v in o.bbox_min],
+                "bbox_max": [float(v) for v in o.bbox_max],
+                "description": describe(o, objects),
+            }
+            for o in objects
+        ],
+        schema.OBJECTS_SCHEMA,
+    )
     frame_rows, seen_from = _record_frames(scene_dir, mesh, stations, config, len(objects))
     write_table(scene_dir / schema.FRAMES_PARQUET, frame_rows, schema.FRAMES_SCHEMA)
 
@@ -157,17 +201,37 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
             if planned.image_target is not None:
                 image = f"{schema.GOALS_DIR}/{episode_id}-{k}.jpg"
                 target = planned.image_target
-                _goal_image(out_dir / image, mesh, by_id[target], viewpoints[target], fractions[target], config,
-                            episode_rng)
+                _goal_image(
+                    out_dir / image,
+                    mesh,
+                    by_id[target],
+                    viewpoints[target],
+                    fractions[target],
+                    config,
+                    episode_rng,
+                )
             subtasks.append(_subtask_json(planned, image))
-        lines.append({"episode_id": episode_id, "scene": scene_id, "start_station": start, "subtasks": subtasks})
-    summary = SceneSummary(scene_id, len(objects), len({o.category for o in objects}), len(stations.positions),
-                           len(frame_rows), len(lines))
+        lines.append(
+            {"episode_id": episode_id, "scene": scene_id, "start_station": start, "subtasks": subtasks}
+        )
+    summary = SceneSummary(
+        scene_id,
+        len(objects),
+        len({o.category for o in objects}),
+        len(stations.positions),
+        len(frame_rows),
+        len(lines),
+    )
     return lines, summary
 
 
-def synthesize(out_dir: str | Path, config: SynthConfig, *, overwrite: bool = False,
-               progress: Callable[[SceneSummary], None] | None = None) -> Path:
+def synthesize(
+    out_dir: str | Path,
+    config: SynthConfig,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[SceneSummary], None] | None = None,
+) -> Path:
     """Write a synthetic format-v1 dataset to ``out_dir`` and return its path.
 
     Refuses a non-empty folder unless ``overwrite``, which first removes a previous
@@ -191,9 +255,17 @@ def synthesize(out_dir: str | Path, config: SynthConfig, *, overwrite: bool = Fa
         if progress is not None:
             progress(summary)
     write_jsonl(out / schema.EPISODES_JSONL, episodes)
-    write_json(out / schema.DATASET_JSON, {
-        "format": schema.FORMAT_NAME, "version": schema.FORMAT_VERSION, "name": config.name,
-        "success_distance": config.success_distance, "scenes": scene_ids, "camera_height": config.camera_height,
-        "license": "CC0-1.0", "source": f"msgnav-replay synth, seed {config.seed}",
-    })
+    write_json(
+        out / schema.DATASET_JSON,
+        {
+            "format": schema.FORMAT_NAME,
+            "version": schema.FORMAT_VERSION,
+            "name": config.name,
+            "success_distance": config.success_distance,
+            "scenes": scene_ids,
+            "camera_height": config.camera_height,
+            "license": "CC0-1.0",
+            "source": f"msgnav-replay synth, seed {config.seed}",
+        },
+    )
     return out

@@ -36,8 +36,9 @@ def exposed_samples(mesh: SceneMesh, instance_id: int, count: int, rng: np.rando
     return points[~blocked], normals[~blocked]
 
 
-def visible_fraction(mesh: SceneMesh, cameras: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                     config: SynthConfig) -> np.ndarray:
+def visible_fraction(
+    mesh: SceneMesh, cameras: np.ndarray, points: np.ndarray, normals: np.ndarray, config: SynthConfig
+) -> np.ndarray:
     """For each camera centre [C, 3], seen / facing over the surface points [P, 3] (0 when < 6 face it)."""
     offsets = points[None, :, :] - cameras[:, None, :]
     facing = np.einsum("cpk,pk->cp", -offsets, normals) > 0
@@ -48,9 +49,13 @@ def visible_fraction(mesh: SceneMesh, cameras: np.ndarray, points: np.ndarray, n
     # Direction scaled so that t = 1 stops 1 cm before the point: its own face does not occlude it.
     shortened = offsets * (1.0 - 0.01 / np.maximum(length, 1e-9))[..., None]
     rays = np.concatenate([np.broadcast_to(cameras[:, None, :], offsets.shape), shortened], axis=-1)
-    occluded = mesh.raycasting.test_occlusions(
-        o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)), tnear=0.0, tfar=1.0
-    ).numpy().reshape(length.shape)
+    occluded = (
+        mesh.raycasting.test_occlusions(
+            o3d.core.Tensor(rays.reshape(-1, 6).astype(np.float32)), tnear=0.0, tfar=1.0
+        )
+        .numpy()
+        .reshape(length.shape)
+    )
     seen = facing & in_view & ~occluded
     count = facing.sum(axis=1)
     return np.where(count >= _MIN_FACING, seen.sum(axis=1) / np.maximum(count, 1), 0.0)
@@ -67,8 +72,9 @@ def candidate_positions(navmap: NavMap, obj: SceneObject, config: SynthConfig) -
     return xz[gap <= config.viewpoint_radius]
 
 
-def object_viewpoints(mesh: SceneMesh, navmap: NavMap, obj: SceneObject, config: SynthConfig,
-                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def object_viewpoints(
+    mesh: SceneMesh, navmap: NavMap, obj: SceneObject, config: SynthConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Viewpoints [N, 3] (x, floor_y, z) from which the object is well seen, and their visible fractions."""
     xz = candidate_positions(navmap, obj, config)
     points, normals = exposed_samples(mesh, obj.instance_id, config.surface_samples, rng)

@@ -38,7 +38,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    """uint8 RGB [H, W, 3] or uint16 [H, W] -> PNG at zlib level 6 (level 9 is 5x slower for ~8% smaller depth)."""
+    """uint8 RGB [H, W, 3] or uint16 [H, W] -> PNG at zlib level 6 (level 9: 5x slower, ~8% smaller)."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 6]):
@@ -47,7 +47,14 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 def write_jpeg(path: Path, rgb: np.ndarray, quality: int) -> None:
     """uint8 RGB -> baseline JPEG at a fixed quality (no optimisation passes that could vary)."""
-    params = [cv2.IMWRITE_JPEG_QUALITY, quality, cv2.IMWRITE_JPEG_OPTIMIZE, 0, cv2.IMWRITE_JPEG_PROGRESSIVE, 0]
+    params = [
+        cv2.IMWRITE_JPEG_QUALITY,
+        quality,
+        cv2.IMWRITE_JPEG_OPTIMIZE,
+        0,
+        cv2.IMWRITE_JPEG_PROGRESSIVE,
+        0,
+    ]
     if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params):
         raise OSError(f"could not write {path}")
 
