@@ -158,7 +158,7 @@ def main() -> int:
         f"{cover / n:.0f} -> reduction {1 - key / full:.4f} vs full, {1 - key / cover:.4f} vs edge cover"
     )
     print(
-        f"as sent (with the current views), tokens per query: key {sent_key / n:.0f} vs full {sent_full / n:.0f} "
+        f"as sent (current views included), per query: key {sent_key / n:.0f}, full {sent_full / n:.0f} "
         f"-> reduction {1 - sent_key / sent_full:.4f}"
     )
     print(

@@ -174,3 +174,14 @@ def test_largest_cluster_matches_open3d_dbscan():
         ours = largest_cluster(points, eps, min_points)
         reference = largest_cluster_open3d(points, eps, min_points)
         assert sorted(map(tuple, ours.tolist())) == sorted(map(tuple, reference.tolist()))
+
+
+def test_connected_components_labels_by_smallest_index():
+    from msgnav_replay.perception._lifting import connected_components
+
+    # Components {0, 1, 2}, {3} (isolated), {4, 5}: labels are each component's smallest index.
+    edges = np.array([[1, 2], [0, 1], [5, 4]])
+    assert connected_components(edges, 6).tolist() == [0, 0, 0, 3, 4, 4]
+    # A 200-node path listed backwards still ends with one label.
+    path = np.stack([np.arange(199, 0, -1), np.arange(198, -1, -1)], axis=1)
+    assert set(connected_components(path, 200).tolist()) == {0}

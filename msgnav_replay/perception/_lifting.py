@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 _KEY_OFFSET = 1 << 20
@@ -68,6 +66,22 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return (means / counts[:, None]).astype(np.float32)
 
 
+def connected_components(edges: np.ndarray, count: int) -> np.ndarray:
+    """Component label per node (the smallest node index in its component) of an undirected graph given as
+    [E, 2] edges: min-label propagation over the edges with pointer jumping, until no label changes."""
+    labels = np.arange(count)
+    first, second = edges[:, 0], edges[:, 1]
+    while True:
+        smaller = np.minimum(labels[first], labels[second])
+        updated = labels.copy()
+        np.minimum.at(updated, first, smaller)
+        np.minimum.at(updated, second, smaller)
+        updated = updated[updated]
+        if np.array_equal(updated, labels):
+            return labels
+        labels = updated
+
+
 def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """DBSCAN cluster label per point (-1 = noise), single-threaded with a KD-tree.
 
@@ -83,9 +97,7 @@ def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray
     core = np.bincount(pairs.ravel(), minlength=count) + 1 >= min_points
     if not core.any():
         return labels
-    core_pairs = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
-    links = coo_matrix((np.ones(len(core_pairs)), (core_pairs[:, 0], core_pairs[:, 1])), shape=(count, count))
-    _, components = connected_components(links, directed=False)
+    components = connected_components(pairs[core[pairs[:, 0]] & core[pairs[:, 1]]], count)
     labels[core] = components[core]
     mixed = pairs[core[pairs[:, 0]] != core[pairs[:, 1]]]
     if len(mixed):
