@@ -40,9 +40,11 @@ def main() -> None:
     render(mesh, camera, 10.0)
     view_s = _best_of(lambda: render(mesh, camera, 10.0), 20)
     cast_s = _best_of(lambda: mesh.raycasting.cast_rays(rays), 20)
-    print(f"{len(mesh.triangles)} triangles: 640x480 view {view_s * 1000:.1f} ms, ray cast {cast_s * 1000:.1f} ms")
-    print(f"RESULT render_640x480_ms={view_s * 1000:.1f} raycast_ms={cast_s * 1000:.1f} "
-          f"render_over_raycast={view_s / cast_s:.2f} triangles={len(mesh.triangles)}")
+    print(f"{len(mesh.triangles)} triangles: view {view_s * 1000:.1f} ms, ray cast {cast_s * 1000:.1f} ms")
+    print(
+        f"RESULT render_640x480_ms={view_s * 1000:.1f} raycast_ms={cast_s * 1000:.1f} "
+        f"render_over_raycast={view_s / cast_s:.2f} triangles={len(mesh.triangles)}"
+    )
 
 
 if __name__ == "__main__":

@@ -68,8 +68,8 @@ class GraphConfig:
     depth_max: float = 8.0
     """Depth range kept when lifting masks (m)."""
     lift_stride: int | None = None
-    """Pixel stride when lifting masks; None = the largest stride whose pixel footprint at the frame's median
-    depth is at most half a voxel (so down-sampling loses nothing while far fewer pixels are lifted)."""
+    """Pixel stride when lifting masks; None = per detection, the largest stride whose pixel footprint at the
+    detection's median depth is at most half a voxel (voxel down-sampling then loses almost nothing)."""
     dbscan_eps: float = 0.1
     dbscan_min_points: int = 10
     """DBSCAN denoising of each detection's points (the largest cluster is kept)."""

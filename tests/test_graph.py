@@ -221,3 +221,15 @@ def test_text_relations_from_boxes():
     assert text_relation(lamp, table) == (0, "under", 2)
     assert text_relation(table, chair) == (0, "next to", 3)
     assert text_relation(table, sofa) == (0, "near", 4)
+
+
+def test_crop_intrinsics_back_project_like_the_full_image():
+    from msgnav_replay.graph import crop_intrinsics
+    from msgnav_replay.perception import backproject
+
+    # Full-image pixel (u, v) = (30 + 3 * 4, 20 + 3 * 5) = (42, 35) is crop pixel (4, 5) at stride 3.
+    full = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
+    crop = crop_intrinsics(100.0, 100.0, 32.0, 32.0, 30, 20, 3)
+    depth = np.array([2.0])
+    np.testing.assert_allclose(backproject(np.array([4]), np.array([5]), depth, crop, np.eye(4)),
+                               backproject(np.array([42]), np.array([35]), depth, full, np.eye(4)), atol=1e-6)

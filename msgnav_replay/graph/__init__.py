@@ -1,6 +1,6 @@
 """Stage 3: the multi-modal 3D scene graph M3DSG (paper 3.2): objects, image edges E and H, variants, I/O."""
 
-from ._builder import GraphBuilder, LiftedDetection, automatic_stride, frame_problem
+from ._builder import GraphBuilder, LiftedDetection, automatic_stride, crop_intrinsics, frame_problem
 from ._io import GraphFileError, load_graph, save_graph
 from ._m3dsg import Pair, SceneGraph, ordered_pair
 from ._objects import (
@@ -23,7 +23,7 @@ from ._text_relations import RELATIONS, text_relation
 
 __all__ = [
     "RELATIONS", "AssociationQuality", "GraphBuilder", "GraphFileError", "GraphObject", "LiftedDetection", "Pair",
-    "SceneGraph", "association_quality", "automatic_stride", "count_instance_views", "frame_problem",
+    "SceneGraph", "association_quality", "automatic_stride", "crop_intrinsics", "count_instance_views", "frame_problem",
     "graph_statistics", "load_graph", "majority", "match_to_ground_truth", "ordered_pair", "point_overlap",
     "point_overlap_reference", "render_top_down", "save_graph", "save_top_down", "semantic_similarity",
     "text_relation", "build_over", "camera_positions", "replay_records", "route_stations",

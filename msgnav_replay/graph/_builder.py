@@ -80,18 +80,20 @@ def frame_problem(frame: Frame) -> str | None:
     return None
 
 
-def automatic_stride(depth: np.ndarray, focal_px: float, voxel_size: float) -> int:
-    """s = max(1, floor(voxel * f / (2 z_med))): a pixel step of s covers at most half a voxel at the median depth."""
-    sample = depth[::8, ::8]
-    valid = sample[sample > 0]
+def automatic_stride(depth_m: np.ndarray, focal_px: float, voxel_size: float) -> int:
+    """s = max(1, floor(voxel * f / (2 z_med))): a step of s pixels spans at most half a voxel at the median
+    of the valid depths given (m)."""
+    valid = depth_m[depth_m > 0]
     if len(valid) == 0:
         return 1
     return max(1, int(voxel_size * focal_px / (2.0 * float(np.median(valid)))))
 
 
-def strided_intrinsics(fx: float, fy: float, cx: float, cy: float, stride: int) -> np.ndarray:
-    """K of the image sampled every ``stride`` pixels: pixel u' = u / s, so fx' = fx / s and cx' = cx / s."""
-    return np.array([[fx / stride, 0.0, cx / stride], [0.0, fy / stride, cy / stride], [0.0, 0.0, 1.0]])
+def crop_intrinsics(fx: float, fy: float, cx: float, cy: float, x0: int, y0: int, stride: int) -> np.ndarray:
+    """K of the crop starting at pixel (x0, y0) sampled every ``stride`` pixels: pixel (u', v') of the crop is
+    (x0 + s u', y0 + s v'), so fx' = fx / s, cx' = (cx - x0) / s (and likewise for y)."""
+    return np.array([[fx / stride, 0.0, (cx - x0) / stride], [0.0, fy / stride, (cy - y0) / stride],
+                     [0.0, 0.0, 1.0]])
 
 
 class GraphBuilder:
@@ -210,15 +212,10 @@ class GraphBuilder:
         return sorted(detected)
 
     def _lift_all(self, frame: Frame, detections: Sequence[Detection]) -> list[LiftedDetection]:
-        config, record = self.config, frame.record
-        depth = frame.depth
-        stride = config.lift_stride or automatic_stride(depth, min(record.fx, record.fy), config.voxel_size)
-        strided_depth = depth[::stride, ::stride]
-        intrinsics = strided_intrinsics(record.fx, record.fy, record.cx, record.cy, stride)
         lifted = []
         for detection in detections:
             mask = np.asarray(detection.mask)
-            if mask.shape != depth.shape:
+            if mask.shape != frame.depth.shape:
                 self._warn("mask size does not match the image", frame.frame_id)
                 continue
             if detection.feature is not None and not np.all(np.isfinite(detection.feature)):
@@ -231,21 +228,35 @@ class GraphBuilder:
                 continue
             cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
             box = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
-            points = lift_mask(mask[::stride, ::stride], strided_depth, intrinsics, record.pose,
-                               depth_min=config.depth_min, depth_max=config.depth_max)
-            points = points[np.all(np.isfinite(points), axis=1)]
+            points = self._lift(frame, mask, box)
             if len(points) == 0:
                 self._warn("detection without valid depth", frame.frame_id)
                 continue
-            points = largest_cluster(voxel_downsample(points, config.voxel_size), config.dbscan_eps,
-                                     config.dbscan_min_points)
-            if len(points) < config.min_points:
+            points = largest_cluster(voxel_downsample(points, self.config.voxel_size), self.config.dbscan_eps,
+                                     self.config.dbscan_min_points)
+            if len(points) < self.config.min_points:
                 self.filtered["too few points after denoising"] += 1
                 continue
             feature = None if detection.feature is None else np.asarray(detection.feature, dtype=np.float32)
             lifted.append(LiftedDetection(points, detection.category, float(detection.confidence), feature,
                                           detection.room, box))
         return lifted
+
+    def _lift(self, frame: Frame, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        """World points of the mask inside its box, every ``stride`` pixels (automatic: from the detection's
+        median depth), finite and in the depth range."""
+        config, record = self.config, frame.record
+        x0, y0, x1, y1 = box
+        mask_crop, depth_crop = mask[y0:y1, x0:x1], frame.depth[y0:y1, x0:x1]
+        stride = config.lift_stride
+        if stride is None:
+            sample_mask = mask_crop[::4, ::4]
+            sample = depth_crop[::4, ::4][sample_mask] if sample_mask.any() else depth_crop[mask_crop]
+            stride = automatic_stride(sample, min(record.fx, record.fy), config.voxel_size)
+        intrinsics = crop_intrinsics(record.fx, record.fy, record.cx, record.cy, x0, y0, stride)
+        points = lift_mask(mask_crop[::stride, ::stride], depth_crop[::stride, ::stride], intrinsics, record.pose,
+                           depth_min=config.depth_min, depth_max=config.depth_max)
+        return points[np.all(np.isfinite(points), axis=1)]
 
     # ----------------------------------------------------------------------------------------- association
     def _tree(self, object_id: int) -> cKDTree:

@@ -19,7 +19,6 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-from scipy.ndimage import find_objects
 
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.dataset import Frame, Scene
@@ -81,7 +80,6 @@ class GroundTruthPerception:
         config = self.config
         allowed = set(vocabulary)
         pixel_counts = np.bincount(frame.instances.ravel())
-        extents = find_objects(frame.instances)  # one pass: the bounding slices of every instance id
         detections = []
         for instance_id in np.flatnonzero(pixel_counts[1:] >= config.min_mask_pixels) + 1:
             instance_id = int(instance_id)
@@ -95,9 +93,7 @@ class GroundTruthPerception:
                 miss_rng = np.random.default_rng([config.seed, _MISS_STREAM, frame.frame_id, instance_id])
                 if miss_rng.random() < config.miss_rate:
                     continue
-            mask = np.zeros(frame.instances.shape, dtype=bool)
-            extent = extents[instance_id - 1]
-            mask[extent] = frame.instances[extent] == instance_id
+            mask = frame.instances == instance_id
             if config.mask_morphology_px != 0:
                 mask = _morph(mask, config.mask_morphology_px)
                 if mask.sum() < config.min_mask_pixels:

@@ -87,7 +87,7 @@ def camera_rays(camera: Camera) -> np.ndarray:
 
 
 def _hash(cells: np.ndarray) -> np.ndarray:
-    """Value noise in [0, 1) per integer cell: ((73856093 i) ^ (19349663 j) ^ (83492791 k)) mod 1024 / 1024."""
+    """Value noise in [0, 1) per cell: ((73856093 i) ^ (19349663 j) ^ (83492791 k)) mod 1024 / 1024."""
     c = cells.astype(np.int64)
     mixed = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791)
     return ((mixed & 1023) / 1024.0).astype(np.float32)
