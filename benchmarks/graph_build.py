@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import tempfile
 import time
 import tracemalloc
@@ -38,11 +39,17 @@ def load_frames(dataset_dir: str | Path):
     return scene, frames, len(frames) / (time.perf_counter() - start)
 
 
-def replay(scene, frames, *, reference: bool = False, checkpoints: tuple[int, ...] = ()) -> tuple[float, list]:
+def replay(
+    scene, frames, *, reference: bool = False, checkpoints: tuple[int, ...] = ()
+) -> tuple[float, list]:
     """Frames per second of a replay; at each checkpoint (frames done) the traced memory if tracing."""
     config = MSGNavConfig()
-    builder = GraphBuilder(config.graph, load_perception("gt", config.perception, scene), initial_vocabulary(),
-                           reference_overlap=reference)
+    builder = GraphBuilder(
+        config.graph,
+        load_perception("gt", config.perception, scene),
+        initial_vocabulary(),
+        reference_overlap=reference,
+    )
     memory = []
     gc.collect()
     start = time.perf_counter()
@@ -60,18 +67,24 @@ def measure(label: str, dataset_dir: str | Path, reference_frames: int) -> tuple
     prefix = frames[:reference_frames]
     prefix_fps, _ = replay(scene, prefix)
     ref_fps, _ = replay(scene, prefix, reference=True)
-    print(f"{label}: {width}x{height}, {len(frames)} frames: {fps:.1f} frames/s (full replay); first "
-          f"{len(prefix)} frames: {prefix_fps:.1f} vs reference {ref_fps:.2f} frames/s "
-          f"(x{prefix_fps / ref_fps:.1f}); decoding alone {load_fps:.1f} frames/s", flush=True)
+    print(
+        f"{label}: {width}x{height}, {len(frames)} frames: {fps:.1f} frames/s (full replay); first "
+        f"{len(prefix)} frames: {prefix_fps:.1f} vs reference {ref_fps:.2f} frames/s "
+        f"(x{prefix_fps / ref_fps:.1f}); decoding alone {load_fps:.1f} frames/s",
+        flush=True,
+    )
     quarters = tuple(sorted({max(1, len(frames) * k // 4) for k in (1, 2, 3, 4)}))
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
     _, memory = replay(scene, frames, checkpoints=quarters)
     tracemalloc.stop()
     for count, objects, traced in memory:
-        print(f"  memory after {count:5d} frames: {objects:4d} objects, graph {(traced - base) / 2**20:7.2f} MiB, "
-              f"{(traced - base) / max(objects, 1) / 1024:6.1f} KiB/object, {(traced - base) / count / 1024:6.1f} "
-              f"KiB/frame")
+        graph_bytes = traced - base
+        print(
+            f"  memory after {count:5d} frames: {objects:4d} objects, graph {graph_bytes / 2**20:7.2f} MiB, "
+            f"{graph_bytes / max(objects, 1) / 1024:6.1f} KiB/object, "
+            f"{graph_bytes / count / 1024:6.1f} KiB/frame"
+        )
     return fps, ref_fps, prefix_fps / ref_fps
 
 
@@ -82,6 +95,7 @@ def main() -> None:
     parser.add_argument("--reference-frames", type=int, default=40)
     args = parser.parse_args()
 
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     measure("sample", args.dataset, args.reference_frames)
     with tempfile.TemporaryDirectory() as scratch:
         dataset_640 = args.dataset_640
@@ -90,8 +104,11 @@ def main() -> None:
 
             dataset_640 = Path(scratch) / "synth640"
             print("synthesising a 640x480 scene (takes minutes) ...", flush=True)
-            synthesize(dataset_640, SynthConfig(scenes=1, episodes_per_scene=1, seed=1, width=640, height=480))
+            synthesize(
+                dataset_640, SynthConfig(scenes=1, episodes_per_scene=1, seed=1, width=640, height=480)
+            )
         fps_640, ref_fps_640, ratio = measure("640x480", dataset_640, args.reference_frames)
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"RESULT fps_640={fps_640:.1f} ref_fps_640={ref_fps_640:.2f} ratio={ratio:.1f}")
 
 

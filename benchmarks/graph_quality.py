@@ -47,8 +47,9 @@ def evaluate_scene(scene, frames, config: MSGNavConfig, perception_config: Perce
     builder = GraphBuilder(config.graph, load_perception("gt", perception_config, scene), vocabulary)
     for frame in frames:
         builder.add_frame(frame)
-    views = count_instance_views([f.instances for f in frames if f.instances is not None],
-                                 perception_config.min_mask_pixels)
+    views = count_instance_views(
+        [f.instances for f in frames if f.instances is not None], perception_config.min_mask_pixels
+    )
     return association_quality(builder.graph, scene.objects, views, min_views=min_views), builder
 
 
@@ -70,25 +71,35 @@ def main() -> None:
         frames = [scene.load_frame(scene.frames[i]) for i in sorted(scene.frames)]
         for name, noise in settings.items():
             start = time.perf_counter()
-            quality, builder = evaluate_scene(scene, frames, config,
-                                              dataclasses.replace(config.perception, **noise), args.min_views)
+            quality, builder = evaluate_scene(
+                scene, frames, config, dataclasses.replace(config.perception, **noise), args.min_views
+            )
             totals[name].append(quality)
-            print(f"{scene_id} noise={name:<22} seen={quality.seen_instances:3d} one_to_one={quality.one_to_one:.3f} "
-                  f"found={quality.found:.3f} overseg={quality.overseg:.3f} category_acc={quality.category_acc:.3f} "
-                  f"objects={len(builder.graph.objects)} unmatched={quality.unmatched_objects} "
-                  f"({time.perf_counter() - start:.1f} s, {len(frames)} frames)", flush=True)
+            print(
+                f"{scene_id} noise={name:<22} seen={quality.seen_instances:3d} "
+                f"one_to_one={quality.one_to_one:.3f} found={quality.found:.3f} "
+                f"overseg={quality.overseg:.3f} "
+                f"category_acc={quality.category_acc:.3f} "
+                f"objects={len(builder.graph.objects)} unmatched={quality.unmatched_objects} "
+                f"({time.perf_counter() - start:.1f} s, {len(frames)} frames)",
+                flush=True,
+            )
         del frames
 
     def pooled(qualities) -> tuple[float, float, float]:
         """Instance-weighted means over scenes."""
         weights = np.array([q.seen_instances for q in qualities], dtype=np.float64)
-        return tuple(float(np.average([getattr(q, key) for q in qualities], weights=weights))
-                     for key in ("one_to_one", "overseg", "category_acc"))
+        return tuple(
+            float(np.average([getattr(q, key) for q in qualities], weights=weights))
+            for key in ("one_to_one", "overseg", "category_acc")
+        )
 
     for name, qualities in totals.items():
         one_to_one, overseg, category_acc = pooled(qualities)
-        print(f"all noise={name:<22} one_to_one={one_to_one:.3f} overseg={overseg:.3f} "
-              f"category_acc={category_acc:.3f}")
+        print(
+            f"all noise={name:<22} one_to_one={one_to_one:.3f} overseg={overseg:.3f} "
+            f"category_acc={category_acc:.3f}"
+        )
     one_to_one, overseg, category_acc = pooled(totals["none"])
     print(f"RESULT one_to_one={one_to_one:.3f} overseg={overseg:.3f} category_acc={category_acc:.3f}")
 

@@ -28,7 +28,7 @@ import time
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 from msgnav_replay.config import load_config  # noqa: E402
-from msgnav_replay.dataset import Dataset  # noqa: E402
+from msgnav_replay.dataset import Dataset, DatasetError  # noqa: E402
 from msgnav_replay.eval._loop import EpisodeReplay  # noqa: E402
 from msgnav_replay.reasoning import count_prompt_tokens, covered_graph, full_graph  # noqa: E402
 from msgnav_replay.reasoning._client import _user_content  # noqa: E402
@@ -113,7 +113,11 @@ def main() -> int:
     args = parser.parse_args()
     logging.basicConfig(level=logging.CRITICAL)
     config = load_config(None, ["vlm.model=local/oracle", "vlm.cache_policy=off", *args.overrides])
-    dataset = Dataset(args.dataset)
+    try:
+        dataset = Dataset(args.dataset)
+    except DatasetError as error:
+        print(f"error: {error.describe()}", file=sys.stderr)
+        return 2
     queries: list[Query] = []
     failed: list[str] = []
     started = time.perf_counter()

@@ -59,7 +59,8 @@ class PerceptionConfig:
 @dataclass
 class GraphConfig:
     variant: Literal["m3dsg", "node-only", "text"] = "m3dsg"
-    """M3DSG (image edges), node-only (no edges) or text (ConceptGraphs-style text relations); paper Table 4."""
+    """M3DSG (image edges), node-only (no edges) or text (ConceptGraphs-style text relations); paper
+    Table 4."""
     adjacency_distance: float = 3.5
     """theta: objects seen together with centres closer than this get an edge (m)."""
     voxel_size: float = 0.05

@@ -14,13 +14,28 @@ FOCAL = 100.0
 CENTER = 32.0
 
 
-def make_frame(frame_id: int, depth: np.ndarray | None, *, pose: np.ndarray | None = None,
-               instances: np.ndarray | None = None) -> Frame:
+def make_frame(
+    frame_id: int,
+    depth: np.ndarray | None,
+    *,
+    pose: np.ndarray | None = None,
+    instances: np.ndarray | None = None,
+) -> Frame:
     """A 64x64 frame, fx = fy = 100, cx = cy = 32, identity pose unless given; image paths are never read."""
     record = FrameRecord(
-        frame_id=frame_id, station_id=0, rgb=f"rgb/{frame_id}.png", depth=f"depth/{frame_id}.png",
-        instances=None, pose=np.eye(4) if pose is None else pose, fx=FOCAL, fy=FOCAL, cx=CENTER, cy=CENTER,
-        width=SIZE, height=SIZE, depth_scale=1000.0,
+        frame_id=frame_id,
+        station_id=0,
+        rgb=f"rgb/{frame_id}.png",
+        depth=f"depth/{frame_id}.png",
+        instances=None,
+        pose=np.eye(4) if pose is None else pose,
+        fx=FOCAL,
+        fy=FOCAL,
+        cx=CENTER,
+        cy=CENTER,
+        width=SIZE,
+        height=SIZE,
+        depth_scale=1000.0,
     )
     return Frame(record=record, rgb=np.zeros((SIZE, SIZE, 3), np.uint8), depth=depth, instances=instances)
 
@@ -28,12 +43,13 @@ def make_frame(frame_id: int, depth: np.ndarray | None, *, pose: np.ndarray | No
 def box_mask(rows: tuple[int, int], cols: tuple[int, int], size: int = SIZE) -> np.ndarray:
     """bool mask with rows[0]..rows[1] and cols[0]..cols[1] (inclusive) set."""
     mask = np.zeros((size, size), dtype=bool)
-    mask[rows[0]:rows[1] + 1, cols[0]:cols[1] + 1] = True
+    mask[rows[0] : rows[1] + 1, cols[0] : cols[1] + 1] = True
     return mask
 
 
 class ScriptedPerception:
-    """Returns the detections scripted for each frame id, restricted to the vocabulary like a real detector."""
+    """Returns the detections scripted for each frame id, restricted to the vocabulary like a real
+    detector."""
 
     name = "scripted"
 

@@ -14,7 +14,9 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 import numpy as np
 import pytest
 from _tiny_dataset import write_tiny_dataset
+from click.testing import CliRunner
 
+from msgnav_replay.cli import main
 from msgnav_replay.config import MSGNavConfig
 from msgnav_replay.dataset import Dataset
 from msgnav_replay.graph import GraphBuilder
@@ -23,6 +25,7 @@ from msgnav_replay.perception import load_perception
 from msgnav_replay.reasoning._client import VLMClient
 from msgnav_replay.reasoning._providers import register_local_provider, unregister_local_provider
 from msgnav_replay.reasoning.agent import DecisionError, MSGNavAgent, StepInputs
+from msgnav_replay.reasoning.avu import adaptive_vocabulary_update
 from msgnav_replay.reasoning.clr import DecisionMemory
 
 
@@ -254,3 +257,73 @@ def test_memory_renders_choices_and_outcomes():
     off = DecisionMemory(enabled=False)
     off.record_target(0, 7, "sofa", "rejected")
     assert off.for_prompt() == []
+
+
+def test_avu_with_a_known_category_adds_nothing_and_finds_the_existing_object(scene):
+    agent, _ = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    update = adaptive_vocabulary_update(agent.builder, agent.frame(2), " Chair.", step=4)
+    assert update.category == "chair" and update.added is False
+    assert (
+        update.detected_object_ids == (chair,)
+        and update.new_object_ids == ()
+        and update.candidate_id == chair
+    )
+
+
+def test_prompts_render_writes_what_would_be_sent(scene, tmp_path):
+    dataset_root = str(scene[0].root.parent.parent)
+    out = tmp_path / "render"
+    overrides = [
+        "--set",
+        "perception.min_mask_pixels=1",
+        "--set",
+        "graph.min_points=1",
+        "--set",
+        "graph.dbscan_min_points=1",
+    ]
+    result = CliRunner().invoke(
+        main,
+        [
+            "prompts",
+            "render",
+            dataset_root,
+            "--episode",
+            "tiny0-e0",
+            "--station",
+            "1",
+            "--template",
+            "find_target",
+            "--out",
+            str(out),
+            *overrides,
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    # Stations 0, 1 replayed: key image frame 2 (the chair-table edge), then the current views 2, 3.
+    assert "Image 1: Object 0 (chair), Object 1 (table)" in result.output
+    assert sorted(p.name for p in out.iterdir()) == [
+        "image_01.jpg",
+        "image_02.jpg",
+        "image_03.jpg",
+        "prompt.txt",
+        "variables.json",
+    ]
+    bad = CliRunner().invoke(
+        main,
+        [
+            "prompts",
+            "render",
+            dataset_root,
+            "--episode",
+            "tiny0-e0",
+            "--station",
+            "2",
+            "--template",
+            "verify",
+            "--out",
+            str(out),
+            *overrides,
+        ],
+    )
+    assert bad.exit_code != 0 and "station 2 is not on the route of subtask 0" in bad.output

@@ -9,9 +9,16 @@ from _graph_frames import ScriptedPerception, box_mask, detection, make_frame
 from scipy.spatial import cKDTree
 
 from msgnav_replay.config import GraphConfig
-from msgnav_replay.graph import GraphBuilder, GraphObject, point_overlap, point_overlap_reference, text_relation
+from msgnav_replay.graph import (
+    GraphBuilder,
+    GraphObject,
+    point_overlap,
+    point_overlap_reference,
+    text_relation,
+)
 
-# A 64x64 camera, f = 100 px, looking along +z from the origin; depth 2 m gives 2 cm per pixel, so a 5 cm voxel
+# A 64x64 camera, f = 100 px, looking along +z from the origin; depth 2 m gives 2 cm per pixel, so a 5 cm
+# voxel
 # holds 2-3 pixels per axis and the automatic lifting stride is floor(0.05 * 100 / (2 * 2)) = 1.
 CONFIG = GraphConfig(merge_interval=3, min_detections=1, dbscan_min_points=3, min_points=3)
 
@@ -44,8 +51,11 @@ def scripted_three_frames() -> tuple[ScriptedPerception, list]:
     overlap, so a new object) + table + a lamp 7.5 m deep (over theta from the others). Frame 2: the chair
     across cols 0-30 + table; it overlaps the left part most, joins object 0 and then covers object 2, which
     the periodic merge (every 3 frames) folds into object 0."""
-    chair_left, chair_right, chair_wide = box_mask((0, 19), (0, 15)), box_mask((0, 19), (20, 35)), \
-        box_mask((0, 19), (0, 30))
+    chair_left, chair_right, chair_wide = (
+        box_mask((0, 19), (0, 15)),
+        box_mask((0, 19), (20, 35)),
+        box_mask((0, 19), (0, 30)),
+    )
     table = box_mask((40, 59), (0, 63))
     lamp = box_mask((0, 9), (54, 63))
     script = {
@@ -83,12 +93,14 @@ def test_scripted_three_frames_edges_and_h_after_a_merge():
 
 def test_association_matches_the_same_object_across_frames_and_splits_categories():
     mask = box_mask((10, 40), (10, 40))
-    perception = ScriptedPerception({0: [detection(mask, "sofa")], 1: [detection(mask, "sofa")],
-                                     2: [detection(mask, "bed")]})
+    perception = ScriptedPerception(
+        {0: [detection(mask, "sofa")], 1: [detection(mask, "sofa")], 2: [detection(mask, "bed")]}
+    )
     builder = GraphBuilder(dataclasses.replace(CONFIG, merge_interval=0), perception, ["sofa", "bed"])
     ids = [builder.add_frame(make_frame(i, flat_depth())) for i in range(3)]
     # Same points, same category: overlap 1, score 1 + 1 = 2 -> object 0 twice. "bed" over the same points:
-    # overlap 1, similarity 0, score 1 >= match_threshold 0.8 -> also object 0, and the vote stays "sofa" (2:1).
+    # overlap 1, similarity 0, score 1 >= match_threshold 0.8 -> also object 0, and the vote stays "sofa"
+    # (2:1).
     assert ids == [[0], [0], [0]]
     assert builder.graph.objects[0].category_votes == {"sofa": 2, "bed": 1}
     assert builder.graph.objects[0].category == "sofa"
@@ -106,8 +118,13 @@ def test_partial_overlap_with_another_category_creates_a_new_object():
 def test_features_are_averaged_by_count_and_normalised():
     mask = box_mask((10, 40), (10, 40))
     first, second = np.array([1.0, 0.0], np.float32), np.array([0.0, 1.0], np.float32)
-    perception = ScriptedPerception({0: [detection(mask, "sofa", first)], 1: [detection(mask, "sofa", first)],
-                                     2: [detection(mask, "sofa", second)]})
+    perception = ScriptedPerception(
+        {
+            0: [detection(mask, "sofa", first)],
+            1: [detection(mask, "sofa", first)],
+            2: [detection(mask, "sofa", second)],
+        }
+    )
     builder = GraphBuilder(dataclasses.replace(CONFIG, merge_interval=0), perception, ["sofa"])
     for i in range(3):
         builder.add_frame(make_frame(i, flat_depth()))
@@ -138,7 +155,9 @@ def test_node_only_variant_has_no_edges_and_text_variant_has_relations():
     node_only = GraphBuilder(dataclasses.replace(CONFIG, variant="node-only"), perception, ["chair", "table"])
     for frame in frames:
         node_only.add_frame(frame)
-    assert len(node_only.graph.objects) == 2 and node_only.graph.edges == {} and node_only.graph.relations == {}
+    assert (
+        len(node_only.graph.objects) == 2 and node_only.graph.edges == {} and node_only.graph.relations == {}
+    )
 
     perception, frames = scripted_three_frames()
     text = GraphBuilder(dataclasses.replace(CONFIG, variant="text"), perception, ["chair", "table"])
@@ -180,8 +199,11 @@ def test_bad_inputs_are_skipped_and_counted():
     assert builder.add_frame(make_frame(2, flat_depth(), pose=nan_pose)) == []
     assert builder.add_frame(make_frame(4, holed)) == [0]  # only the good detection survives
     assert dict(builder.warnings) == {
-        "frame without depth": 1, "frame with all-zero depth": 1, "pose with NaN or inf": 1,
-        "mask size does not match the image": 1, "detection without valid depth": 1,
+        "frame without depth": 1,
+        "frame with all-zero depth": 1,
+        "pose with NaN or inf": 1,
+        "mask size does not match the image": 1,
+        "detection without valid depth": 1,
     }
     assert len(builder.graph.objects) == 1 and np.all(np.isfinite(builder.graph.objects[0].points))
 
@@ -207,7 +229,9 @@ def test_reference_overlap_builds_the_same_graph():
 
 def _box_object(object_id: int, low: list[float], high: list[float]) -> GraphObject:
     """An object whose points are the 8 corners of the box [low, high] (y up)."""
-    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])])
+    corners = np.array(
+        [[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])]
+    )
     return GraphObject(object_id=object_id, category="thing", points=corners.astype(np.float32))
 
 
@@ -231,5 +255,8 @@ def test_crop_intrinsics_back_project_like_the_full_image():
     full = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
     crop = crop_intrinsics(100.0, 100.0, 32.0, 32.0, 30, 20, 3)
     depth = np.array([2.0])
-    np.testing.assert_allclose(backproject(np.array([4]), np.array([5]), depth, crop, np.eye(4)),
-                               backproject(np.array([42]), np.array([35]), depth, full, np.eye(4)), atol=1e-6)
+    np.testing.assert_allclose(
+        backproject(np.array([4]), np.array([5]), depth, crop, np.eye(4)),
+        backproject(np.array([42]), np.array([35]), depth, full, np.eye(4)),
+        atol=1e-6,
+    )

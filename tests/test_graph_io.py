@@ -38,8 +38,16 @@ def assert_same_graph(loaded: SceneGraph, graph: SceneGraph) -> None:
         other = loaded.objects[object_id]
         np.testing.assert_array_equal(other.points, obj.points)
         np.testing.assert_array_equal(other.center, obj.center)
-        for name in ("category", "room", "num_detections", "frame_ids", "boxes", "category_votes", "room_votes",
-                     "first_step"):
+        for name in (
+            "category",
+            "room",
+            "num_detections",
+            "frame_ids",
+            "boxes",
+            "category_votes",
+            "room_votes",
+            "first_step",
+        ):
             assert getattr(other, name) == getattr(obj, name), name
         assert (other.feature is None) == (obj.feature is None)
     assert loaded.neighbors(0) == graph.neighbors(0)
@@ -48,7 +56,9 @@ def assert_same_graph(loaded: SceneGraph, graph: SceneGraph) -> None:
 @pytest.mark.parametrize("variant", ["m3dsg", "text"])
 def test_save_load_round_trip_after_every_step(tmp_path, variant):
     perception, frames = scripted_three_frames()
-    builder = GraphBuilder(dataclasses.replace(CONFIG, variant=variant), perception, ["chair", "table", "lamp"])
+    builder = GraphBuilder(
+        dataclasses.replace(CONFIG, variant=variant), perception, ["chair", "table", "lamp"]
+    )
     for step, frame in enumerate(frames):
         builder.add_frame(frame)
         path = save_graph(builder.graph, tmp_path / f"step{step}.parquet")
@@ -79,7 +89,8 @@ def test_match_to_ground_truth_majority_and_smallest_box():
     pillow = _record(2, "pillow", [0.2, 0.6, 0.2], [0.6, 0.8, 0.5])
     graph = SceneGraph()
     # Object 0: inside the bed's box only. Object 1: inside the pillow's padded box and the bed's padded box
-    # (y up to 0.65 with padding 0.05) -> the smaller box, the pillow. Object 2: 2 of 3 points outside everything.
+    # (y up to 0.65 with padding 0.05) -> the smaller box, the pillow. Object 2: 2 of 3 points outside
+    # everything.
     graph.objects[0] = GraphObject(0, "bed", np.array([[1, 0.3, 1], [1.5, 0.3, 1.5]], np.float32))
     graph.objects[1] = GraphObject(1, "pillow", np.array([[0.3, 0.62, 0.3], [0.4, 0.64, 0.4]], np.float32))
     graph.objects[2] = GraphObject(2, "lamp", np.array([[1, 0.3, 1], [5, 5, 5], [6, 6, 6]], np.float32))
@@ -94,8 +105,9 @@ def test_association_quality_counts_one_to_one_overseg_and_category():
     graph.objects[0] = GraphObject(0, "chair", np.array([[0.5, 0.5, 0.5]], np.float32))
     graph.objects[1] = GraphObject(1, "table", np.array([[3.5, 0.5, 0.5]], np.float32))
     graph.objects[2] = GraphObject(2, "desk", np.array([[3.2, 0.5, 0.5]], np.float32))
-    views = count_instance_views([np.array([[1, 2], [0, 3]], np.uint16)] * 20 + [np.array([[1, 2]], np.uint16)],
-                                 min_pixels=1)
+    views = count_instance_views(
+        [np.array([[1, 2], [0, 3]], np.uint16)] * 20 + [np.array([[1, 2]], np.uint16)], min_pixels=1
+    )
     assert views == {1: 21, 2: 21, 3: 20}
     quality = association_quality(graph, {1: chair, 2: table, 3: rare}, views, min_views=21)
     # Seen: chair and table (lamp has 20 < 21 views). Chair: 1 object; table: 2 objects (one labelled desk).
@@ -118,10 +130,28 @@ def test_statistics_and_picture_of_the_scripted_graph():
 def test_graph_command_prints_statistics_and_writes_files(tmp_path):
     root = write_tiny_dataset(tmp_path / "tiny")
     saved, picture = tmp_path / "g.parquet", tmp_path / "g.png"
-    result = CliRunner().invoke(main, [
-        "graph", str(root), "--scene", "tiny0", "--route", "tiny0-e0", "--json", "--save", str(saved),
-        "--picture", str(picture), "--set", "perception.min_mask_pixels=10", "--set", "graph.min_points=1",
-        "--set", "graph.dbscan_min_points=1"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "graph",
+            str(root),
+            "--scene",
+            "tiny0",
+            "--route",
+            "tiny0-e0",
+            "--json",
+            "--save",
+            str(saved),
+            "--picture",
+            str(picture),
+            "--set",
+            "perception.min_mask_pixels=10",
+            "--set",
+            "graph.min_points=1",
+            "--set",
+            "graph.dbscan_min_points=1",
+        ],
+    )
     assert result.exit_code == 0, result.output
     stats = json.loads(result.output)
     # The route visits stations 0, 1, 2 (2 views each); the chair and the table are both detected.
@@ -132,6 +162,8 @@ def test_graph_command_prints_statistics_and_writes_files(tmp_path):
 def test_graph_command_reports_bad_input_without_traceback(tmp_path):
     root = write_tiny_dataset(tmp_path / "tiny")
     result = CliRunner().invoke(main, ["graph", str(root), "--scene", "nope"])
-    assert result.exit_code != 0 and "unknown scene 'nope'" in result.output and "Traceback" not in result.output
+    assert (
+        result.exit_code != 0 and "unknown scene 'nope'" in result.output and "Traceback" not in result.output
+    )
     result = CliRunner().invoke(main, ["graph", str(root), "--scene", "tiny0", "--perception", "nope"])
     assert result.exit_code != 0 and "unknown perception plugin" in result.output

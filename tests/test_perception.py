@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from _graph_frames import make_frame
-
 from msgnav_plugins.perception.gt import GroundTruthPerception, similar_categories
+
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.perception import (
     PerceptionError,
@@ -65,7 +65,9 @@ def test_voxel_downsample_handles_negative_coordinates():
 
 
 def test_largest_cluster_drops_smaller_cluster_and_noise():
-    grid = np.stack(np.meshgrid(*[np.arange(4) * 0.05] * 3, indexing="ij"), axis=-1).reshape(-1, 3)  # 64 points
+    grid = np.stack(np.meshgrid(*[np.arange(4) * 0.05] * 3, indexing="ij"), axis=-1).reshape(
+        -1, 3
+    )  # 64 points
     small = grid[:12] + 5.0  # 12 points 5 m away
     noise = np.array([[10.0, 10.0, 10.0]])  # isolated: DBSCAN noise
     kept = largest_cluster(np.concatenate([grid, small, noise]).astype(np.float32), eps=0.1, min_points=5)
@@ -109,12 +111,17 @@ def _instance_frame(frame_id: int = 0) -> object:
 
 
 def test_gt_plugin_reports_only_vocabulary_categories_and_drops_tiny_masks():
-    plugin = GroundTruthPerception(PerceptionConfig(min_mask_pixels=60), _scene({1: "chair", 2: "table", 3: "lamp"}))
+    plugin = GroundTruthPerception(
+        PerceptionConfig(min_mask_pixels=60), _scene({1: "chair", 2: "table", 3: "lamp"})
+    )
     detections = plugin.detect(_instance_frame(), ["chair", "lamp"])
     assert [d.category for d in detections] == ["chair"]  # table out of vocabulary, lamp too small
     assert detections[0].mask.sum() == 400 and detections[0].room == "bedroom"
     # Adding the category makes it visible.
-    assert sorted(d.category for d in plugin.detect(_instance_frame(), ["chair", "table"])) == ["chair", "table"]
+    assert sorted(d.category for d in plugin.detect(_instance_frame(), ["chair", "table"])) == [
+        "chair",
+        "table",
+    ]
 
 
 def test_gt_plugin_hands_over_no_instance_ids():
@@ -128,9 +135,16 @@ def test_gt_plugin_noise_is_seeded_and_miss_rate_one_misses_everything():
     everything_missed = GroundTruthPerception(PerceptionConfig(miss_rate=1.0), scene)
     assert everything_missed.detect(_instance_frame(), ["chair", "table"]) == []
     noisy = PerceptionConfig(miss_rate=0.5, confusion_rate=0.5, seed=3)
-    runs = [[(d.category, int(d.mask.sum())) for d in GroundTruthPerception(noisy, scene).detect(
-        _instance_frame(frame_id), ["chair", "table", "armchair", "coffee table"])] for frame_id in range(20)
-        for _ in range(2)]
+    runs = [
+        [
+            (d.category, int(d.mask.sum()))
+            for d in GroundTruthPerception(noisy, scene).detect(
+                _instance_frame(frame_id), ["chair", "table", "armchair", "coffee table"]
+            )
+        ]
+        for frame_id in range(20)
+        for _ in range(2)
+    ]
     assert runs[0::2] == runs[1::2]  # same seed, same frame -> same noise
     assert len({tuple(r) for r in runs}) > 1  # but the noise differs between frames
 
@@ -140,8 +154,12 @@ def test_gt_plugin_mask_morphology_changes_area_by_hand_computed_amount():
     # The 20x20 square sits in the image's top-left corner. A 3x3 dilation grows it one pixel down and right
     # only -> 21x21; a 3x3 erosion shrinks it from the bottom and right only (OpenCV pads erosion with the
     # maximum, so the image border erodes nothing) -> 19x19.
-    dilated = GroundTruthPerception(PerceptionConfig(mask_morphology_px=1), scene).detect(_instance_frame(), ["chair"])
-    eroded = GroundTruthPerception(PerceptionConfig(mask_morphology_px=-1), scene).detect(_instance_frame(), ["chair"])
+    dilated = GroundTruthPerception(PerceptionConfig(mask_morphology_px=1), scene).detect(
+        _instance_frame(), ["chair"]
+    )
+    eroded = GroundTruthPerception(PerceptionConfig(mask_morphology_px=-1), scene).detect(
+        _instance_frame(), ["chair"]
+    )
     assert dilated[0].mask.sum() == 21 * 21
     assert eroded[0].mask.sum() == 19 * 19
 
@@ -151,7 +169,9 @@ def test_similar_categories_share_a_word():
 
 
 def test_gt_plugin_observe_adds_seeded_depth_noise_and_pose_drift():
-    plugin = GroundTruthPerception(PerceptionConfig(depth_noise_std=0.01, pose_drift_std=0.02), _scene({1: "chair"}))
+    plugin = GroundTruthPerception(
+        PerceptionConfig(depth_noise_std=0.01, pose_drift_std=0.02), _scene({1: "chair"})
+    )
     frame = _instance_frame(5)
     observed, again = plugin.observe(frame), plugin.observe(frame)
     assert not np.allclose(observed.depth, frame.depth)

@@ -1,4 +1,5 @@
-"""The yolo-world adapter with fake models (model outputs -> detections); real weights only if MSGNAV_VFM_WEIGHTS."""
+"""The yolo-world adapter with fake models (model outputs -> detections); real weights only if
+MSGNAV_VFM_WEIGHTS."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from _graph_frames import make_frame
-
 from msgnav_plugins.perception.yolo_world import (
     BoxPredictions,
     VfmModels,
@@ -18,6 +18,7 @@ from msgnav_plugins.perception.yolo_world import (
     padded_crop,
     weight_paths,
 )
+
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.perception import PerceptionError
 
@@ -32,8 +33,11 @@ class FakeDetector:
 
     def __call__(self, rgb, vocabulary):
         self.vocabularies.append(list(vocabulary))
-        return BoxPredictions(boxes=np.array([[0, 0, 20, 20], [30, 30, 60, 60], [5, 5, 15, 15]], float),
-                              scores=np.array([0.9, 0.05, 0.8]), class_ids=np.array([0, 1, 7]))
+        return BoxPredictions(
+            boxes=np.array([[0, 0, 20, 20], [30, 30, 60, 60], [5, 5, 15, 15]], float),
+            scores=np.array([0.9, 0.05, 0.8]),
+            class_ids=np.array([0, 1, 7]),
+        )
 
 
 def fake_segmenter(rgb, boxes):
@@ -50,7 +54,9 @@ def fake_embedder(crops):
 def plugin(embedder=fake_embedder, **config) -> tuple[YoloWorldPerception, FakeDetector]:
     detector = FakeDetector()
     models = VfmModels(detector=detector, segmenter=fake_segmenter, embedder=embedder)
-    return YoloWorldPerception(PerceptionConfig(**config), SimpleNamespace(objects={}), models=models), detector
+    return YoloWorldPerception(
+        PerceptionConfig(**config), SimpleNamespace(objects={}), models=models
+    ), detector
 
 
 def test_adapter_turns_model_outputs_into_detections():
@@ -91,13 +97,19 @@ def test_missing_weights_are_named(tmp_path):
         weight_paths(PerceptionConfig(weights_dir=str(tmp_path)))
 
 
-@pytest.mark.skipif(not os.environ.get("MSGNAV_VFM_WEIGHTS"), reason="set MSGNAV_VFM_WEIGHTS to a weights folder")
+@pytest.mark.skipif(
+    not os.environ.get("MSGNAV_VFM_WEIGHTS"), reason="set MSGNAV_VFM_WEIGHTS to a weights folder"
+)
 def test_real_models_detect_on_an_image():
     config = PerceptionConfig(weights_dir=os.environ["MSGNAV_VFM_WEIGHTS"])
     perception = YoloWorldPerception(config, SimpleNamespace(objects={}))
     rng = np.random.default_rng(0)
     frame = make_frame(0, np.ones((64, 64), np.float32))
-    frame = frame.__class__(record=frame.record, rgb=rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
-                            depth=frame.depth, instances=None)
+    frame = frame.__class__(
+        record=frame.record,
+        rgb=rng.integers(0, 255, (64, 64, 3), dtype=np.uint8),
+        depth=frame.depth,
+        instances=None,
+    )
     detections = perception.detect(frame, VOCABULARY)
     assert all(d.mask.shape == (64, 64) and d.category in VOCABULARY for d in detections)

@@ -14,23 +14,60 @@ from ..dataset import DatasetError
 @click.command()
 @click.argument("dataset", type=click.Path(file_okay=False))
 @click.option("--scene", "scene_id", required=True, help="Scene id (as in dataset.json).")
-@click.option("--route", "episode_id", default=None,
-              help="Replay this episode's recorded routes (default: every frame of the scene in id order).")
-@click.option("--variant", type=click.Choice(["m3dsg", "node-only", "text"]), default=None,
-              help="Scene-graph variant (paper Table 4); default from the config.")
+@click.option(
+    "--route",
+    "episode_id",
+    default=None,
+    help="Replay this episode's recorded routes (default: every frame of the scene in id order).",
+)
+@click.option(
+    "--variant",
+    type=click.Choice(["m3dsg", "node-only", "text"]),
+    default=None,
+    help="Scene-graph variant (paper Table 4); default from the config.",
+)
 @click.option("--perception", "plugin", default=None, help="Perception plugin (default from the config: gt).")
-@click.option("--config", "config_file", type=click.Path(dir_okay=False, exists=True), default=None,
-              help="JSON or TOML config file (sections as in msgnav_replay/config.py).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override one setting, e.g. --set graph.voxel_size=0.025 (repeatable).")
-@click.option("--save", "save_path", type=click.Path(dir_okay=False), default=None,
-              help="Write the graph here (Parquet; read back with load_graph).")
-@click.option("--picture", "picture_path", type=click.Path(dir_okay=False), default=None,
-              help="Write a top-down PNG of objects, edges and the camera path.")
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(dir_okay=False, exists=True),
+    default=None,
+    help="JSON or TOML config file (sections as in msgnav_replay/config.py).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override one setting, e.g. --set graph.voxel_size=0.025 (repeatable).",
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Write the graph here (Parquet; read back with load_graph).",
+)
+@click.option(
+    "--picture",
+    "picture_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Write a top-down PNG of objects, edges and the camera path.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the statistics as one JSON object.")
-def graph(dataset: str, scene_id: str, episode_id: str | None, variant: str | None, plugin: str | None,
-          config_file: str | None, overrides: tuple[str, ...], save_path: str | None, picture_path: str | None,
-          as_json: bool) -> None:
+def graph(
+    dataset: str,
+    scene_id: str,
+    episode_id: str | None,
+    variant: str | None,
+    plugin: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    save_path: str | None,
+    picture_path: str | None,
+    as_json: bool,
+) -> None:
     """Build the scene graph of a scene of DATASET over a replay and print its statistics."""
     from ..dataset import Dataset
     from ..graph import (
@@ -70,10 +107,15 @@ def graph(dataset: str, scene_id: str, episode_id: str | None, variant: str | No
     except (ConfigError, DatasetError, PerceptionError) as error:
         raise click.ClickException(str(error)) from None
 
-    result: dict = {"scene": scene_id, "route": episode_id, "variant": config.graph.variant,
-                    "perception": perception.name, **graph_statistics(builder.graph),
-                    "warnings": dict(sorted(builder.warnings.items())),
-                    "filtered": dict(sorted(builder.filtered.items()))}
+    result: dict = {
+        "scene": scene_id,
+        "route": episode_id,
+        "variant": config.graph.variant,
+        "perception": perception.name,
+        **graph_statistics(builder.graph),
+        "warnings": dict(sorted(builder.warnings.items())),
+        "filtered": dict(sorted(builder.filtered.items())),
+    }
     if scene.objects and instance_images:
         views = count_instance_views(instance_images, config.perception.min_mask_pixels)
         quality = association_quality(builder.graph, scene.objects, views)
@@ -81,8 +123,9 @@ def graph(dataset: str, scene_id: str, episode_id: str | None, variant: str | No
     if save_path:
         result["saved"] = str(save_graph(builder.graph, save_path))
     if picture_path:
-        result["picture"] = str(save_top_down(builder.graph, picture_path, camera_positions(records),
-                                              navmap=scene.navmap))
+        result["picture"] = str(
+            save_top_down(builder.graph, picture_path, camera_positions(records), navmap=scene.navmap)
+        )
     if as_json:
         click.echo(json.dumps(result, indent=2, default=float))
         return

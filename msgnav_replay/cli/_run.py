@@ -59,6 +59,7 @@ def eval_command(dataset: str, model: str | None, api_base: str | None, out_dir:
                  no_kss: bool, fail_fast: bool, quiet: bool) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input."""
     from ..eval import EvalInputError, EvalOptions, RecordError, run_evaluation
+    from ..eval._run import EpisodeFailure
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     flags = []
@@ -89,6 +90,10 @@ def eval_command(dataset: str, model: str | None, api_base: str | None, out_dir:
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
+    except EpisodeFailure as error:
+        click.echo(f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)",
+                   err=True)
+        sys.exit(EXIT_EPISODES_FAILED)
     if outcome.interrupted:
         click.echo(f"interrupted: finished episodes are in {outcome.run_dir}; "
                    f"continue with: msgnav-replay eval {dataset} --resume {outcome.run_dir}", err=True)

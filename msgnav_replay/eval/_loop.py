@@ -5,8 +5,8 @@ the station's views, the graph and explored map are updated, and one MSGNav deci
 verified target ends the subtask at the VVD viewpoint; the path is the route so far plus the geodesic
 leg to it.
 
-Explore mode (closed-loop): the agent starts at the episode's start station (later subtasks where the
-previous one ended) and moves by its own decisions: a chosen frontier moves it one nav-graph edge
+Explore mode (closed-loop): the agent starts at the episode's start station (later subtasks at the
+last station of the previous one) and moves by its own decisions: a chosen frontier moves it one nav-graph edge
 toward the station nearest that frontier (about 1 m, as MSGNav steps), observing the station it
 reaches; a step budget max(50, 2 * sqrt(scene area)) ends the subtask as a failure.
 
@@ -322,10 +322,16 @@ class EpisodeReplay:
         else:
             self.run_explore(state, goal_image)
 
+    def subtask_start(self, subtask: Subtask, previous_end: int) -> int:
+        """Where a subtask starts: in route mode the recorded route's first station (open-loop: the
+        recording decides where the agent is, whatever the previous subtask's agent did); otherwise,
+        and for a subtask without a route, the station where the previous subtask ended."""
+        if self.mode == "route" and subtask.route:
+            return subtask.route[0]
+        return previous_end
+
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
         route = list(state.subtask.route or [state.start_station])
-        if route[0] != state.start_station:
-            route.insert(0, state.start_station)  # lifelong: the route starts where the last subtask ended
         for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
@@ -445,15 +451,16 @@ class EpisodeReplay:
         station = self.episode.start_station
         for index, subtask in enumerate(self.episode.subtasks):
             started = time.perf_counter()
-            state = self.new_state(index, subtask, station)
+            state = self.new_state(index, subtask, self.subtask_start(subtask, station))
             try:
                 self.run_subtask(state)
             except Exception as error:
                 if fail_fast:
                     raise
-                logger.exception("episode %s subtask %d failed", self.episode.episode_id, index)
                 state.end_reason = "error"
                 state.error = f"{type(error).__name__}: {error}"
+                logger.error("episode %s subtask %d failed: %s", self.episode.episode_id, index, state.error)
+                logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.result_of(state, time.perf_counter() - started)
             results.append(result)
             decisions.extend(state.decisions)

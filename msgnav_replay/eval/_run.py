@@ -14,7 +14,6 @@ import logging
 import os
 import subprocess
 import sys
-import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -41,6 +40,11 @@ PACKAGES_RECORDED = ("msgnav-replay", "numpy", "open3d-cpu", "opencv-python-head
 
 class EvalInputError(ValueError):
     """Bad options or a dataset that does not fit them (exit code 2)."""
+
+
+class EpisodeFailure(RuntimeError):
+    """``--fail-fast``: the first failed episode stopped the run (exit code 1); the message names it and why.
+    A plain message, so it crosses back from a worker process intact."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -174,10 +178,12 @@ def evaluate_episode(dataset_root: str, episode_id: str, config_dict: dict, mode
                                store_image=StoreImage(folder.store_image))
         return replay.run(fail_fast=fail_fast)
     except Exception as error:
+        reason = f"{type(error).__name__}: {error}"
+        logger.debug("episode %s failed", episode_id, exc_info=True)
         if fail_fast:
-            raise
-        logger.error("episode %s failed: %s", episode_id, traceback.format_exc())
-        return failed_episode_record(episode, f"{type(error).__name__}: {error}")
+            raise EpisodeFailure(f"--fail-fast: episode {episode_id} failed: {reason}") from None
+        logger.error("episode %s failed: %s", episode_id, reason)
+        return failed_episode_record(episode, reason)
     finally:
         if cache is not None:
             cache.close()
@@ -212,7 +218,7 @@ def run_evaluation(dataset_path: str | Path, run_dir: str | Path, config: MSGNav
         folder.path.mkdir(parents=True, exist_ok=True)
         folder.write_manifest(build_manifest(dataset, config, options, episodes, command_line))
 
-    done = folder.completed_episodes()
+    done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
     pending = [e for e in episodes if e.episode_id not in done]
     total_subtasks = sum(len(e.subtasks) for e in episodes)
     progress = tqdm(total=total_subtasks, desc="subtasks", unit="subtask", disable=not options.progress,

@@ -10,8 +10,8 @@ from ._objects import (
     point_overlap_reference,
     semantic_similarity,
 )
-from ._replay import build_over, camera_positions, replay_records, route_stations
 from ._picture import render_top_down, save_top_down
+from ._replay import build_over, camera_positions, replay_records, route_stations
 from ._stats import (
     AssociationQuality,
     association_quality,
@@ -22,9 +22,33 @@ from ._stats import (
 from ._text_relations import RELATIONS, text_relation
 
 __all__ = [
-    "RELATIONS", "AssociationQuality", "GraphBuilder", "GraphFileError", "GraphObject", "LiftedDetection", "Pair",
-    "SceneGraph", "association_quality", "automatic_stride", "crop_intrinsics", "count_instance_views", "frame_problem",
-    "graph_statistics", "load_graph", "majority", "match_to_ground_truth", "ordered_pair", "point_overlap",
-    "point_overlap_reference", "render_top_down", "save_graph", "save_top_down", "semantic_similarity",
-    "text_relation", "build_over", "camera_positions", "replay_records", "route_stations",
+    "RELATIONS",
+    "AssociationQuality",
+    "GraphBuilder",
+    "GraphFileError",
+    "GraphObject",
+    "LiftedDetection",
+    "Pair",
+    "SceneGraph",
+    "association_quality",
+    "automatic_stride",
+    "crop_intrinsics",
+    "count_instance_views",
+    "frame_problem",
+    "graph_statistics",
+    "load_graph",
+    "majority",
+    "match_to_ground_truth",
+    "ordered_pair",
+    "point_overlap",
+    "point_overlap_reference",
+    "render_top_down",
+    "save_graph",
+    "save_top_down",
+    "semantic_similarity",
+    "text_relation",
+    "build_over",
+    "camera_positions",
+    "replay_records",
+    "route_stations",
 ]

@@ -92,21 +92,29 @@ def automatic_stride(depth_m: np.ndarray, focal_px: float, voxel_size: float) ->
 def crop_intrinsics(fx: float, fy: float, cx: float, cy: float, x0: int, y0: int, stride: int) -> np.ndarray:
     """K of the crop starting at pixel (x0, y0) sampled every ``stride`` pixels: pixel (u', v') of the crop is
     (x0 + s u', y0 + s v'), so fx' = fx / s, cx' = (cx - x0) / s (and likewise for y)."""
-    return np.array([[fx / stride, 0.0, (cx - x0) / stride], [0.0, fy / stride, (cy - y0) / stride],
-                     [0.0, 0.0, 1.0]])
+    return np.array(
+        [[fx / stride, 0.0, (cx - x0) / stride], [0.0, fy / stride, (cy - y0) / stride], [0.0, 0.0, 1.0]]
+    )
 
 
 class GraphBuilder:
-    """Builds a :class:`SceneGraph` frame by frame (``add_frame``) and re-detects stored frames (``redetect``, AVU)."""
+    """Builds a :class:`SceneGraph` frame by frame (``add_frame``) and re-detects stored frames
+    (``redetect``, AVU)."""
 
-    def __init__(self, config: GraphConfig, perception: Perception, vocabulary: Sequence[str], *,
-                 reference_overlap: bool = False):
+    def __init__(
+        self,
+        config: GraphConfig,
+        perception: Perception,
+        vocabulary: Sequence[str],
+        *,
+        reference_overlap: bool = False,
+    ):
         """Args:
-            config: graph hyperparameters (variant, theta, voxel size, thresholds).
-            perception: a plugin with ``detect(frame, vocabulary)``.
-            vocabulary: the initial detection vocabulary (copied; AVU grows ``graph.vocabulary``).
-            reference_overlap: match by the literal per-point nearest neighbour against every object (no
-                bounding-box pre-check, no KD-tree); for benchmarks and tests only.
+        config: graph hyperparameters (variant, theta, voxel size, thresholds).
+        perception: a plugin with ``detect(frame, vocabulary)``.
+        vocabulary: the initial detection vocabulary (copied; AVU grows ``graph.vocabulary``).
+        reference_overlap: match by the literal per-point nearest neighbour against every object (no
+            bounding-box pre-check, no KD-tree); for benchmarks and tests only.
         """
         self.config = config
         self.perception = perception
@@ -123,7 +131,8 @@ class GraphBuilder:
 
     # ----------------------------------------------------------------------------------------------- public
     def add_frame(self, frame: Frame) -> list[int]:
-        """Integrate one frame; returns the sorted ids of the graph objects detected in it (after association).
+        """Integrate one frame; returns the sorted ids of the graph objects detected in it (after
+        association).
 
         A frame already integrated is not integrated again (its objects are returned)."""
         self.steps += 1
@@ -142,7 +151,8 @@ class GraphBuilder:
         return object_ids
 
     def redetect(self, frame: Frame, categories: Sequence[str]) -> list[int]:
-        """Adaptive Vocabulary Update: add ``categories`` to the vocabulary, detect them again in ``frame`` and
+        """Adaptive Vocabulary Update: add ``categories`` to the vocabulary, detect them again in ``frame``
+        and
         integrate what is found (new objects, edges with the frame's other objects). Returns the sorted ids of
         the objects of those categories detected in the frame."""
         extend_vocabulary(self.graph.vocabulary, list(categories))
@@ -150,8 +160,9 @@ class GraphBuilder:
         observed = self._observed(frame)
         if observed is None:
             return []
-        detections = [d for d in self.perception.detect(observed, list(self.graph.vocabulary))
-                      if d.category in wanted]
+        detections = [
+            d for d in self.perception.detect(observed, list(self.graph.vocabulary)) if d.category in wanted
+        ]
         already = set(self.objects_in_frame(frame.frame_id))
         object_ids = self._integrate(observed, detections, already_detected=already)
         if frame.frame_id not in self._integrated:
@@ -164,13 +175,18 @@ class GraphBuilder:
         return sorted(i for i, obj in self.graph.objects.items() if frame_id in obj.boxes)
 
     def consolidate(self) -> dict[int, int]:
-        """Periodic clean-up: drop old objects with fewer than ``min_detections`` detections, then merge pairs of
-        same-category objects whose overlap (either direction) is at least ``merge_overlap`` into the lower id.
+        """Periodic clean-up: drop old objects with fewer than ``min_detections`` detections, then merge
+        pairs of
+        same-category objects whose overlap (either direction) is at least ``merge_overlap`` into the lower
+        id.
         Returns {removed id: surviving id} for merged objects."""
         config, graph = self.config, self.graph
         for object_id in sorted(graph.objects):
             obj = graph.objects[object_id]
-            if obj.num_detections < config.min_detections and self.steps - obj.first_step >= config.merge_interval:
+            if (
+                obj.num_detections < config.min_detections
+                and self.steps - obj.first_step >= config.merge_interval
+            ):
                 graph.remove_object(object_id)
                 self._trees.pop(object_id, None)
         remap: dict[int, int] = {}
@@ -200,7 +216,9 @@ class GraphBuilder:
             return None
         return frame
 
-    def _integrate(self, frame: Frame, detections: Sequence[Detection], already_detected: set[int]) -> list[int]:
+    def _integrate(
+        self, frame: Frame, detections: Sequence[Detection], already_detected: set[int]
+    ) -> list[int]:
         """Lift, associate and merge a frame's detections, then update the edges; the ids detected."""
         lifted = self._lift_all(frame, detections)
         targets = self._associate(lifted)
@@ -226,20 +244,26 @@ class GraphBuilder:
             if len(rows) == 0:
                 self._warn("empty mask", frame.frame_id)
                 continue
-            cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
+            cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
             box = (int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1)
             points = self._lift(frame, mask, box)
             if len(points) == 0:
                 self._warn("detection without valid depth", frame.frame_id)
                 continue
-            points = largest_cluster(voxel_downsample(points, self.config.voxel_size), self.config.dbscan_eps,
-                                     self.config.dbscan_min_points)
+            points = largest_cluster(
+                voxel_downsample(points, self.config.voxel_size),
+                self.config.dbscan_eps,
+                self.config.dbscan_min_points,
+            )
             if len(points) < self.config.min_points:
                 self.filtered["too few points after denoising"] += 1
                 continue
             feature = None if detection.feature is None else np.asarray(detection.feature, dtype=np.float32)
-            lifted.append(LiftedDetection(points, detection.category, float(detection.confidence), feature,
-                                          detection.room, box))
+            lifted.append(
+                LiftedDetection(
+                    points, detection.category, float(detection.confidence), feature, detection.room, box
+                )
+            )
         return lifted
 
     def _lift(self, frame: Frame, mask: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
@@ -254,8 +278,14 @@ class GraphBuilder:
             sample = depth_crop[::4, ::4][sample_mask] if sample_mask.any() else depth_crop[mask_crop]
             stride = automatic_stride(sample, min(record.fx, record.fy), config.voxel_size)
         intrinsics = crop_intrinsics(record.fx, record.fy, record.cx, record.cy, x0, y0, stride)
-        points = lift_mask(mask_crop[::stride, ::stride], depth_crop[::stride, ::stride], intrinsics, record.pose,
-                           depth_min=config.depth_min, depth_max=config.depth_max)
+        points = lift_mask(
+            mask_crop[::stride, ::stride],
+            depth_crop[::stride, ::stride],
+            intrinsics,
+            record.pose,
+            depth_min=config.depth_min,
+            depth_max=config.depth_max,
+        )
         return points[np.all(np.isfinite(points), axis=1)]
 
     # ----------------------------------------------------------------------------------------- association
@@ -268,7 +298,8 @@ class GraphBuilder:
     def _associate(self, lifted: list[LiftedDetection]) -> list[int | None]:
         """Each detection's best object against the objects as they were before this frame, or None.
 
-        score = overlap + w * similarity; a match needs overlap >= match_overlap and score >= match_threshold."""
+        score = overlap + w * similarity; a match needs overlap >= match_overlap and score >=
+        match_threshold."""
         config, objects = self.config, self.graph.objects
         if not objects or not lifted:
             return [None] * len(lifted)
@@ -280,8 +311,9 @@ class GraphBuilder:
             if self.reference_overlap:
                 candidates = object_ids
             else:
-                near = boxes_intersect(detection.points.min(axis=0), detection.points.max(axis=0), mins, maxs,
-                                       config.voxel_size)
+                near = boxes_intersect(
+                    detection.points.min(axis=0), detection.points.max(axis=0), mins, maxs, config.voxel_size
+                )
                 candidates = object_ids[near]
             best, best_score = None, -np.inf
             for object_id in candidates.tolist():
@@ -292,30 +324,44 @@ class GraphBuilder:
                     overlap = point_overlap(detection.points, self._tree(object_id), config.voxel_size)
                 if overlap < config.match_overlap:
                     continue
-                similarity = semantic_similarity(detection.category, detection.feature, obj.category, obj.feature)
+                similarity = semantic_similarity(
+                    detection.category, detection.feature, obj.category, obj.feature
+                )
                 score = overlap + config.match_semantic_weight * similarity
                 if score >= config.match_threshold and score > best_score:
                     best, best_score = object_id, score
             targets.append(best)
         return targets
 
-    def _merge_detection(self, detection: LiftedDetection, target: int | None, frame_id: int,
-                         already_detected: set[int]) -> int:
+    def _merge_detection(
+        self, detection: LiftedDetection, target: int | None, frame_id: int, already_detected: set[int]
+    ) -> int:
         """Merge into ``target`` (or create a new object); returns the object's id."""
         graph = self.graph
         if target is not None and target in already_detected:
             return target  # re-detection of what this frame already contributed
         incoming = GraphObject(
-            object_id=graph.next_object_id if target is None else -1, category=detection.category,
-            points=detection.points, feature=detection.feature, room=detection.room, num_detections=1,
-            frame_ids=[frame_id], boxes={frame_id: detection.box}, category_votes={detection.category: 1},
-            room_votes={detection.room: 1} if detection.room is not None else {}, first_step=self.steps,
+            object_id=graph.next_object_id if target is None else -1,
+            category=detection.category,
+            points=detection.points,
+            feature=detection.feature,
+            room=detection.room,
+            num_detections=1,
+            frame_ids=[frame_id],
+            boxes={frame_id: detection.box},
+            category_votes={detection.category: 1},
+            room_votes={detection.room: 1} if detection.room is not None else {},
+            first_step=self.steps,
         )
         if target is None:
             graph.objects[graph.new_object_id()] = incoming
             return incoming.object_id
-        absorb(graph.objects[target], incoming, voxel_size=self.config.voxel_size,
-               max_points=self.config.max_object_points)
+        absorb(
+            graph.objects[target],
+            incoming,
+            voxel_size=self.config.voxel_size,
+            max_points=self.config.max_object_points,
+        )
         self._trees.pop(target, None)
         return target
 
@@ -338,8 +384,9 @@ class GraphBuilder:
 
     def _relate(self, a: int, b: int) -> None:
         objects = self.graph.objects
-        relation = text_relation(objects[a], objects[b], contact=self.config.text_contact,
-                                 next_to=self.config.text_next_to)
+        relation = text_relation(
+            objects[a], objects[b], contact=self.config.text_contact, next_to=self.config.text_next_to
+        )
         self.graph.set_relation(a, b, relation)
 
     # -------------------------------------------------------------------------------------------- merging
@@ -352,15 +399,20 @@ class GraphBuilder:
             return []
         mins = np.stack([objects[i].bbox_min for i in object_ids])
         maxs = np.stack([objects[i].bbox_max for i in object_ids])
-        touching = np.all((mins[:, None, :] <= maxs[None, :, :] + config.voxel_size)
-                          & (mins[None, :, :] <= maxs[:, None, :] + config.voxel_size), axis=2)
+        touching = np.all(
+            (mins[:, None, :] <= maxs[None, :, :] + config.voxel_size)
+            & (mins[None, :, :] <= maxs[:, None, :] + config.voxel_size),
+            axis=2,
+        )
         candidates = []
         for row, col in zip(*np.nonzero(np.triu(touching, k=1)), strict=True):
             a, b = object_ids[row], object_ids[col]
             if objects[a].category != objects[b].category:
                 continue
-            overlap = max(point_overlap(objects[a].points, self._tree(b), config.voxel_size),
-                          point_overlap(objects[b].points, self._tree(a), config.voxel_size))
+            overlap = max(
+                point_overlap(objects[a].points, self._tree(b), config.voxel_size),
+                point_overlap(objects[b].points, self._tree(a), config.voxel_size),
+            )
             if overlap >= config.merge_overlap:
                 candidates.append((overlap, a, b))
         return sorted(candidates, key=lambda item: (-item[0], item[1], item[2]))
@@ -368,8 +420,12 @@ class GraphBuilder:
     def _merge_objects(self, keep: int, drop: int) -> None:
         """Object ``drop`` joins ``keep``; E and H (or relations) are remapped onto ``keep``."""
         graph = self.graph
-        absorb(graph.objects[keep], graph.objects[drop], voxel_size=self.config.voxel_size,
-               max_points=self.config.max_object_points)
+        absorb(
+            graph.objects[keep],
+            graph.objects[drop],
+            voxel_size=self.config.voxel_size,
+            max_points=self.config.max_object_points,
+        )
         changed = graph.remap_edges(keep, drop)
         del graph.objects[drop]
         self._trees.pop(keep, None)

@@ -22,18 +22,20 @@ GRAPH_FORMAT = "msgnav-replay-graph"
 GRAPH_VERSION = 1
 _METADATA_KEY = b"msgnav_graph"
 
-OBJECTS_SCHEMA = pa.schema([
-    pa.field("object_id", pa.int64(), nullable=False),
-    pa.field("category", pa.string(), nullable=False),
-    pa.field("points", pa.list_(pa.float32()), nullable=False),
-    pa.field("feature", pa.list_(pa.float32()), nullable=True),
-    pa.field("room", pa.string(), nullable=True),
-    pa.field("num_detections", pa.int64(), nullable=False),
-    pa.field("boxes", pa.list_(pa.list_(pa.int64(), 5)), nullable=False),
-    pa.field("category_votes", pa.string(), nullable=False),
-    pa.field("room_votes", pa.string(), nullable=False),
-    pa.field("first_step", pa.int64(), nullable=False),
-])
+OBJECTS_SCHEMA = pa.schema(
+    [
+        pa.field("object_id", pa.int64(), nullable=False),
+        pa.field("category", pa.string(), nullable=False),
+        pa.field("points", pa.list_(pa.float32()), nullable=False),
+        pa.field("feature", pa.list_(pa.float32()), nullable=True),
+        pa.field("room", pa.string(), nullable=True),
+        pa.field("num_detections", pa.int64(), nullable=False),
+        pa.field("boxes", pa.list_(pa.list_(pa.int64(), 5)), nullable=False),
+        pa.field("category_votes", pa.string(), nullable=False),
+        pa.field("room_votes", pa.string(), nullable=False),
+        pa.field("first_step", pa.int64(), nullable=False),
+    ]
+)
 
 
 class GraphFileError(ValueError):
@@ -62,12 +64,17 @@ def save_graph(graph: SceneGraph, path: str | Path) -> Path:
         "first_step": [o.first_step for o in objects],
     }
     header = {
-        "format": GRAPH_FORMAT, "version": GRAPH_VERSION, "vocabulary": graph.vocabulary,
+        "format": GRAPH_FORMAT,
+        "version": GRAPH_VERSION,
+        "vocabulary": graph.vocabulary,
         "edges": [[a, b, sorted(frames)] for (a, b), frames in sorted(graph.edges.items())],
         "relations": [[a, b, list(relation)] for (a, b), relation in sorted(graph.relations.items())],
-        "frame_ids": graph.frame_ids, "next_object_id": graph.next_object_id,
+        "frame_ids": graph.frame_ids,
+        "next_object_id": graph.next_object_id,
     }
-    table = pa.table(columns, schema=OBJECTS_SCHEMA.with_metadata({_METADATA_KEY: json.dumps(header).encode()}))
+    table = pa.table(
+        columns, schema=OBJECTS_SCHEMA.with_metadata({_METADATA_KEY: json.dumps(header).encode()})
+    )
     pq.write_table(table, path)
     return path
 
@@ -84,8 +91,9 @@ def load_graph(path: str | Path) -> SceneGraph:
         raise GraphFileError(path, "not a scene graph file (no graph metadata)")
     header = json.loads(metadata[_METADATA_KEY])
     if header.get("format") != GRAPH_FORMAT or header.get("version") != GRAPH_VERSION:
-        raise GraphFileError(path, f"unsupported graph format {header.get('format')} v{header.get('version')}",
-                             field="version")
+        raise GraphFileError(
+            path, f"unsupported graph format {header.get('format')} v{header.get('version')}", field="version"
+        )
     for column in OBJECTS_SCHEMA.names:
         if column not in table.schema.names:
             raise GraphFileError(path, "missing column", field=column)
@@ -93,14 +101,21 @@ def load_graph(path: str | Path) -> SceneGraph:
     for row in table.to_pylist():
         points = np.asarray(row["points"], dtype=np.float32)
         if points.size == 0 or points.size % 3:
-            raise GraphFileError(path, f"object {row['object_id']}: points must be a non-empty multiple of 3",
-                                 field="points")
+            raise GraphFileError(
+                path, f"object {row['object_id']}: points must be a non-empty multiple of 3", field="points"
+            )
         boxes = {int(b[0]): (int(b[1]), int(b[2]), int(b[3]), int(b[4])) for b in row["boxes"]}
         objects[row["object_id"]] = GraphObject(
-            object_id=row["object_id"], category=row["category"], points=points.reshape(-1, 3),
+            object_id=row["object_id"],
+            category=row["category"],
+            points=points.reshape(-1, 3),
             feature=None if row["feature"] is None else np.asarray(row["feature"], dtype=np.float32),
-            room=row["room"], num_detections=row["num_detections"], frame_ids=sorted(boxes), boxes=boxes,
-            category_votes=json.loads(row["category_votes"]), room_votes=json.loads(row["room_votes"]),
+            room=row["room"],
+            num_detections=row["num_detections"],
+            frame_ids=sorted(boxes),
+            boxes=boxes,
+            category_votes=json.loads(row["category_votes"]),
+            room_votes=json.loads(row["room_votes"]),
             first_step=row["first_step"],
         )
     edges = {(a, b): set(frames) for a, b, frames in header["edges"]}
@@ -109,6 +124,12 @@ def load_graph(path: str | Path) -> SceneGraph:
         for frame_id in frames:
             frame_pairs.setdefault(frame_id, set()).add(pair)
     relations = {(a, b): (int(r[0]), str(r[1]), int(r[2])) for a, b, r in header["relations"]}
-    return SceneGraph(objects=objects, edges=edges, frame_pairs=frame_pairs, vocabulary=list(header["vocabulary"]),
-                      relations=relations, frame_ids=list(header["frame_ids"]),
-                      next_object_id=int(header["next_object_id"]))
+    return SceneGraph(
+        objects=objects,
+        edges=edges,
+        frame_pairs=frame_pairs,
+        vocabulary=list(header["vocabulary"]),
+        relations=relations,
+        frame_ids=list(header["frame_ids"]),
+        next_object_id=int(header["next_object_id"]),
+    )

@@ -45,7 +45,8 @@ class SceneGraph:
             self._adjacency.setdefault(b, set()).add(a)
 
     def neighbors(self, object_id: int) -> set[int]:
-        """Objects sharing an edge (an image edge, or a text relation in the text variant) with ``object_id``."""
+        """Objects sharing an edge (an image edge, or a text relation in the text variant) with
+        ``object_id``."""
         return set(self._adjacency.get(object_id, ()))
 
     def new_object_id(self) -> int:
@@ -93,8 +94,10 @@ class SceneGraph:
         return frames, relation
 
     def remap_edges(self, keep: int, drop: int) -> list[Pair]:
-        """Move every edge of ``drop`` onto ``keep``: E[(keep, x)] gains E[(drop, x)]'s frames, H is rewritten,
-        the pair (keep, drop) disappears. Returns the pairs of ``keep`` that changed (for relation updates)."""
+        """Move every edge of ``drop`` onto ``keep``: E[(keep, x)] gains E[(drop, x)]'s frames, H is
+        rewritten,
+        the pair (keep, drop) disappears. Returns the pairs of ``keep`` that changed (for relation
+        updates)."""
         changed = []
         for other in sorted(self._adjacency.get(drop, set())):
             frames, _ = self._drop_pair(ordered_pair(drop, other))
@@ -112,18 +115,27 @@ class SceneGraph:
         del self.objects[object_id]
 
     def check_consistency(self) -> list[str]:
-        """Violations of the graph's invariants (empty when sound): E and H mirror each other, every id exists."""
+        """Violations of the graph's invariants (empty when sound): E and H mirror each other, every id
+        exists."""
         problems = []
         for pair, frames in self.edges.items():
             if pair[0] >= pair[1] or pair[0] not in self.objects or pair[1] not in self.objects:
                 problems.append(f"edge {pair} is unordered or names a missing object")
             if not frames:
                 problems.append(f"edge {pair} has no frames")
-            problems += [f"frame {f} of edge {pair} lacks it in H" for f in frames if pair not in self.frame_pairs.get(f, ())]
+            problems += [
+                f"frame {f} of edge {pair} lacks it in H"
+                for f in frames
+                if pair not in self.frame_pairs.get(f, ())
+            ]
         for frame_id, pairs in self.frame_pairs.items():
             if not pairs:
                 problems.append(f"H[{frame_id}] is empty")
-            problems += [f"H[{frame_id}] has {p} but E does not" for p in pairs if frame_id not in self.edges.get(p, ())]
+            problems += [
+                f"H[{frame_id}] has {p} but E does not"
+                for p in pairs
+                if frame_id not in self.edges.get(p, ())
+            ]
         for pair in self.relations:
             if pair[0] not in self.objects or pair[1] not in self.objects:
                 problems.append(f"relation {pair} names a missing object")

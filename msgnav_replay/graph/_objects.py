@@ -1,4 +1,5 @@
-"""Global objects of the M3DSG and the geometry of matching and merging them (paper 3.2, eq. 2, after ConceptGraphs).
+"""Global objects of the M3DSG and the geometry of matching and merging them (paper 3.2, eq. 2, after
+ConceptGraphs).
 
 A detection matches an object by spatial overlap (the fraction of its
 points within one voxel of the object's points, after a bounding-box
@@ -64,16 +65,19 @@ def majority(votes: dict[str, int]) -> str | None:
     return max(votes, key=votes.__getitem__) if votes else None
 
 
-def boxes_intersect(det_min: np.ndarray, det_max: np.ndarray, obj_min: np.ndarray, obj_max: np.ndarray,
-                    margin: float) -> np.ndarray:
-    """Axis-aligned boxes closer than ``margin`` on every axis: det_min <= obj_max + m and obj_min <= det_max + m.
+def boxes_intersect(
+    det_min: np.ndarray, det_max: np.ndarray, obj_min: np.ndarray, obj_max: np.ndarray, margin: float
+) -> np.ndarray:
+    """Axis-aligned boxes closer than ``margin`` on every axis: det_min <= obj_max + m and obj_min <=
+    det_max + m.
 
     ``obj_min``/``obj_max`` are [M, 3]; returns bool [M]."""
     return np.all((det_min <= obj_max + margin) & (obj_min <= det_max + margin), axis=1)
 
 
 def point_overlap(points: np.ndarray, tree: cKDTree, radius: float) -> float:
-    """Fraction of ``points`` with a neighbour in ``tree`` at distance <= radius: |{p : min_q |p - q| <= r}| / |P|."""
+    """Fraction of ``points`` with a neighbour in ``tree`` at distance <= radius: |{p : min_q |p - q| <= r}|
+    / |P|."""
     if len(points) == 0:
         return 0.0
     distances, _ = tree.query(points, k=1, distance_upper_bound=radius * (1 + 1e-6))
@@ -88,16 +92,20 @@ def point_overlap_reference(points: np.ndarray, other: np.ndarray, radius: float
     return float(np.mean(squared.min(axis=1) <= (radius * (1 + 1e-6)) ** 2))
 
 
-def semantic_similarity(category: str, feature: np.ndarray | None, other_category: str,
-                        other_feature: np.ndarray | None) -> float:
-    """s = [c = c'] without features; s = ([c = c'] + cos(v, v')) / 2 when both have one (features L2-normalised)."""
+def semantic_similarity(
+    category: str, feature: np.ndarray | None, other_category: str, other_feature: np.ndarray | None
+) -> float:
+    """s = [c = c'] without features; s = ([c = c'] + cos(v, v')) / 2 when both have one (features
+    L2-normalised)."""
     same = 1.0 if category == other_category else 0.0
     if feature is None or other_feature is None:
         return same
     return 0.5 * (same + float(np.dot(feature, other_feature)))
 
 
-def merged_points(points: np.ndarray, new_points: np.ndarray, voxel_size: float, max_points: int) -> np.ndarray:
+def merged_points(
+    points: np.ndarray, new_points: np.ndarray, voxel_size: float, max_points: int
+) -> np.ndarray:
     """Union of two point sets, voxel down-sampled; the voxel doubles until at most ``max_points`` remain."""
     union = voxel_downsample(np.concatenate([points, new_points]), voxel_size)
     while len(union) > max_points:
@@ -106,12 +114,15 @@ def merged_points(points: np.ndarray, new_points: np.ndarray, voxel_size: float,
     return union
 
 
-def averaged_feature(feature: np.ndarray | None, count: int, other: np.ndarray | None, other_count: int
-                     ) -> np.ndarray | None:
+def averaged_feature(
+    feature: np.ndarray | None, count: int, other: np.ndarray | None, other_count: int
+) -> np.ndarray | None:
     """v = normalise((n v + n' v') / (n + n')); the one that exists if only one does."""
     if feature is None or other is None:
         return feature if other is None else other
-    mean = (feature.astype(np.float64) * count + other.astype(np.float64) * other_count) / (count + other_count)
+    mean = (feature.astype(np.float64) * count + other.astype(np.float64) * other_count) / (
+        count + other_count
+    )
     norm = np.linalg.norm(mean)
     return (mean / norm).astype(np.float32) if norm > 0 else None
 
@@ -121,9 +132,12 @@ def union_box(box: Box, other: Box) -> Box:
 
 
 def absorb(target: GraphObject, source: GraphObject, *, voxel_size: float, max_points: int) -> None:
-    """Merge ``source`` into ``target`` in place: points, votes, counts, feature, frames, boxes, first step."""
+    """Merge ``source`` into ``target`` in place: points, votes, counts, feature, frames, boxes, first
+    step."""
     target.set_points(merged_points(target.points, source.points, voxel_size, max_points))
-    target.feature = averaged_feature(target.feature, target.num_detections, source.feature, source.num_detections)
+    target.feature = averaged_feature(
+        target.feature, target.num_detections, source.feature, source.num_detections
+    )
     target.num_detections += source.num_detections
     for category, count in source.category_votes.items():
         target.category_votes[category] = target.category_votes.get(category, 0) + count

@@ -23,8 +23,14 @@ def category_color(category: str) -> tuple[int, int, int]:
     return 64 + (code & 0x7F), 64 + ((code >> 8) & 0x7F), 64 + ((code >> 16) & 0x7F)
 
 
-def render_top_down(graph: SceneGraph, camera_positions: np.ndarray | None = None, *,
-                    navmap: NavMap | None = None, size_px: int = 1024, margin_m: float = 0.5) -> np.ndarray:
+def render_top_down(
+    graph: SceneGraph,
+    camera_positions: np.ndarray | None = None,
+    *,
+    navmap: NavMap | None = None,
+    size_px: int = 1024,
+    margin_m: float = 0.5,
+) -> np.ndarray:
     """uint8 [H, W, 3] BGR picture of objects (footprints + ids), edges and the camera path (x-z plane)."""
     xz = [np.stack([o.bbox_min[[0, 2]], o.bbox_max[[0, 2]]]) for o in graph.objects.values()]
     if camera_positions is not None and len(camera_positions):
@@ -48,23 +54,37 @@ def render_top_down(graph: SceneGraph, camera_positions: np.ndarray | None = Non
             cv2.circle(canvas, (x, y), max(1, int(navmap.resolution * scale / 2)), (235, 235, 235), -1)
     centers = {i: to_px(o.center[[0, 2]]) for i, o in graph.objects.items()}
     for (a, b), frames in sorted(graph.edges.items()):
-        thickness = 1 + int(np.log2(len(frames)))
-        cv2.line(canvas, tuple(centers[a].tolist()), tuple(centers[b].tolist()), (180, 180, 180), thickness)
+        thickness = 1 + int(np.log2(len(frames))) // 2
+        cv2.line(canvas, tuple(centers[a].tolist()), tuple(centers[b].tolist()), (205, 205, 205), thickness)
     for object_id in sorted(graph.objects):
         obj = graph.objects[object_id]
         color = category_color(obj.category)
         corner_low, corner_high = to_px(obj.bbox_min[[0, 2]]), to_px(obj.bbox_max[[0, 2]])
         cv2.rectangle(canvas, tuple(corner_low.tolist()), tuple(corner_high.tolist()), color, 2)
-        cv2.putText(canvas, str(object_id), tuple(centers[object_id].tolist()), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    color, 1, cv2.LINE_AA)
+        cv2.putText(
+            canvas,
+            str(object_id),
+            tuple(centers[object_id].tolist()),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            color,
+            1,
+            cv2.LINE_AA,
+        )
     if camera_positions is not None and len(camera_positions) > 1:
         path = to_px(np.asarray(camera_positions)[:, [0, 2]]).reshape(-1, 1, 2)
         cv2.polylines(canvas, [path], False, (40, 40, 220), 2)
     return canvas
 
 
-def save_top_down(graph: SceneGraph, path: str | Path, camera_positions: np.ndarray | None = None, *,
-                  navmap: NavMap | None = None, size_px: int = 1024) -> Path:
+def save_top_down(
+    graph: SceneGraph,
+    path: str | Path,
+    camera_positions: np.ndarray | None = None,
+    *,
+    navmap: NavMap | None = None,
+    size_px: int = 1024,
+) -> Path:
     """Write :func:`render_top_down` as a PNG file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

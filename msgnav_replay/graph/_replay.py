@@ -1,4 +1,5 @@
-"""Replaying recorded frames into a scene graph: which frames a route shows, in order, and the loop over them."""
+"""Replaying recorded frames into a scene graph: which frames a route shows, in order, and the loop over
+them."""
 
 from __future__ import annotations
 
@@ -25,12 +26,16 @@ def replay_records(scene: Scene, episode: Episode | None = None) -> list[FrameRe
     visited), or every frame of the scene in frame-id order when ``episode`` is None."""
     if episode is None:
         return [scene.frames[frame_id] for frame_id in sorted(scene.frames)]
-    return [record for station in route_stations(episode) for record in scene.frames_by_station.get(station, [])]
+    return [
+        record for station in route_stations(episode) for record in scene.frames_by_station.get(station, [])
+    ]
 
 
-def build_over(builder: GraphBuilder, frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None
-               ) -> GraphBuilder:
-    """Feed frames to ``builder.add_frame`` in order (``on_frame`` sees each frame first); returns the builder."""
+def build_over(
+    builder: GraphBuilder, frames: Iterable[Frame], on_frame: Callable[[Frame], None] | None = None
+) -> GraphBuilder:
+    """Feed frames to ``builder.add_frame`` in order (``on_frame`` sees each frame first); returns the
+    builder."""
     for frame in frames:
         if on_frame is not None:
             on_frame(frame)

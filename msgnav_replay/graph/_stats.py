@@ -16,10 +16,11 @@ from ..dataset import ObjectRecord
 from ._m3dsg import SceneGraph
 
 
-def match_to_ground_truth(graph: SceneGraph, scene_objects: dict[int, ObjectRecord], *, padding: float = 0.05
-                          ) -> dict[int, int | None]:
-    """Graph object -> the ground-truth instance whose box (padded by ``padding`` m) holds more than half of the
-    object's points; when several do (a pillow inside a bed's box), the smallest box; None when none does."""
+def match_to_ground_truth(
+    graph: SceneGraph, scene_objects: dict[int, ObjectRecord], *, padding: float = 0.05
+) -> dict[int, int | None]:
+    """Graph object -> the ground-truth instance whose box (padded by ``padding`` m) holds more than half of
+    the object's points; when several do (a pillow inside a bed's box), the smallest box; None when none does."""
     if not scene_objects:
         return {object_id: None for object_id in sorted(graph.objects)}
     instance_ids = np.array(sorted(scene_objects))
@@ -29,18 +30,24 @@ def match_to_ground_truth(graph: SceneGraph, scene_objects: dict[int, ObjectReco
     matches: dict[int, int | None] = {}
     for object_id in sorted(graph.objects):
         points = graph.objects[object_id].points.astype(np.float64)
-        inside = np.all((points[:, None, :] >= mins[None]) & (points[:, None, :] <= maxs[None]), axis=2)
-        majority = inside.mean(axis=0) > 0.5
-        if not majority.any():
+        if len(points) == 0:
             matches[object_id] = None
             continue
-        candidates = np.flatnonzero(majority)
-        matches[object_id] = int(instance_ids[candidates[np.argmin(volumes[candidates])]])
+        # Only boxes that intersect the object's own bounding box can hold most of its points.
+        touching = np.flatnonzero(np.all((mins <= points.max(axis=0)) & (maxs >= points.min(axis=0)), axis=1))
+        inside = np.all((points[:, None, :] >= mins[touching][None]) & (points[:, None, :] <= maxs[touching][None]),
+                        axis=2)
+        majority = touching[inside.mean(axis=0) > 0.5]
+        if len(majority) == 0:
+            matches[object_id] = None
+            continue
+        matches[object_id] = int(instance_ids[majority[np.argmin(volumes[majority])]])
     return matches
 
 
 def count_instance_views(instance_images: Iterable[np.ndarray], min_pixels: int) -> Counter[int]:
-    """Views per ground-truth instance: the number of images in which it covers at least ``min_pixels`` pixels."""
+    """Views per ground-truth instance: the number of images in which it covers at least ``min_pixels``
+    pixels."""
     views: Counter[int] = Counter()
     for image in instance_images:
         counts = np.bincount(image.ravel())
@@ -50,7 +57,8 @@ def count_instance_views(instance_images: Iterable[np.ndarray], min_pixels: int)
 
 @dataclass(frozen=True)
 class AssociationQuality:
-    """How well graph objects correspond to the ground-truth instances seen in at least ``min_views`` views."""
+    """How well graph objects correspond to the ground-truth instances seen in at least ``min_views``
+    views."""
 
     seen_instances: int
     one_to_one: float
@@ -58,16 +66,19 @@ class AssociationQuality:
     found: float
     """Fraction of seen instances matched by at least one graph object."""
     overseg: float
-    """Graph objects matched to seen instances / seen instances with at least one (1.0 = no over-segmentation)."""
+    """Graph objects matched to seen instances / seen instances with at least one (1.0 = no
+    over-segmentation)."""
     category_acc: float
     """Fraction of the objects matched to seen instances whose category is the instance's."""
     unmatched_objects: int
     """Graph objects matching no ground-truth instance."""
 
 
-def association_quality(graph: SceneGraph, scene_objects: dict[int, ObjectRecord], views: Counter[int], *,
-                        min_views: int = 20) -> AssociationQuality:
-    """One-to-one, found, over-segmentation and category accuracy over the instances seen in >= min_views views."""
+def association_quality(
+    graph: SceneGraph, scene_objects: dict[int, ObjectRecord], views: Counter[int], *, min_views: int = 20
+) -> AssociationQuality:
+    """One-to-one, found, over-segmentation and category accuracy over the instances seen in >= min_views
+    views."""
     matches = match_to_ground_truth(graph, scene_objects)
     seen = sorted(i for i, count in views.items() if count >= min_views and i in scene_objects)
     seen_set = set(seen)
@@ -86,7 +97,8 @@ def association_quality(graph: SceneGraph, scene_objects: dict[int, ObjectRecord
 
 
 def graph_statistics(graph: SceneGraph) -> dict[str, float | int]:
-    """Objects, categories, edges, relations, frames, images per edge (mean / median / max), pairs per frame."""
+    """Objects, categories, edges, relations, frames, images per edge (mean / median / max), pairs per
+    frame."""
     images_per_edge = np.array([len(frames) for frames in graph.edges.values()], dtype=np.float64)
     pairs_per_frame = np.array([len(pairs) for pairs in graph.frame_pairs.values()], dtype=np.float64)
     return {
@@ -102,5 +114,3 @@ def graph_statistics(graph: SceneGraph) -> dict[str, float | int]:
         "pairs_per_frame_mean": float(pairs_per_frame.mean()) if len(pairs_per_frame) else 0.0,
         "points": int(sum(len(o.points) for o in graph.objects.values())),
     }
-
-

@@ -112,6 +112,8 @@ class ExploredMap:
         self._free_hits = np.zeros(self.shape, dtype=np.int32)
         self._occupied_hits = np.zeros(self.shape, dtype=np.int32)
         self._voxel_keys = np.zeros(0, dtype=np.int64)
+        self._pending_keys: list[np.ndarray] = []
+        """Voxel keys of frames integrated since the last merge (merged on demand, not per frame)."""
         self.views: dict[int, StoredView] = {}
         """Integrated frames' viewpoints, by frame id (the candidates for frontier images)."""
         self.skipped: Counter[str] = Counter()
@@ -135,7 +137,9 @@ class ExploredMap:
             depth_min=config.depth_min,
             depth_max=config.depth_max,
         )
-        self._voxel_keys = np.union1d(self._voxel_keys, voxel_keys(points, config.scene_voxel_size))
+        self._pending_keys.append(np.unique(voxel_keys(points, config.scene_voxel_size)))
+        if sum(len(k) for k in self._pending_keys) > 4 * len(self._voxel_keys) + 200_000:
+            self._merge_keys()
         self._integrate_floor(record.pose[:3, 3], points)
         self.views[record.frame_id] = _stored_view(record)
         return True
@@ -179,8 +183,14 @@ class ExploredMap:
         xz = self.origin + (cells[:, ::-1] + 0.5) * self.resolution
         return np.column_stack([xz[:, 0], np.full(len(xz), self.navmap.floor_y), xz[:, 1]])
 
+    def _merge_keys(self) -> None:
+        if self._pending_keys:
+            self._voxel_keys = np.unique(np.concatenate([self._voxel_keys, *self._pending_keys]))
+            self._pending_keys = []
+
     def scene_points(self) -> np.ndarray:
         """float32 [N, 3] voxel centres of everything seen (the VVD's scene cloud)."""
+        self._merge_keys()
         return voxel_centres(self._voxel_keys, self.config.scene_voxel_size)
 
     def frontiers(

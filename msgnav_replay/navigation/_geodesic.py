@@ -122,7 +122,7 @@ def _snap_nodes(graph: _GridGraph, positions: np.ndarray) -> np.ndarray:
     for mask, reason in ((off_map, "off the map"), (not_navigable, "not navigable")):
         if mask.any():
             snap_counts[reason] += int(mask.sum())
-            logger.warning(
+            logger.debug(
                 "%d position(s) %s snapped to the nearest navigable cell: %s",
                 int(mask.sum()),
                 reason,

@@ -1,4 +1,5 @@
-"""Stage 2: perception (paper 3.2, Object Update): plugins turn frames into detections; masks are lifted to 3D."""
+"""Stage 2: perception (paper 3.2, Object Update): plugins turn frames into detections; masks are lifted to
+3D."""
 
 from ._lifting import backproject, largest_cluster, lift_mask, mask_box, voxel_downsample, voxel_keys
 from ._registry import (
@@ -14,7 +15,20 @@ from ._types import Detection
 from ._vocabulary import extend_vocabulary, initial_vocabulary
 
 __all__ = [
-    "BUILTIN_PLUGINS", "ENTRY_POINT_GROUP", "Detection", "Perception", "PerceptionError", "available_perception",
-    "backproject", "extend_vocabulary", "initial_vocabulary", "largest_cluster", "lift_mask", "load_perception",
-    "mask_box", "observe", "voxel_downsample", "voxel_keys",
+    "BUILTIN_PLUGINS",
+    "ENTRY_POINT_GROUP",
+    "Detection",
+    "Perception",
+    "PerceptionError",
+    "available_perception",
+    "backproject",
+    "extend_vocabulary",
+    "initial_vocabulary",
+    "largest_cluster",
+    "lift_mask",
+    "load_perception",
+    "mask_box",
+    "observe",
+    "voxel_downsample",
+    "voxel_keys",
 ]

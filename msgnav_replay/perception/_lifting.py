@@ -17,8 +17,9 @@ _KEY_OFFSET = 1 << 20
 """Voxel indices are packed into one int64 as three 21-bit fields, valid for |index| < 2^20."""
 
 
-def backproject(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray
-                ) -> np.ndarray:
+def backproject(
+    u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray
+) -> np.ndarray:
     """World points of pixels: p_cam = ((u - cx) z / fx, (v - cy) z / fy, z); p_world = R p_cam + t.
 
     Args:
@@ -37,8 +38,15 @@ def backproject(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, intrinsics: n
     return world.astype(np.float32)
 
 
-def lift_mask(mask: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray, *,
-              depth_min: float, depth_max: float) -> np.ndarray:
+def lift_mask(
+    mask: np.ndarray,
+    depth_m: np.ndarray,
+    intrinsics: np.ndarray,
+    camera_to_world: np.ndarray,
+    *,
+    depth_min: float,
+    depth_max: float,
+) -> np.ndarray:
     """World points of the mask's pixels whose depth lies in [depth_min, depth_max] (m); float32 [N, 3]."""
     pixel_index = np.flatnonzero(mask)
     z = depth_m.ravel()[pixel_index]
@@ -61,7 +69,8 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     unique_keys, inverse = np.unique(voxel_keys(points, voxel_size), return_inverse=True)
     counts = np.bincount(inverse, minlength=len(unique_keys)).astype(np.float64)
     means = np.stack(
-        [np.bincount(inverse, weights=points[:, axis], minlength=len(unique_keys)) for axis in range(3)], axis=1
+        [np.bincount(inverse, weights=points[:, axis], minlength=len(unique_keys)) for axis in range(3)],
+        axis=1,
     )
     return (means / counts[:, None]).astype(np.float32)
 
@@ -131,7 +140,8 @@ def largest_cluster_open3d(points: np.ndarray, eps: float, min_points: int) -> n
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int]:
-    """Pixel box (x0, y0, x1, y1) of a non-empty mask: min column/row, max column/row + 1 (so ``rgb[y0:y1, x0:x1]``)."""
+    """Pixel box (x0, y0, x1, y1) of a non-empty mask: min column/row, max column/row + 1 (so ``rgb[y0:y1,
+    x0:x1]``)."""
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1

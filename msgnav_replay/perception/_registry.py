@@ -40,7 +40,8 @@ class Perception(Protocol):
 
 
 def observe(perception: Perception, frame: Frame) -> Frame:
-    """The frame as the plugin's sensor model sees it: ``perception.observe(frame)`` if it has one, else ``frame``."""
+    """The frame as the plugin's sensor model sees it: ``perception.observe(frame)`` if it has one, else
+    ``frame``."""
     hook = getattr(perception, "observe", None)
     return hook(frame) if callable(hook) else frame
 
@@ -58,7 +59,8 @@ def available_perception() -> list[str]:
 
 
 def load_perception(name: str, config: PerceptionConfig, scene: Scene) -> Perception:
-    """Build the plugin called ``name`` for ``scene``: a built-in, else an entry point of ``msgnav_replay.perception``."""
+    """Build the plugin called ``name`` for ``scene``: a built-in, else an entry point of
+    ``msgnav_replay.perception``."""
     if name in BUILTIN_PLUGINS:
         plugin_class = _load_target(BUILTIN_PLUGINS[name])
     else:

@@ -9,7 +9,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Detection:
-    """One detected object instance in one frame. Carries no global instance id: association is the graph's job."""
+    """One detected object instance in one frame. Carries no global instance id: association is the graph's
+    job."""
 
     mask: np.ndarray
     """bool [H, W] at the frame's resolution."""

@@ -98,6 +98,9 @@ def _factory(short: str) -> Callable[[], LocalProvider]:
         factory = _factories.get(short)
     if factory is None:
         factory = _entry_point_factory(short)
+        if factory is not None:  # entry points are slow to scan: remember the one found
+            with _registry_lock:
+                factory = _factories.setdefault(short, factory)
     if factory is None:
         raise LocalProviderError(
             f"no local provider '{LOCAL_PREFIX}{short}' "

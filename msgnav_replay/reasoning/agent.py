@@ -8,7 +8,8 @@
    Vocabulary Update (:mod:`.avu`), whose new object becomes the candidate.
 3. **Verify** (``verify``, Prompt 4) a candidate over the views of the last ``verify_steps`` steps; a rejected
    candidate goes into the memory and the step goes on to exploration.
-4. **Explore frontier** (``explore_frontier``, Prompt 3) over the frontier images when no target is accepted.
+4. **Explore frontier** (``explore_frontier``, Prompt 3) over the frontier images when no target is accepted
+   (a single frontier is taken without asking; no frontier at all ends the step with ``stop``).
 
 Every call (its rendered prompt and answer) is returned in :class:`StepOutcome`. A failed call (transport,
 cache policy, template) raises :class:`DecisionError` after the step's memory changes have been rolled back.

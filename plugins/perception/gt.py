@@ -28,13 +28,15 @@ _MISS_STREAM, _CONFUSION_STREAM, _DEPTH_STREAM, _DRIFT_STREAM = 0, 1, 2, 3
 
 
 def similar_categories(category: str, candidates: Sequence[str]) -> list[str]:
-    """Candidates sharing a word with ``category`` ("office chair" ~ "chair"; "armchair" shares none), sorted."""
+    """Candidates sharing a word with ``category`` ("office chair" ~ "chair"; "armchair" shares none),
+    sorted."""
     words = set(category.split())
     return sorted(other for other in set(candidates) if other != category and words & set(other.split()))
 
 
 class GroundTruthPerception:
-    """Detections from ground-truth instance masks, restricted to the vocabulary, with optional seeded noise."""
+    """Detections from ground-truth instance masks, restricted to the vocabulary, with optional seeded
+    noise."""
 
     name = "gt"
 
@@ -49,7 +51,8 @@ class GroundTruthPerception:
         self._drift_total = np.zeros(3)
 
     def observe(self, frame: Frame) -> Frame:
-        """The frame with depth noise (z * (1 + N(0, depth_noise_std))) and pose drift (random walk of translation)."""
+        """The frame with depth noise (z * (1 + N(0, depth_noise_std))) and pose drift (random walk of
+        translation)."""
         config = self.config
         if config.depth_noise_std <= 0 and config.pose_drift_std <= 0:
             return frame
@@ -65,7 +68,8 @@ class GroundTruthPerception:
         return dataclasses.replace(frame, depth=depth, record=record)
 
     def _drift_of(self, frame_id: int) -> np.ndarray:
-        """Accumulated drift at a frame: the sum of N(0, std) steps over frames in order of first observation."""
+        """Accumulated drift at a frame: the sum of N(0, std) steps over frames in order of first
+        observation."""
         if frame_id not in self._drift:
             rng = np.random.default_rng([self.config.seed, _DRIFT_STREAM, frame_id])
             self._drift_total = self._drift_total + rng.normal(0.0, self.config.pose_drift_std, size=3)
@@ -73,7 +77,8 @@ class GroundTruthPerception:
         return self._drift[frame_id]
 
     def detect(self, frame: Frame, vocabulary: Sequence[str]) -> list[Detection]:
-        """One detection per visible instance of a vocabulary category with at least ``min_mask_pixels`` pixels."""
+        """One detection per visible instance of a vocabulary category with at least ``min_mask_pixels``
+        pixels."""
         if frame.instances is None:
             self.warnings["frame without instance image"] += 1
             return []
@@ -100,16 +105,20 @@ class GroundTruthPerception:
                     continue
             if config.confusion_rate > 0:
                 category = self._confuse(category, allowed, frame.frame_id, instance_id)
-            detections.append(Detection(mask=mask, category=category, confidence=1.0, room=self.rooms[instance_id]))
+            detections.append(
+                Detection(mask=mask, category=category, confidence=1.0, room=self.rooms[instance_id])
+            )
         return detections
 
     def _confuse(self, category: str, allowed: set[str], frame_id: int, instance_id: int) -> str:
-        """With probability ``confusion_rate``, a similar vocabulary category (shared word, else another of the scene's)."""
+        """With probability ``confusion_rate``, a similar vocabulary category (shared word, else another of
+        the scene's)."""
         rng = np.random.default_rng([self.config.seed, _CONFUSION_STREAM, frame_id, instance_id])
         if rng.random() >= self.config.confusion_rate:
             return category
-        options = similar_categories(category, allowed) or [c for c in self.scene_categories if c in allowed
-                                                            and c != category]
+        options = similar_categories(category, allowed) or [
+            c for c in self.scene_categories if c in allowed and c != category
+        ]
         return options[rng.integers(len(options))] if options else category
 
 

@@ -52,11 +52,14 @@ def _to_numpy(values: object) -> np.ndarray:
 
 
 def boxes_from_ultralytics(result: object) -> BoxPredictions:
-    """An ultralytics ``Results`` (``.boxes.xyxy``, ``.boxes.conf``, ``.boxes.cls``) as :class:`BoxPredictions`."""
+    """An ultralytics ``Results`` (``.boxes.xyxy``, ``.boxes.conf``, ``.boxes.cls``) as
+    :class:`BoxPredictions`."""
     boxes = result.boxes
-    return BoxPredictions(boxes=_to_numpy(boxes.xyxy).astype(np.float64).reshape(-1, 4),
-                          scores=_to_numpy(boxes.conf).astype(np.float64).ravel(),
-                          class_ids=_to_numpy(boxes.cls).astype(np.int64).ravel())
+    return BoxPredictions(
+        boxes=_to_numpy(boxes.xyxy).astype(np.float64).reshape(-1, 4),
+        scores=_to_numpy(boxes.conf).astype(np.float64).ravel(),
+        class_ids=_to_numpy(boxes.cls).astype(np.int64).ravel(),
+    )
 
 
 def best_mask(masks: np.ndarray, scores: np.ndarray) -> np.ndarray:
@@ -69,12 +72,18 @@ def padded_crop(rgb: np.ndarray, box: np.ndarray, padding: int = CROP_PADDING_PX
     height, width = rgb.shape[:2]
     x0, y0 = max(0, int(np.floor(box[0])) - padding), max(0, int(np.floor(box[1])) - padding)
     x1, y1 = min(width, int(np.ceil(box[2])) + padding), min(height, int(np.ceil(box[3])) + padding)
-    return rgb[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)]
+    return rgb[y0 : max(y1, y0 + 1), x0 : max(x1, x0 + 1)]
 
 
-def detections_from_outputs(predictions: BoxPredictions, masks: np.ndarray, features: np.ndarray | None,
-                            vocabulary: Sequence[str], *, min_confidence: float, min_mask_pixels: int
-                            ) -> list[Detection]:
+def detections_from_outputs(
+    predictions: BoxPredictions,
+    masks: np.ndarray,
+    features: np.ndarray | None,
+    vocabulary: Sequence[str],
+    *,
+    min_confidence: float,
+    min_mask_pixels: int,
+) -> list[Detection]:
     """Model outputs -> detections: drop low scores, class ids outside the vocabulary and tiny masks; features
     are L2-normalised (a zero feature becomes None)."""
     detections = []
@@ -90,7 +99,9 @@ def detections_from_outputs(predictions: BoxPredictions, masks: np.ndarray, feat
             vector = np.asarray(features[index], dtype=np.float32)
             norm = float(np.linalg.norm(vector))
             feature = vector / norm if norm > 0 and np.isfinite(norm) else None
-        detections.append(Detection(mask=mask, category=vocabulary[class_id], confidence=score, feature=feature))
+        detections.append(
+            Detection(mask=mask, category=vocabulary[class_id], confidence=score, feature=feature)
+        )
     return detections
 
 
@@ -102,13 +113,18 @@ class VfmModels:
 
 
 def weight_paths(config: PerceptionConfig) -> dict[str, Path]:
-    """The three checkpoint files in ``weights_dir``; a :class:`PerceptionError` names the first one missing."""
+    """The three checkpoint files in ``weights_dir``; a :class:`PerceptionError` names the first one
+    missing."""
     if not config.weights_dir:
-        raise PerceptionError("yolo-world plugin: set perception.weights_dir to the folder holding the weights")
+        raise PerceptionError(
+            "yolo-world plugin: set perception.weights_dir to the folder holding the weights"
+        )
     folder = Path(config.weights_dir)
-    paths = {"perception.yolo_world_weights": folder / config.yolo_world_weights,
-             "perception.sam_weights": folder / config.sam_weights,
-             "perception.clip_weights": folder / config.clip_weights}
+    paths = {
+        "perception.yolo_world_weights": folder / config.yolo_world_weights,
+        "perception.sam_weights": folder / config.sam_weights,
+        "perception.clip_weights": folder / config.clip_weights,
+    }
     for field_name, path in paths.items():
         if not path.is_file():
             raise PerceptionError(f"yolo-world plugin: missing weights file {path} ({field_name})")
@@ -125,7 +141,9 @@ def load_vfm_models(config: PerceptionConfig) -> VfmModels:
         from segment_anything import SamPredictor, sam_model_registry
         from ultralytics import YOLOWorld
     except ImportError as error:
-        raise PerceptionError(f"yolo-world plugin needs the vfm extra: pip install '.[vfm]' ({error})") from None
+        raise PerceptionError(
+            f"yolo-world plugin needs the vfm extra: pip install '.[vfm]' ({error})"
+        ) from None
 
     yolo = YOLOWorld(str(paths["perception.yolo_world_weights"]))
     classes: list[list[str]] = [[]]
@@ -134,8 +152,12 @@ def load_vfm_models(config: PerceptionConfig) -> VfmModels:
         if classes[0] != list(vocabulary):
             yolo.set_classes(list(vocabulary))
             classes[0] = list(vocabulary)
-        result = yolo.predict(np.ascontiguousarray(rgb[..., ::-1]), conf=config.detection_confidence,
-                              device=config.device, verbose=False)[0]  # ultralytics expects BGR arrays
+        result = yolo.predict(
+            np.ascontiguousarray(rgb[..., ::-1]),
+            conf=config.detection_confidence,
+            device=config.device,
+            verbose=False,
+        )[0]  # ultralytics expects BGR arrays
         return boxes_from_ultralytics(result)
 
     sam = sam_model_registry[config.sam_model_type](checkpoint=str(paths["perception.sam_weights"]))
@@ -148,7 +170,8 @@ def load_vfm_models(config: PerceptionConfig) -> VfmModels:
         return np.stack([best_mask(*predictor.predict(box=box, multimask_output=True)[:2]) for box in boxes])
 
     clip, _, preprocess = open_clip.create_model_and_transforms(
-        config.clip_model, pretrained=str(paths["perception.clip_weights"]), device=config.device)
+        config.clip_model, pretrained=str(paths["perception.clip_weights"]), device=config.device
+    )
     clip.eval()
 
     def embed(crops: list[np.ndarray]) -> np.ndarray:
@@ -173,13 +196,20 @@ class YoloWorldPerception:
         vocabulary = list(vocabulary)
         predictions = self.models.detector(frame.rgb, vocabulary)
         keep = predictions.scores >= self.config.detection_confidence
-        predictions = BoxPredictions(predictions.boxes[keep], predictions.scores[keep], predictions.class_ids[keep])
+        predictions = BoxPredictions(
+            predictions.boxes[keep], predictions.scores[keep], predictions.class_ids[keep]
+        )
         if len(predictions.scores) == 0:
             return []
         masks = self.models.segmenter(frame.rgb, predictions.boxes)
         features = None
         if self.models.embedder is not None:
             features = self.models.embedder([padded_crop(frame.rgb, box) for box in predictions.boxes])
-        return detections_from_outputs(predictions, masks, features, vocabulary,
-                                       min_confidence=self.config.detection_confidence,
-                                       min_mask_pixels=self.config.min_mask_pixels)
+        return detections_from_outputs(
+            predictions,
+            masks,
+            features,
+            vocabulary,
+            min_confidence=self.config.detection_confidence,
+            min_mask_pixels=self.config.min_mask_pixels,
+        )

@@ -146,6 +146,8 @@ def build_scene_mesh(surfaces: list[Surface]) -> SceneMesh:
     triangles = np.concatenate(triangle_blocks).astype(np.uint32)
     raycasting = o3d.t.geometry.RaycastingScene()
     raycasting.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(triangles))
+    # The first query builds the BVH: do it now, so that concurrent queries (render bands) only read it.
+    raycasting.cast_rays(o3d.core.Tensor(np.array([[0.0, 0.0, 0.0, 0.0, 1.0, 0.0]], dtype=np.float32)))
     return SceneMesh(
         vertices=vertices,
         triangles=triangles,

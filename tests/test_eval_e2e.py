@@ -1,0 +1,372 @@
+"""End to end: ``msgnav-replay eval`` on the hand-made tiny dataset, through a local OpenAI-compatible server
+(faults, secrets, a warm re-run that sends nothing), with the embedded local provider (determinism, any
+number of workers, SPL <= SR, nav-graph moves), killed and resumed, and on bad input."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from _openai_server import OpenAIServer, Scripted, rate_limited, reply, server_error
+from _tiny_dataset import write_tiny_dataset
+from click.testing import CliRunner
+
+from msgnav_replay.cli import main
+from msgnav_replay.dataset import Dataset
+from msgnav_replay.eval import deterministic_summary, deterministic_table
+
+# The tiny dataset draws objects as 5x5 patches: small masks, few points per detection.
+DETECT_SMALL = ("--set", "perception.min_mask_pixels=4", "--set", "graph.dbscan_min_points=2",
+                "--set", "graph.min_points=2")
+MODEL = "openai/scripted-vlm"
+FAKE_KEY = "sk-test-secret"
+COUNTERS = ("vlm_requests", "cache_hits")
+"""Result columns that depend on what the cache held before the run, not on the replay."""
+RUN_FILES = ("manifest.json", "results.parquet", "decisions.jsonl", "summary.json", "report.html")
+VENV_BIN = Path(sys.executable).parent
+
+
+def build_dataset(root: Path, *, copies: int = 1, success_distance: float | None = None) -> Path:
+    """The tiny dataset; ``copies`` > 1 repeats its episodes under new ids (``<id>-c<k>``)."""
+    write_tiny_dataset(root)
+    if copies > 1:
+        lines = (root / "episodes.jsonl").read_text().splitlines()
+        episodes = [json.loads(line) for line in lines]
+        copied = [{**e, "episode_id": f"{e['episode_id']}-c{k}"} for k in range(copies) for e in episodes]
+        (root / "episodes.jsonl").write_text("".join(json.dumps(e) + "\n" for e in copied))
+    if success_distance is not None:
+        info = json.loads((root / "dataset.json").read_text())
+        info["success_distance"] = success_distance
+        (root / "dataset.json").write_text(json.dumps(info))
+    return root
+
+
+def prompt_text(body: dict) -> str:
+    """The text of the first user message (the rendered template; repairs come after it)."""
+    content = body["messages"][0]["content"]
+    return content if isinstance(content, str) else "".join(p.get("text", "") for p in content)
+
+
+def scripted_vlm(body: dict, delay_s: float = 0.0) -> Scripted:
+    """A competent VLM: KSS keeps every object; find_target names the listed object of the target's category
+    (the first of chair/table the target line mentions, else chair: the tiny image goal shows the chair)
+    or continues; verify says Yes; explore takes the first frontier."""
+    text = prompt_text(body)
+    if "Select at most" in text:
+        return reply("\n".join(re.findall(r"^(\d+): ", text, re.M)) or "none", delay_s=delay_s)
+    if "do these observations show the target" in text:
+        return reply("Yes", delay_s=delay_s)
+    if "has the target been found" in text:
+        target = re.search(r"^Target: (.*)$", text, re.M).group(1)
+        mentioned = sorted((target.find(c), c) for c in ("chair", "table") if c in target)
+        category = mentioned[0][1] if mentioned else "chair"
+        listed = [i for i, c in re.findall(r"^Object (\d+): (\w+)", text, re.M) if c == category]
+        return reply(f"Object {listed[0]}" if listed else "Continue Exploration", delay_s=delay_s)
+    frontiers = re.findall(r"^Image \d+: Frontier (\d+)", text, re.M)
+    return reply(f"Frontier {frontiers[0] if frontiers else 1}", delay_s=delay_s)
+
+
+def run_cli(*args: str, env: dict | None = None):
+    """``msgnav-replay ARGS`` in this process (imports and loaded models are shared between tests)."""
+    return CliRunner(env=env).invoke(main, list(args), catch_exceptions=True)
+
+
+def eval_args(dataset: Path, out: Path, cache: Path, *extra: str) -> list[str]:
+    return ["eval", str(dataset), "--out", str(out), "--cache-dir", str(cache), "--quiet", *DETECT_SMALL,
+            *extra]
+
+
+def results(run: Path, drop: tuple[str, ...] = ()) -> list[dict]:
+    table = deterministic_table(pq.read_table(run / "results.parquet"))
+    return table.drop_columns([c for c in drop if c in table.column_names]).to_pylist()
+
+
+def summary(run: Path) -> dict:
+    return json.loads((run / "summary.json").read_text())
+
+
+def manifest(run: Path) -> dict:
+    return json.loads((run / "manifest.json").read_text())
+
+
+def differences(a, b, path: str = "") -> set[str]:
+    """Dotted paths where two JSON values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return set().union(*(differences(a.get(k), b.get(k), f"{path}.{k}".lstrip(".")) for k in a | b))
+    return set() if a == b else {path}
+
+
+def assert_clean_exit(result, code: int) -> None:
+    """Exit ``code`` by sys.exit (no exception escaped to the user)."""
+    assert result.exit_code == code, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+
+
+# ------------------------------------------------------------------------------------------------ server
+def test_openai_server_run_faults_secrets_and_warm_rerun(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", FAKE_KEY)
+    dataset = build_dataset(tmp_path / "ds")
+    cache = tmp_path / "cache"
+    with OpenAIServer(script=[rate_limited(), reply("I am not sure yet.")], default=scripted_vlm) as server:
+        server_args = ("--model", MODEL, "--api-base", server.base_url, "--set", "vlm.backoff_s=0.01")
+        first = run_cli(*eval_args(dataset, tmp_path / "run1", cache, *server_args))
+        assert_clean_exit(first, 0)
+        cold_requests = server.request_count
+        second = run_cli(*eval_args(dataset, tmp_path / "run2", cache, *server_args))
+        assert_clean_exit(second, 0)
+        assert server.request_count == cold_requests, "the warm re-run sent requests"
+
+    run1, run2 = tmp_path / "run1", tmp_path / "run2"
+    for run in (run1, run2):
+        for name in RUN_FILES:
+            assert (run / name).is_file(), name
+        assert manifest(run)["status"] == "done"
+        for path in run.rglob("*"):
+            if path.is_file():
+                assert FAKE_KEY.encode() not in path.read_bytes(), path
+
+    rows = results(run1)
+    # The first request (e0's first kss_select) got a 429 then the unusable reply, then one repair.
+    first_decision = json.loads((run1 / "decisions.jsonl").read_text().splitlines()[0])
+    assert first_decision["template"] == "kss_select"
+    assert first_decision["requests"] == 3  # 429, retry, repair
+    assert first_decision["raw_reply"].startswith("I am not sure yet.\n[repair]\n")
+    assert first_decision["valid"] is True
+    assert rows[0]["invalid_answers"] == 1 and rows[0]["repairs"] == 1
+    assert sum(r["invalid_answers"] for r in rows) == 1
+    assert summary(run1)["vlm"]["invalid_answers"] == 1
+    # requests = calls + 1 retry + 1 repair - calls answered by the cache within the run
+    calls = sum(r["vlm_calls"] for r in rows)
+    hits = sum(r["cache_hits"] for r in rows)
+    assert sum(r["vlm_requests"] for r in rows) == cold_requests == calls + 2 - hits
+    # The scripted VLM finds the chair (object goal) and the table (description goal).
+    assert [r["target_chosen"] for r in rows] == [True, True, True]
+
+    warm = results(run2)
+    assert results(run1, drop=COUNTERS) == results(run2, drop=COUNTERS)
+    assert all(r["vlm_requests"] == 0 for r in warm)
+    assert [r["cache_hits"] for r in warm] == [r["vlm_calls"] for r in rows]
+    s1, s2 = summary(run1), summary(run2)
+    assert differences(deterministic_summary(s1), deterministic_summary(s2)) == {
+        "vlm.requests", "vlm.cache_hits"}
+    assert s2["vlm"]["requests"] == 0 and s1["vlm"]["requests"] == cold_requests
+
+
+# ------------------------------------------------------------------------------------------------ local
+@pytest.fixture(scope="module")
+def local_runs(tmp_path_factory) -> tuple[Path, Path]:
+    """local/semantic on the tiny dataset (success within 1 m, so some subtasks succeed): a cold run ``a``,
+    a warm re-run ``b`` and a warm run ``w2`` with two worker processes, all on one cache."""
+    root = tmp_path_factory.mktemp("local")
+    dataset = build_dataset(root / "ds", success_distance=1.0)
+    for name, extra in (("a", ()), ("b", ()), ("w2", ("--workers", "2"))):
+        assert_clean_exit(run_cli(*eval_args(dataset, root / name, root / "cache", *extra)), 0)
+    return dataset, root
+
+
+def test_local_provider_runs_are_deterministic_for_any_worker_count(local_runs):
+    _, root = local_runs
+    a, b, w2 = (root / name for name in ("a", "b", "w2"))
+    assert summary(a)["vlm"]["requests"] > 0 and summary(b)["vlm"]["requests"] == 0
+    assert results(a, drop=COUNTERS) == results(b, drop=COUNTERS)
+    assert differences(deterministic_summary(summary(a)), deterministic_summary(summary(b))) <= {
+        "vlm.requests", "vlm.cache_hits"}
+    # b and w2 both ran from the warm cache: identical in every column but the wall time.
+    assert results(b) == results(w2)
+    assert deterministic_summary(summary(b)) == deterministic_summary(summary(w2))
+    assert manifest(w2)["workers"] == 2 and manifest(w2)["status"] == "done"
+
+
+def test_spl_at_most_sr_and_every_move_is_a_nav_graph_edge(local_runs):
+    dataset_path, root = local_runs
+    figures = summary(root / "a")
+    assert figures["overall"]["sr"] > 0  # the check below is not vacuous
+    for part in [figures["overall"], *figures["by_goal_type"].values()]:
+        assert part["spl"] <= part["sr"] + 1e-12
+    rows = results(root / "a")
+    assert all(r["spl"] <= float(r["success"]) for r in rows)
+
+    scene = Dataset(dataset_path).scene("tiny0")
+    station_at = {tuple(np.round(s.position, 9)): i for i, s in scene.stations.items()}
+    moves = 0
+    episodes = {e.episode_id: e for e in Dataset(dataset_path).episodes}
+    for episode_file in sorted((root / "a" / "episodes").glob("*.json")):
+        record = json.loads(episode_file.read_text())
+        episode = episodes[record["episode_id"]]
+        previous_end = episode.start_station
+        for subtask, trace in zip(episode.subtasks, record["traces"], strict=True):
+            # The path is the stations walked, then the last-mile leg (navmap cell centres, never a station).
+            stations = []
+            for point in trace["path"]:
+                station = station_at.get(tuple(np.round(point, 9)))
+                if station is None:
+                    break
+                stations.append(station)
+            # Route mode starts a subtask at its recorded route's first station (EpisodeReplay.subtask_start).
+            assert stations[0] == (subtask.route[0] if subtask.route else previous_end)
+            assert [s["station_id"] for s in trace["steps"]] == stations
+            for here, there in zip(stations, stations[1:], strict=False):
+                assert there in scene.stations[here].neighbors, (record["episode_id"], here, there)
+                moves += 1
+            leg = np.asarray(trace["path"][len(stations):]).reshape(-1, 3)
+            assert scene.navmap.is_navigable(leg[:, [0, 2]]).all()
+            previous_end = stations[-1]
+    assert moves >= 3
+
+
+# ------------------------------------------------------------------------------------------------ resume
+def episode_files(run: Path) -> list[Path]:
+    return sorted((run / "episodes").glob("*.json"))
+
+
+def start_eval(*args: str, env: dict) -> subprocess.Popen:
+    return subprocess.Popen([str(VENV_BIN / "msgnav-replay"), *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_episodes(process: subprocess.Popen, run: Path, count: int, timeout_s: float = 60.0) -> None:
+    """Poll until ``run`` holds ``count`` episode files (the run must still be going)."""
+    deadline = time.monotonic() + timeout_s
+    while len(episode_files(run)) < count:
+        assert process.poll() is None, f"eval ended early: {process.communicate()}"
+        assert time.monotonic() < deadline, "no episode finished in time"
+        time.sleep(0.01)
+
+
+def test_interrupt_kill_and_resume_equal_an_uninterrupted_run(tmp_path):
+    dataset = build_dataset(tmp_path / "ds", copies=3)  # 6 episodes
+    delay = {"s": 0.0}
+    env = {**os.environ, "OPENAI_API_KEY": FAKE_KEY}
+    with OpenAIServer(default=lambda body: scripted_vlm(body, delay["s"])) as server:
+        common = ("--model", MODEL, "--api-base", server.base_url, "--cache", "off")
+        reference = tmp_path / "reference"
+        assert_clean_exit(run_cli(*eval_args(dataset, reference, tmp_path / "cache", *common)), 0)
+        calls_of = {}
+        for row in results(reference):
+            calls_of[row["episode_id"]] = calls_of.get(row["episode_id"], 0) + row["vlm_requests"]
+
+        delay["s"] = 0.1  # each episode now takes about a second
+        run = tmp_path / "run"
+        process = start_eval(*eval_args(dataset, run, tmp_path / "cache", *common), env=env)
+        wait_for_episodes(process, run, 1)
+        process.send_signal(signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+        assert process.returncode == 130, stderr
+        assert "Traceback" not in stderr and f"--resume {run}" in stderr
+        assert manifest(run)["status"] == "interrupted"
+
+        process = start_eval("eval", str(dataset), "--resume", str(run), "--quiet", env=env)
+        after_interrupt = len(episode_files(run))
+        wait_for_episodes(process, run, after_interrupt + 1)
+        process.send_signal(signal.SIGKILL)
+        process.communicate(timeout=60)
+        assert manifest(run)["status"] == "running"  # a killed run could not say otherwise
+        done = {p.stem for p in episode_files(run)}
+        assert 2 <= len(done) < 6
+
+        delay["s"] = 0.0
+        before = server.request_count
+        resumed = run_cli("eval", str(dataset), "--resume", str(run), "--quiet")
+        assert_clean_exit(resumed, 0)
+        # Only the episodes not written before the kill were replayed.
+        assert server.request_count - before == sum(n for e, n in calls_of.items() if e not in done)
+
+    assert manifest(run)["status"] == "done"
+    rows = results(run)
+    keys = [(r["episode_id"], r["subtask_index"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 9
+    assert rows == results(reference)
+    assert deterministic_summary(summary(run)) == deterministic_summary(summary(reference))
+    for path in run.rglob("*"):
+        assert not path.name.endswith(".tmp")
+        if path.is_file():
+            assert FAKE_KEY.encode() not in path.read_bytes(), path
+
+
+# ------------------------------------------------------------------------------------------------ bad input
+def one_line_error(result) -> str:
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    return lines[0]
+
+
+def test_bad_input_exits_2_with_one_line_naming_the_problem(tmp_path):
+    dataset = build_dataset(tmp_path / "ds")
+    missing = tmp_path / "no-such-dataset"
+    cases = [
+        (eval_args(missing, tmp_path / "r1", tmp_path / "cache"), str(missing)),
+        (eval_args(dataset, tmp_path / "r2", tmp_path / "cache", "--episodes", "tiny0-e0,nope"), "nope"),
+        (eval_args(dataset, tmp_path / "r3", tmp_path / "cache", "--set", "vvd.radius=1"), "vvd.radius"),
+        (eval_args(dataset, tmp_path / "r4", tmp_path / "cache", "--set", "vvd.num_angles=many"),
+         "vvd.num_angles"),
+    ]
+    for args, named in cases:
+        result = run_cli(*args)
+        assert_clean_exit(result, 2)
+        assert named in one_line_error(result)
+    assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
+
+
+def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv("OPENAI_API_KEY", FAKE_KEY)
+    dataset = build_dataset(tmp_path / "ds")
+    with OpenAIServer(default=server_error()) as server:
+        common = ("--model", MODEL, "--api-base", server.base_url, "--set", "vlm.max_retries=1",
+                  "--set", "vlm.backoff_s=0.01")
+        result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache", *common))
+        assert_clean_exit(result, 1)
+        assert "failed episodes: tiny0-e0, tiny0-e1" in result.stderr
+        requests = server.request_count
+        rows = results(tmp_path / "run")
+        assert len(rows) == 3
+        # Each subtask fails at its first call (kss_select), after one retry: two requests per subtask.
+        assert requests == 2 * len(rows)
+        for row in rows:
+            assert row["end_reason"] == "error"
+            assert "kss_select" in row["error"] and "500" in row["error"], row["error"]
+        assert summary(tmp_path / "run")["failed_episodes"] == ["tiny0-e0", "tiny0-e1"]
+        assert manifest(tmp_path / "run")["status"] == "failed"
+        for path in (tmp_path / "run").rglob("*"):
+            if path.is_file():
+                assert FAKE_KEY.encode() not in path.read_bytes(), path
+        # Each failure is logged as one line, without a traceback.
+        failures = [r for r in caplog.records if r.levelno >= logging.ERROR]
+        assert len(failures) == 3 and not any(r.exc_info for r in failures)
+
+        # The provider is back: --resume retries the failed episodes.
+        server.reset(default=scripted_vlm)
+        resumed = run_cli("eval", str(dataset), "--resume", str(tmp_path / "run"), "--quiet")
+        assert_clean_exit(resumed, 0)
+        assert all(r["error"] is None for r in results(tmp_path / "run"))
+        assert summary(tmp_path / "run")["failed_episodes"] == []
+        assert manifest(tmp_path / "run")["status"] == "done"
+
+        server.reset(default=server_error())
+        fast = run_cli(*eval_args(dataset, tmp_path / "fast", tmp_path / "cache", *common, "--fail-fast"))
+        assert_clean_exit(fast, 1)
+        assert "tiny0-e0" in one_line_error(fast) and "kss_select" in fast.stderr
+        assert server.request_count == 2  # stopped at the first failed call
+        assert episode_files(tmp_path / "fast") == []
+        assert manifest(tmp_path / "fast")["status"] == "failed"
+
+
+def test_read_only_cache_miss_is_an_error_per_subtask_naming_the_template(tmp_path):
+    dataset = build_dataset(tmp_path / "ds")
+    result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "empty-cache", "--cache", "read-only"))
+    assert_clean_exit(result, 1)
+    rows = results(tmp_path / "run")
+    assert len(rows) == 3
+    for row in rows:
+        assert row["end_reason"] == "error" and row["vlm_requests"] == 0
+        assert "read-only" in row["error"] and "'kss_select'" in row["error"], row["error"]
