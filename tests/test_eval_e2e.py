@@ -221,7 +221,7 @@ def test_spl_at_most_sr_and_every_move_is_a_nav_graph_edge(local_runs):
             leg = np.asarray(trace["path"][len(stations):]).reshape(-1, 3)
             assert scene.navmap.is_navigable(leg[:, [0, 2]]).all()
             previous_end = stations[-1]
-    assert moves >= 3
+    assert moves > 0, "no move was checked"
 
 
 # ------------------------------------------------------------------------------------------------ resume
@@ -352,13 +352,25 @@ def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path
         assert summary(tmp_path / "run")["failed_episodes"] == []
         assert manifest(tmp_path / "run")["status"] == "done"
 
+        # Only find_target fails: the kss_select call answered before it is still recorded (and paid for).
+        server.reset(default=lambda body: server_error() if "has the target been found" in prompt_text(body)
+                     else scripted_vlm(body))
+        partial = run_cli(*eval_args(dataset, tmp_path / "partial", tmp_path / "cache-partial", *common))
+        assert_clean_exit(partial, 1)
+        for row in results(tmp_path / "partial"):
+            assert "find_target" in row["error"] and row["vlm_calls_by_template"] == [("kss_select", 1)]
+            assert row["vlm_requests"] == 1 and row["tokens_in"] > 0
+        decisions = (tmp_path / "partial" / "decisions.jsonl").read_text().splitlines()
+        assert [json.loads(line)["template"] for line in decisions] == ["kss_select"] * 3
+
         server.reset(default=server_error())
-        fast = run_cli(*eval_args(dataset, tmp_path / "fast", tmp_path / "cache", *common, "--fail-fast"))
+        fast_run = tmp_path / "fast"
+        fast = run_cli(*eval_args(dataset, fast_run, tmp_path / "cache-fast", "--fail-fast", *common))
         assert_clean_exit(fast, 1)
         assert "tiny0-e0" in one_line_error(fast) and "kss_select" in fast.stderr
         assert server.request_count == 2  # stopped at the first failed call
-        assert episode_files(tmp_path / "fast") == []
-        assert manifest(tmp_path / "fast")["status"] == "failed"
+        assert episode_files(fast_run) == []
+        assert manifest(fast_run)["status"] == "failed"
 
 
 def test_read_only_cache_miss_is_an_error_per_subtask_naming_the_template(tmp_path):

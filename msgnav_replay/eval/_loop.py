@@ -38,7 +38,16 @@ from ..navigation import (
     shortest_path,
 )
 from ..perception import initial_vocabulary, load_perception
-from ..reasoning import MSGNavAgent, ReplyCache, StepInputs, StepOutcome, VLMClient, model_uses_ground_truth
+from ..reasoning import (
+    CallRecord,
+    DecisionError,
+    MSGNavAgent,
+    ReplyCache,
+    StepInputs,
+    StepOutcome,
+    VLMClient,
+    model_uses_ground_truth,
+)
 from ._metrics import spl as spl_of
 from ._records import (
     DecisionRecord,
@@ -221,10 +230,15 @@ class EpisodeReplay:
                 "target_category": state.subtask.goal.category,
             }
         recent = self.recent_frame_ids(state)
-        outcome = self.agent.step(StepInputs(
-            goal=state.subtask.goal, goal_image=goal_image, current_frame_ids=current_frames,
-            recent_frame_ids=recent, frontiers=frontiers, step_index=state.steps, ground_truth=ground_truth,
-        ))
+        try:
+            outcome = self.agent.step(StepInputs(
+                goal=state.subtask.goal, goal_image=goal_image, current_frame_ids=current_frames,
+                recent_frame_ids=recent, frontiers=frontiers, step_index=state.steps,
+                ground_truth=ground_truth,
+            ))
+        except DecisionError as error:
+            self.record_calls(state, station, error.calls)  # calls answered (and paid) before the failure
+            raise
         self.record_step(state, station, position, frontiers, distances, outcome)
         state.steps += 1
         return outcome
@@ -241,9 +255,29 @@ class EpisodeReplay:
 
     def record_step(self, state: SubtaskState, station: int, position: np.ndarray, frontiers: Sequence[Frontier],
                     distances: list[float], outcome: StepOutcome) -> None:
+        image_hashes, answers = self.record_calls(state, station, outcome.calls)
+        chosen = None
+        if outcome.kind == "frontier" and outcome.frontier_index is not None:
+            chosen = int(outcome.frontier_index)
+            finite = [d for d in distances if math.isfinite(d)]
+            if finite and math.isfinite(distances[chosen]):
+                state.regrets.append(distances[chosen] - min(finite))
+        state.trace_steps.append(TraceStep(
+            step=state.steps, station_id=station, position=[float(v) for v in position],
+            frontiers=[[float(v) for v in f.position] for f in frontiers], chosen_frontier=chosen,
+            image_hashes=image_hashes, answers=answers,
+        ))
+        state.snapshots.append(ExploredSnapshot.from_grid(
+            step=state.steps, grid=self.explored.states, origin=self.explored.origin,
+            resolution=self.explored.resolution,
+        ))
+
+    def record_calls(self, state: SubtaskState, station: int,
+                     calls: Sequence[CallRecord]) -> tuple[list[str], list[str]]:
+        """Record a step's VLM calls (images into the store); return its distinct image hashes and replies."""
         image_hashes: list[str] = []
         answers: list[str] = []
-        for call in outcome.calls:
+        for call in calls:
             hashes = [image.sha256 for image in call.prompt.images]
             for image in call.prompt.images:
                 self.store_image(image.sha256, image.jpeg)
@@ -262,21 +296,7 @@ class EpisodeReplay:
                 tokens_in=int(answer.tokens_in), tokens_out=int(answer.tokens_out),
                 latency_s=float(answer.latency_s), cost_usd=float(answer.cost_usd or 0.0),
             ))
-        chosen = None
-        if outcome.kind == "frontier" and outcome.frontier_index is not None:
-            chosen = int(outcome.frontier_index)
-            finite = [d for d in distances if math.isfinite(d)]
-            if finite and math.isfinite(distances[chosen]):
-                state.regrets.append(distances[chosen] - min(finite))
-        state.trace_steps.append(TraceStep(
-            step=state.steps, station_id=station, position=[float(v) for v in position],
-            frontiers=[[float(v) for v in f.position] for f in frontiers], chosen_frontier=chosen,
-            image_hashes=image_hashes, answers=answers,
-        ))
-        state.snapshots.append(ExploredSnapshot.from_grid(
-            step=state.steps, grid=self.explored.states, origin=self.explored.origin,
-            resolution=self.explored.resolution,
-        ))
+        return image_hashes, answers
 
     # -- the last mile ---------------------------------------------------------------------------------------
     def finish_at_target(self, state: SubtaskState, object_id: int) -> None:
@@ -373,10 +393,12 @@ class EpisodeReplay:
         state.end_reason = "step-budget"
 
     def station_nearest(self, position: np.ndarray) -> int:
-        """The station nearest (straight line, xz) to a position; ties by station id."""
+        """The station geodesically nearest (on the nav map, so never through a wall) to a position;
+        ties by station id."""
         ids = sorted(self.scene.stations)
-        xz = np.stack([self.scene.stations[i].position[[0, 2]] for i in ids])
-        return ids[int(np.argmin(np.linalg.norm(xz - np.asarray(position)[[0, 2]], axis=1)))]
+        distances = DistanceField(self.navmap, np.asarray(position)).distance(
+            np.stack([self.scene.stations[i].position for i in ids]))
+        return ids[int(np.argmin(distances))]
 
     def nearest_unobserved_station(self, station: int) -> int | None:
         """The closest (over the nav graph) station not yet observed, so exploration never stalls."""

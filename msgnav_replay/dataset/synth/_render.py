@@ -241,7 +241,8 @@ def _render_band(
 
 
 @lru_cache(maxsize=1)
-def _pool() -> ThreadPoolExecutor:
+def _pool(process_id: int) -> ThreadPoolExecutor:
+    """The band threads of one process (keyed by its id: threads do not survive a fork)."""
     return ThreadPoolExecutor(max_workers=_BANDS, thread_name_prefix="synth-render")
 
 
@@ -255,6 +256,8 @@ def render(mesh: SceneMesh, camera: Camera, max_depth: float) -> View:
     tables = _triangle_tables(mesh)
     edges = np.linspace(0, camera.height, min(_BANDS, camera.height) + 1).astype(int)
     bands = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
-    for job in [_pool().submit(_render_band, mesh, tables, camera, max_depth, rows, out) for rows in bands]:
+    for job in [
+        _pool(os.getpid()).submit(_render_band, mesh, tables, camera, max_depth, rows, out) for rows in bands
+    ]:
         job.result()
     return out
