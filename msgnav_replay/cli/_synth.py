@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from ..dataset.synth import SceneSummary, SynthConfig, synthesize
+from ..dataset.synth import SynthConfig
+
+if TYPE_CHECKING:
+    from ..dataset.synth import SceneSummary
 
 
 def _parse_size(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
@@ -80,6 +84,8 @@ def synth(
         )
     except ValueError as error:
         raise click.BadParameter(str(error)) from None
+
+    from ..dataset.synth import synthesize
 
     def report(summary: SceneSummary) -> None:
         click.echo(

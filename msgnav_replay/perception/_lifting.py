@@ -10,7 +10,6 @@ is kept as the reference the tests compare against).
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
 _KEY_OFFSET = 1 << 20
@@ -131,6 +130,8 @@ def largest_cluster(points: np.ndarray, eps: float, min_points: int) -> np.ndarr
 
 def largest_cluster_open3d(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """The same with open3d's ``cluster_dbscan`` (the reference for tests)."""
+    import open3d as o3d  # only the reference needs it; the replay path stays free of open3d's import cost
+
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     labels = np.asarray(cloud.cluster_dbscan(eps=eps, min_points=min_points, print_progress=False))
     clustered = labels >= 0

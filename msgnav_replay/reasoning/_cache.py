@@ -37,7 +37,7 @@ class CacheMissError(LookupError):
     def __init__(self, template: str, key: str, directory: Path) -> None:
         super().__init__(
             f"read-only VLM cache {directory} has no reply for template '{template}' (key {key}); "
-            "run once with --cache-policy read-write to record it"
+            "run once with --cache read-write (or --set vlm.cache_policy=read-write) to record it"
         )
         self.template = template
         self.key = key

@@ -6,7 +6,21 @@ map, ground-truth objects, and GOAT-style lifelong episodes with goal
 viewpoints and recorded routes.
 """
 
+from typing import TYPE_CHECKING
+
 from ._config import SynthConfig
-from ._synthesize import SceneSummary, synthesize
+
+if TYPE_CHECKING:
+    from ._synthesize import SceneSummary, synthesize
 
 __all__ = ["SceneSummary", "SynthConfig", "synthesize"]
+
+
+def __getattr__(name: str):
+    """The generator itself (open3d and all) is imported on first use, so that reading SynthConfig's
+    defaults (e.g. for the command line's help) stays cheap."""
+    if name in ("SceneSummary", "synthesize"):
+        from . import _synthesize
+
+        return getattr(_synthesize, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
