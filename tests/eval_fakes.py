@@ -33,8 +33,10 @@ def make_result(
     length: float,
     **fields,
 ) -> SubtaskResult:
-    """A result whose S and SPL follow the formulas at SUCCESS_DISTANCE (the formula tests use literals)."""
-    success = is_success(distance, SUCCESS_DISTANCE)
+    """A result whose S and SPL follow the formulas at SUCCESS_DISTANCE (the formula tests use literals);
+    the agent stopped unless ``stopped=False`` is given."""
+    stopped = fields.pop("stopped", True)
+    success = stopped and is_success(distance, SUCCESS_DISTANCE)
     return SubtaskResult(
         episode_id=episode_id,
         subtask_index=subtask_index,
@@ -43,6 +45,7 @@ def make_result(
         success=success,
         spl=spl(success, shortest, length),
         distance_to_goal=distance,
+        stopped=stopped,
         path_length=length,
         shortest_path_length=shortest,
         **fields,

@@ -171,3 +171,16 @@ def test_deterministic_summary_drops_only_timing():
     assert a != b
     assert deterministic_summary(a) == deterministic_summary(b)
     assert set(a) - set(deterministic_summary(a)) == {"timing"}
+
+
+def test_a_subtask_that_never_stopped_fails_at_every_threshold():
+    # Stopped 0.1 m from the goal: success at 0.25 m. Ran out of route 0.0 m from a goal viewpoint without
+    # stopping: a failure at every threshold, as Habitat requires STOP; its distance is still reported.
+    stopped = make_result("e0", 0, "object", 0.1, 4.0, 5.0)
+    passed_by = make_result("e0", 1, "object", 0.0, 4.0, 5.0, stopped=False)
+    assert (stopped.success, passed_by.success) == (True, False)
+    assert rescore(passed_by, 1.0).success is False
+    summary = summarize([stopped, passed_by], 0.25)
+    assert summary["overall"]["sr"] == 0.5
+    assert summary["sr_at_threshold"]["1.0"] == 0.5
+    assert summary["overall"]["distance_to_goal_mean"] == pytest.approx(0.05)  # (0.1 + 0.0) / 2

@@ -425,7 +425,8 @@ class EpisodeReplay:
         path_length = station_length + leg_length
         distance = float(state.goal_field.distance(final)[0])
         shortest = float(state.goal_field.distance(state.start_position)[0])
-        success = bool(distance < success_distance)
+        stopped = state.end_reason == "verified-target"
+        success = bool(stopped and distance < success_distance)
         calls_by_template: dict[str, int] = {}
         for decision in state.decisions:
             calls_by_template[decision.template] = calls_by_template.get(decision.template, 0) + 1
@@ -437,7 +438,8 @@ class EpisodeReplay:
             episode_id=self.episode.episode_id, subtask_index=state.subtask_index, goal_type=subtask.goal.type,
             goal_category=subtask.goal.category, success=success,
             spl=spl_of(success, shortest, path_length) if math.isfinite(shortest) else 0.0,
-            distance_to_goal=distance if math.isfinite(distance) else None, path_length=path_length,
+            distance_to_goal=distance if math.isfinite(distance) else None, stopped=stopped,
+            path_length=path_length,
             shortest_path_length=shortest if math.isfinite(shortest) else 0.0, chosen_object_id=chosen,
             chosen_category=chosen_object.category if chosen_object is not None else None,
             target_ids=list(subtask.target_ids), target_seen=state.target_seen,

@@ -42,6 +42,12 @@ def is_success(distance_to_goal: float | None, success_distance: float) -> bool:
     return distance_to_goal is not None and distance_to_goal < success_distance
 
 
+def stop_distance(result: SubtaskResult) -> float | None:
+    """The distance success is judged on: distance_to_goal if the agent stopped there itself, else None
+    (a failure at any threshold: an agent that never stops does not succeed by passing the goal)."""
+    return result.distance_to_goal if result.stopped else None
+
+
 def spl(success: bool, shortest_path_length: float, path_length: float) -> float:
     """SPL = S * L* / max(L*, L) (Anderson et al. 2018, as Habitat's ``SPL`` measure).
 
@@ -80,8 +86,8 @@ def threshold_key(threshold: float) -> str:
 
 
 def rescore(result: SubtaskResult, success_distance: float) -> SubtaskResult:
-    """The result with S and SPL recomputed at ``success_distance`` from its distance and path lengths."""
-    success = is_success(result.distance_to_goal, success_distance)
+    """The result with S and SPL recomputed at ``success_distance`` from its stop, distance and path lengths."""
+    success = is_success(stop_distance(result), success_distance)
     return dataclasses.replace(
         result, success=success, spl=spl(success, result.shortest_path_length, result.path_length)
     )
@@ -139,8 +145,8 @@ def navigation_metrics(
     sr = mean([float(r.success) for r in rescored])
     spl_mean = mean([r.spl for r in rescored])
     check_spl_not_above_sr(sr, spl_mean, where=where)
-    distances = [r.distance_to_goal for r in results]
-    measured = [d for d in distances if d is not None]
+    distances = [stop_distance(r) for r in results]
+    measured = [r.distance_to_goal for r in results if r.distance_to_goal is not None]
     return {
         "subtasks": len(results),
         "sr": sr,
@@ -200,7 +206,7 @@ def summarize(
 
     Args:
         results: every subtask of the run, in run order.
-        success_distance: S_i = distance_to_goal_i < success_distance (m).
+        success_distance: S_i = stopped_i and distance_to_goal_i < success_distance (m).
         failed_episodes: ids of episodes that failed (listed as given).
         decisions: the run's VLM calls, for the latency figures under ``timing``.
         thresholds: success distances of the ``sr_at_threshold`` sweep.

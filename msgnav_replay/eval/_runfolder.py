@@ -63,6 +63,7 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("success", pa.bool_(), nullable=False),
         pa.field("spl", pa.float64(), nullable=False),
         pa.field("distance_to_goal", pa.float64()),
+    pa.field("stopped", pa.bool_(), nullable=False),
         pa.field("path_length", pa.float64(), nullable=False),
         pa.field("shortest_path_length", pa.float64(), nullable=False),
         pa.field("chosen_object_id", pa.int64()),
