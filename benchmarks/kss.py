@@ -10,7 +10,11 @@ once); the step's own find-target prompt is the key-subgraph one. Measured per q
 - tokens (litellm's token counter on the rendered text and images, as the client sends them) of the graph
   part of the prompt: the prompt rendered without the current views, which are the same in both;
   also the as-sent prompts (with the views) and the key side with the focus call added, for reference;
-- whether a ground-truth target object is among the key objects when one is in the graph.
+- whether a ground-truth target object is among the key objects when one is in the graph;
+- what explains the figures: the graph the query sees (objects, edges, frames in ``H``, mean pairs per
+  frame), ``|O_rel|``, ``|U|`` (edges touching ``O_rel``), ``|I_total|`` and the images an uncapped greedy
+  cover of ``U`` needs; printed per query, then bucketed by frames in ``H`` with the fraction of queries where
+  the image cap bound (the uncapped cover needs more images than ``kss.max_images``).
 
 Last line: ``RESULT queries=<n> images_per_query=<f> max_images=<n> token_reduction=<fraction>
 target_kept=<fraction>`` (token_reduction = 1 - key tokens / full tokens, summed over queries).
@@ -32,6 +36,10 @@ from msgnav_replay.dataset import Dataset, DatasetError  # noqa: E402
 from msgnav_replay.eval._loop import EpisodeReplay  # noqa: E402
 from msgnav_replay.reasoning import count_prompt_tokens, covered_graph, full_graph  # noqa: E402
 from msgnav_replay.reasoning._client import _user_content  # noqa: E402
+from msgnav_replay.reasoning.kss import greedy_image_cover  # noqa: E402
+
+FRAME_BUCKETS = ((0, 25), (25, 50), (50, 100), (100, None))
+"""Buckets of the breakdown by frames in H: [low, high) (None = no upper bound)."""
 
 TOKEN_MODEL = "openai/gpt-4o-2024-08-06"
 """Tokenizer and image-token rule for the counts (images: 512 x 512 -> one tile)."""
@@ -57,6 +65,8 @@ class Query:
     full_tokens: int
     cover_tokens: int
     """Graph part: prompts rendered without the current views."""
+    key_text_tokens: int
+    """Graph part of the key prompt without its images: the floor of ``key_tokens`` at zero images."""
     key_sent_tokens: int
     full_sent_tokens: int
     """As sent: with the current views."""
@@ -64,6 +74,40 @@ class Query:
     """The kss_select call of the step."""
     target_in_graph: bool
     target_kept: bool
+    graph_objects: int
+    graph_edges: int
+    graph_frames: int
+    """Frames in H (frames showing at least one pair), as the query saw the graph."""
+    pairs_per_frame: float
+    """Mean |H[I]| over those frames."""
+    related: int
+    """|O_rel| after the focus step."""
+    key_objects: int
+    """|O^k|."""
+    relevant_edges: int
+    """|U| at the start of Algorithm 1: edges with an endpoint in O_rel."""
+    candidate_images: int
+    """|I_total|."""
+    uncapped_images: int
+    """Images a greedy cover of U needs without the cap."""
+
+
+def graph_snapshot(graph) -> tuple[int, dict, dict]:
+    """Objects, E and H of ``graph`` as copies (the step may grow the graph through AVU)."""
+    edges = {pair: set(frames) for pair, frames in graph.edges.items()}
+    frame_pairs = {frame_id: set(pairs) for frame_id, pairs in graph.frame_pairs.items()}
+    return len(graph.objects), edges, frame_pairs
+
+
+def uncapped_cover(edges: dict, frame_pairs: dict, related: set[int]) -> tuple[int, int, int]:
+    """(|U|, |I_total|, images of the greedy cover of U with no cap) for O_rel = ``related``; fails loudly
+    when an edge of U is in no H entry (E and H out of step), which would leave U uncoverable."""
+    uncovered = {pair for pair in edges if pair[0] in related or pair[1] in related}
+    candidates = sorted({frame_id for pair in uncovered for frame_id in edges[pair]})
+    chosen, left = greedy_image_cover(frame_pairs, uncovered, candidates, None)
+    if left:
+        raise AssertionError(f"edges {sorted(left)[:5]} of U are shown by no image of H")
+    return len(uncovered), len(candidates), len(chosen)
 
 
 def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
@@ -73,6 +117,8 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
 
     def measured_step(inputs):
         no_views = dataclasses.replace(inputs, current_frame_ids=[])
+        object_count, edges, frame_pairs = graph_snapshot(agent.graph)
+        memory_before = agent.memory.snapshot()
         everything, cover = full_graph(agent.graph), covered_graph(agent.graph)
         full_tokens = prompt_tokens(agent.find_target_prompt(no_views, everything)[0])
         full_sent_tokens = prompt_tokens(agent.find_target_prompt(inputs, everything)[0])
@@ -82,6 +128,23 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
         if not find_calls:
             return outcome
         targets = set((inputs.ground_truth or {}).get("target_object_ids", []))
+        subgraph = outcome.key_subgraph
+        frame_ids = subgraph.frame_ids
+        if len(set(frame_ids)) != len(frame_ids):
+            raise AssertionError(
+                f"{replay.episode.episode_id} step {inputs.step_index}: an image chosen twice"
+            )
+        relevant, candidates, uncapped = uncapped_cover(edges, frame_pairs, set(subgraph.related_ids))
+        # The key prompt is rendered with the memory the full one saw, not with the step's own decision.
+        memory_after = agent.memory.snapshot()
+        agent.memory.restore(memory_before)
+        try:
+            key_tokens = prompt_tokens(agent.find_target_prompt(no_views, subgraph)[0])
+            key_text_tokens = prompt_tokens(
+                agent.find_target_prompt(no_views, dataclasses.replace(subgraph, images=()))[0]
+            )
+        finally:
+            agent.memory.restore(memory_after)
         queries.append(
             Query(
                 episode=replay.episode.episode_id,
@@ -89,7 +152,8 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
                 key_images=len(outcome.key_frame_ids),
                 full_images=len(everything.images),
                 cover_images=len(cover.images),
-                key_tokens=prompt_tokens(agent.find_target_prompt(no_views, outcome.key_subgraph)[0]),
+                key_tokens=key_tokens,
+                key_text_tokens=key_text_tokens,
                 full_tokens=full_tokens,
                 cover_tokens=cover_tokens,
                 key_sent_tokens=prompt_tokens(find_calls[0].prompt),
@@ -99,11 +163,70 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
                 ),
                 target_in_graph=bool(targets),
                 target_kept=bool(targets & set(outcome.key_object_ids)),
+                graph_objects=object_count,
+                graph_edges=len(edges),
+                graph_frames=len(frame_pairs),
+                pairs_per_frame=(
+                    sum(len(pairs) for pairs in frame_pairs.values()) / len(frame_pairs)
+                    if frame_pairs
+                    else 0.0
+                ),
+                related=len(subgraph.related_ids),
+                key_objects=len(subgraph.object_ids),
+                relevant_edges=relevant,
+                candidate_images=candidates,
+                uncapped_images=uncapped,
             )
         )
         return outcome
 
     agent.step = measured_step
+
+
+def print_breakdown(queries: list[Query], max_images: int | None) -> None:
+    """Per query, then per bucket of frames in H: graph size, |O_rel|, |U|, the uncapped cover, images and
+    token reduction (graph part, summed over the bucket's queries), and how often the cap bound."""
+    print(
+        "per query: episode step | objects edges frames_H pairs/frame | O_rel O_k |U| I_total uncapped key "
+        "| key_tokens full_tokens reduction"
+    )
+    for q in queries:
+        print(
+            f"  {q.episode} {q.step:3d} | {q.graph_objects:3d} {q.graph_edges:4d} {q.graph_frames:3d} "
+            f"{q.pairs_per_frame:5.1f} | {q.related:2d} {q.key_objects:3d} {q.relevant_edges:4d} "
+            f"{q.candidate_images:3d} {q.uncapped_images:3d} {q.key_images:2d} | {q.key_tokens:6d} "
+            f"{q.full_tokens:6d} {1 - q.key_tokens / q.full_tokens:.3f}"
+        )
+    print(
+        "by frames in H: bucket queries | mean objects edges frames_H pairs/frame O_rel |U| uncapped key "
+        "| token_reduction cap_bound"
+    )
+    for low, high in FRAME_BUCKETS:
+        inside = [q for q in queries if q.graph_frames >= low and (high is None or q.graph_frames < high)]
+        label = f"{low}-{high}" if high is not None else f">={low}"
+        if not inside:
+            print(f"  {label:>7} {0:4d}")
+            continue
+
+        def mean(name: str, group=inside) -> float:
+            return sum(getattr(q, name) for q in group) / len(group)
+
+        reduction = 1 - sum(q.key_tokens for q in inside) / sum(q.full_tokens for q in inside)
+        bound = sum(max_images is not None and q.uncapped_images > max_images for q in inside) / len(inside)
+        print(
+            f"  {label:>7} {len(inside):4d} | {mean('graph_objects'):6.1f} {mean('graph_edges'):6.1f} "
+            f"{mean('graph_frames'):5.1f} {mean('pairs_per_frame'):5.2f} {mean('related'):5.1f} "
+            f"{mean('relevant_edges'):6.1f} {mean('uncapped_images'):5.2f} {mean('key_images'):5.2f} "
+            f"| {reduction:.4f} {bound:.3f}"
+        )
+    bound_all = sum(max_images is not None and q.uncapped_images > max_images for q in queries) / len(queries)
+    n = len(queries)
+    print(
+        f"all queries: mean frames in H {sum(q.graph_frames for q in queries) / n:.1f}, mean |U| "
+        f"{sum(q.relevant_edges for q in queries) / n:.1f} of {sum(q.graph_edges for q in queries) / n:.1f} "
+        f"edges, uncapped cover {sum(q.uncapped_images for q in queries) / n:.2f} images, cap "
+        f"{max_images} bound on {bound_all:.3f} of queries"
+    )
 
 
 def main() -> int:
@@ -173,6 +296,7 @@ def main() -> int:
         f"target in the graph on {len(with_target)} queries, kept in the key subgraph on "
         f"{sum(q.target_kept for q in with_target)}"
     )
+    print_breakdown(queries, config.kss.max_images)
     print(
         f"RESULT queries={n} images_per_query={sum(images) / n:.3f} max_images={max(images)} "
         f"token_reduction={1 - key / full:.4f} target_kept={kept:.4f}"

@@ -359,7 +359,8 @@ def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path
         assert_clean_exit(partial, 1)
         for row in results(tmp_path / "partial"):
             assert "find_target" in row["error"] and row["vlm_calls_by_template"] == [("kss_select", 1)]
-            assert row["vlm_requests"] == 1 and row["tokens_in"] > 0
+            # 1 answered kss_select request + the failed find_target's 2 attempts (max_retries=1)
+            assert row["vlm_requests"] == 3 and row["tokens_in"] > 0
         decisions = (tmp_path / "partial" / "decisions.jsonl").read_text().splitlines()
         assert [json.loads(line)["template"] for line in decisions] == ["kss_select"] * 3
 

@@ -20,6 +20,7 @@ import heapq
 import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -139,6 +140,8 @@ class SubtaskState:
     end_reason: str = "route-exhausted"
     error: str | None = None
     invalid_answers: int = 0
+    failed_requests: int = 0
+    """Requests sent by a call that failed after its retries (no decision record holds them)."""
     repairs: int = 0
     fallbacks: int = 0
     revisits: int = 0
@@ -166,6 +169,8 @@ class EpisodeReplay:
         self.frames_seen: list[int] = []
         self.skipped_frames = 0
         self.uses_ground_truth = model_uses_ground_truth(config.vlm.model)
+        self.visible_instances: dict[int, frozenset[int]] = {}
+        """Ground-truth instances each observed frame shows (oracle only: where a target can be pointed at)."""
 
     def load_frame(self, frame_id: int) -> Frame:
         return self.scene.load_frame(frame_id)
@@ -187,6 +192,9 @@ class EpisodeReplay:
             self.builder.add_frame(frame)
             self.explored.integrate(frame)
             self.frames_seen.append(record.frame_id)
+            if self.uses_ground_truth and frame.instances is not None:
+                self.visible_instances[record.frame_id] = visible_instances(
+                    frame.instances, self.config.perception.min_mask_pixels)
         return [record.frame_id for record in records]
 
     def move(self, state: SubtaskState, to_station: int) -> None:
@@ -228,6 +236,8 @@ class EpisodeReplay:
                 "target_object_ids": target_ids,
                 "frontier_goal_distances": {str(i): d for i, d in enumerate(distances)},
                 "target_category": state.subtask.goal.category,
+                "target_frame_ids": [f for f in self.frames_seen
+                                     if self.visible_instances.get(f, frozenset()) & set(state.subtask.target_ids)],
             }
         recent = self.recent_frame_ids(state)
         try:
@@ -238,6 +248,7 @@ class EpisodeReplay:
             ))
         except DecisionError as error:
             self.record_calls(state, station, error.calls)  # calls answered (and paid) before the failure
+            state.failed_requests += getattr(error.cause, "attempts", 0)  # requests of the call that failed
             raise
         self.record_step(state, station, position, frontiers, distances, outcome)
         state.steps += 1
@@ -413,47 +424,47 @@ class EpisodeReplay:
         return None if best is None else best[1]
 
     # -- outcomes ---------------------------------------------------------------------------------------------
+    def path_length(self, state: SubtaskState) -> float:
+        """L = sum of the nav-graph moves |p_i+1 - p_i| + the length of the final geodesic leg (m)."""
+        moves = sum(station_distance(self.scene, a, b)
+                    for a, b in zip(state.path_stations, state.path_stations[1:], strict=False))
+        leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
+        return moves + (float(np.linalg.norm(np.diff(leg, axis=0), axis=1).sum()) if len(leg) > 1 else 0.0)
+
     def result_of(self, state: SubtaskState, wall_time_s: float) -> tuple[SubtaskResult, SubtaskTrace]:
         subtask = state.subtask
-        success_distance = self.dataset.info.success_distance
         last_station = self.scene.stations[state.path_stations[-1]].position
         final = state.final_position if state.final_position is not None else last_station
-        station_length = sum(station_distance(self.scene, a, b)
-                             for a, b in zip(state.path_stations, state.path_stations[1:], strict=False))
-        leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
-        leg_length = float(np.linalg.norm(np.diff(leg, axis=0), axis=1).sum()) if len(leg) > 1 else 0.0
-        path_length = station_length + leg_length
+        path_length = self.path_length(state)
         distance = float(state.goal_field.distance(final)[0])
         shortest = float(state.goal_field.distance(state.start_position)[0])
         stopped = state.end_reason == "verified-target"
-        success = bool(stopped and distance < success_distance)
-        calls_by_template: dict[str, int] = {}
-        for decision in state.decisions:
-            calls_by_template[decision.template] = calls_by_template.get(decision.template, 0) + 1
+        success = bool(stopped and distance < self.dataset.info.success_distance)
+        calls = state.decisions
         matched = match_to_ground_truth(self.builder.graph, self.scene.objects)
         chosen = state.chosen_object_id
         chosen_object = self.builder.graph.objects.get(chosen) if chosen is not None else None
-        answers = [a for a in state.decisions]
         result = SubtaskResult(
             episode_id=self.episode.episode_id, subtask_index=state.subtask_index, goal_type=subtask.goal.type,
             goal_category=subtask.goal.category, success=success,
             spl=spl_of(success, shortest, path_length) if math.isfinite(shortest) else 0.0,
             distance_to_goal=distance if math.isfinite(distance) else None, stopped=stopped,
-            path_length=path_length,
-            shortest_path_length=shortest if math.isfinite(shortest) else 0.0, chosen_object_id=chosen,
-            chosen_category=chosen_object.category if chosen_object is not None else None,
+            path_length=path_length, shortest_path_length=shortest if math.isfinite(shortest) else 0.0,
+            chosen_object_id=chosen, chosen_category=chosen_object.category if chosen_object is not None else None,
             target_ids=list(subtask.target_ids), target_seen=state.target_seen,
             target_chosen=chosen is not None and matched.get(chosen) in set(subtask.target_ids),
-            steps=state.steps, vlm_calls_by_template=calls_by_template, vlm_calls=len(answers),
-            vlm_requests=sum(d.requests for d in answers), tokens_in=sum(d.tokens_in for d in answers),
-            tokens_out=sum(d.tokens_out for d in answers),
-            images_sent=sum(len(d.image_hashes) for d in answers),
-            cache_hits=sum(d.cache_hit for d in answers), invalid_answers=state.invalid_answers,
-            repairs=state.repairs, fallbacks=state.fallbacks, cost_usd=sum(d.cost_usd for d in answers),
+            steps=state.steps, vlm_calls_by_template=dict(sorted(Counter(d.template for d in calls).items())),
+            vlm_calls=len(calls), vlm_requests=sum(d.requests for d in calls) + state.failed_requests,
+            tokens_in=sum(d.tokens_in for d in calls), tokens_out=sum(d.tokens_out for d in calls),
+            images_sent=sum(len(d.image_hashes) for d in calls), cache_hits=sum(d.cache_hit for d in calls),
+            invalid_answers=state.invalid_answers, repairs=state.repairs, fallbacks=state.fallbacks,
+            cost_usd=sum(d.cost_usd for d in calls),
             frontier_regret_m=float(np.mean(state.regrets)) if state.regrets else None,
-            frontier_choices=len(state.regrets), end_reason=state.end_reason, error=state.error,
+            frontier_choices=len(state.regrets), revisits=state.revisits,
+            unreachable_frontiers=state.unreachable_frontiers, end_reason=state.end_reason, error=state.error,
             wall_time_s=wall_time_s,
         )
+        leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
         path = [[float(v) for v in self.scene.stations[s].position] for s in state.path_stations]
         path += [[float(v) for v in p] for p in leg[1:]]
         trace = SubtaskTrace(
@@ -492,6 +503,12 @@ class EpisodeReplay:
             station = state.path_stations[-1]
         return EpisodeRecord(episode_id=self.episode.episode_id, scene=self.episode.scene, results=results,
                              decisions=decisions, traces=traces)
+
+
+def visible_instances(instances: np.ndarray, min_pixels: int) -> frozenset[int]:
+    """Instance ids covering at least ``min_pixels`` pixels of an instance image (0 = no instance)."""
+    counts = np.bincount(instances.ravel())
+    return frozenset(int(i) for i in np.flatnonzero(counts >= min_pixels) if i != 0)
 
 
 def state_frontier(state: SubtaskState) -> np.ndarray | None:

@@ -120,6 +120,10 @@ class SubtaskResult:
     minus the smallest such distance over the frontiers offered), m; None if no frontier was chosen."""
     frontier_choices: int = 0
     """Number of frontier choices averaged in frontier_regret_m."""
+    revisits: int = 0
+    """Moves onto a station already on the subtask's path (explore mode: back-tracking)."""
+    unreachable_frontiers: int = 0
+    """Frontier choices the nav graph could not reach (e.g. behind a cut); exploration went on elsewhere."""
     end_reason: str = "route-exhausted"
     """Why the subtask ended: ``verified-target``, ``route-exhausted``, ``step-budget``, ``error``, ..."""
     error: str | None = None

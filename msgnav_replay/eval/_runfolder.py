@@ -85,7 +85,9 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("cost_usd", pa.float64(), nullable=False),
         pa.field("frontier_regret_m", pa.float64()),
         pa.field("frontier_choices", pa.int64(), nullable=False),
-        pa.field("end_reason", pa.string(), nullable=False),
+        pa.field("revisits", pa.int64(), nullable=False),
+    pa.field("unreachable_frontiers", pa.int64(), nullable=False),
+    pa.field("end_reason", pa.string(), nullable=False),
         pa.field("error", pa.string()),
         pa.field("wall_time_s", pa.float64(), nullable=False),
     ]

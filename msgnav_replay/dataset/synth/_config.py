@@ -4,6 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+NOVEL_CATEGORIES: tuple[str, ...] = (
+    "air purifier",
+    "aquarium",
+    "birdcage",
+    "globe",
+    "humidifier",
+    "rocking horse",
+    "telescope",
+    "vase",
+)
+"""Household categories the generator can place that are not in ScanNet-200 (MSGNav's initial vocabulary,
+paper 3.3.2) and share no word with any of its categories: goals of these categories can only be found after
+the Adaptive Vocabulary Update adds them, as GOAT-Bench's novel goal categories require."""
+
 
 @dataclass(frozen=True)
 class SynthConfig:
@@ -56,6 +70,14 @@ class SynthConfig:
     """Surface points sampled per object for the viewpoint visibility test."""
     station_sight_fraction: float = 0.002
     """A station sees an object well if it covers this fraction of the pixels of one of its views."""
+    novel_categories: tuple[str, ...] = NOVEL_CATEGORIES
+    """Categories outside ScanNet-200 that may be placed (a subset of ``NOVEL_CATEGORIES``; () for none).
+    They exist to exercise open-vocabulary detection and the Adaptive Vocabulary Update."""
+    novel_probability: float = 0.6
+    """Chance that each place for a novel object in a scene (e.g. a globe on the bedroom desk) is filled."""
+    novel_goal_fraction: float = 0.15
+    """Chance that a subtask targets a novel-category object (when the scene has one not yet targeted in the
+    episode); the other subtasks target ScanNet-200 objects."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -68,6 +90,9 @@ class SynthConfig:
             "station_spacing": self.station_spacing >= 0.5,
             "subtasks_min": 1 <= self.subtasks_min <= self.subtasks_max,
             "jpeg_quality": 1 <= self.jpeg_quality <= 100,
+            "novel_categories": set(self.novel_categories) <= set(NOVEL_CATEGORIES),
+            "novel_probability": 0.0 <= self.novel_probability <= 1.0,
+            "novel_goal_fraction": 0.0 <= self.novel_goal_fraction <= 1.0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

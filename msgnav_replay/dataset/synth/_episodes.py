@@ -1,7 +1,10 @@
 """GOAT-style lifelong episodes: goals, descriptions and recorded exploration routes.
 
 An episode holds 3-5 subtasks mixing the three goal types (object category,
-scene-generated description, image of the target). Each subtask's route starts
+scene-generated description, image of the target); a set fraction of them
+target an object of a novel category (outside ScanNet-200, so only found
+through the Adaptive Vocabulary Update), each novel category at most once per
+episode since the vocabulary persists across its subtasks. Each subtask's route starts
 where the previous one ended, walks the nav graph through up to two other rooms
 (as an agent exploring would) and ends at the station that sees the target,
 preferring the one nearest a goal viewpoint.
@@ -133,22 +136,38 @@ def _goal_types(count: int, rng: np.random.Generator) -> list[str]:
 
 
 def plan_episode(
-    scene: SceneTargets, planner: RoutePlanner, start: int, count: int, rng: np.random.Generator
+    scene: SceneTargets,
+    planner: RoutePlanner,
+    start: int,
+    count: int,
+    rng: np.random.Generator,
+    *,
+    novel_categories: frozenset[str] = frozenset(),
+    novel_fraction: float = 0.0,
 ) -> list[PlannedSubtask]:
-    """Subtasks of one episode, each routed from where the previous ended."""
+    """Subtasks of one episode, each routed from where the previous ended.
+
+    Each subtask targets, with probability ``novel_fraction``, an object of a novel category not yet
+    targeted in the episode (when there is one), else an object of another category."""
+    by_id = {o.instance_id: o for o in scene.objects}
     eligible = sorted(i for i in scene.viewpoints if scene.seen_from.get(i))
+    novel = [i for i in eligible if by_id[i].category in novel_categories]
+    known = [i for i in eligible if by_id[i].category not in novel_categories] or eligible
     by_category: dict[str, list[int]] = {}
     for o in scene.objects:
         by_category.setdefault(o.category, []).append(o.instance_id)
-    by_id = {o.instance_id: o for o in scene.objects}
     subtasks: list[PlannedSubtask] = []
     used: set[int] = set()
+    used_categories: set[str] = set()
     current = start
     for goal_type in _goal_types(count, rng):
+        wants_novel = rng.random() < novel_fraction
+        unused_novel = [i for i in novel if by_id[i].category not in used_categories]
+        pool = unused_novel if wants_novel and unused_novel else known
         fresh = (
-            [i for i in eligible if i not in used and current not in scene.seen_from[i]]
-            or [i for i in eligible if i not in used]
-            or eligible
+            [i for i in pool if i not in used and current not in scene.seen_from[i]]
+            or [i for i in pool if i not in used]
+            or pool
         )
         if goal_type != "object":
             ambiguous = [i for i in fresh if len(by_category[by_id[i].category]) > 1]
@@ -176,5 +195,6 @@ def plan_episode(
             )
         )
         used.update(targets)
+        used_categories.add(category)
         current = route[-1]
     return subtasks

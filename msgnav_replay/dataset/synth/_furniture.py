@@ -8,6 +8,11 @@ the same categories (lamps, plants, pictures, trash cans, sinks, mirrors...),
 small objects stand on tables, counters, seats and beds, and freestanding
 dividers hide an object from the floor in front of them. Each object gets a
 colour name from a palette, distinct among the instances of its category.
+A last pass, with its own random stream, adds objects of categories outside
+ScanNet-200 (``NOVEL_CATEGORIES``: a globe on the bedroom desk, an aquarium on
+the corridor cabinet, a rocking horse...), which only an open-vocabulary
+detector with the Adaptive Vocabulary Update (paper 3.3.2) can name; without
+them a scene is the same as before.
 """
 
 from __future__ import annotations
@@ -485,6 +490,36 @@ def _decorate(p: _Placer, room: Room) -> None:
         p.mounted("mirror", room, 1.0)
 
 
+NOVEL_PLACES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("air purifier", "living room", ()),
+    ("air purifier", "bedroom", ()),
+    ("aquarium", "corridor", ("cabinet",)),
+    ("aquarium", "living room", ("tv stand",)),
+    ("birdcage", "kitchen", ("kitchen cabinet", "kitchen counter")),
+    ("globe", "bedroom", ("desk", "dresser")),
+    ("humidifier", "bedroom", ("nightstand", "dresser")),
+    ("rocking horse", "bedroom", ()),
+    ("telescope", "living room", ()),
+    ("vase", "living room", ("coffee table", "end table")),
+    ("vase", "kitchen", ("dining table",)),
+)
+"""Where novel objects go: (kind, room, kinds of furniture to stand on; () = on the floor against a wall)."""
+
+
+def _add_novel(p: _Placer, categories: frozenset[str], probability: float) -> None:
+    """Fill each place of ``NOVEL_PLACES`` whose category is enabled with the given probability."""
+    for kind, room_name, hosts in NOVEL_PLACES:
+        if not p.maybe(probability) or KINDS[kind].category not in categories:
+            continue
+        room = p.apartment.room(room_name)
+        if not hosts:
+            p.against_wall(kind, room)
+            continue
+        candidates = [i for i, item in enumerate(p.placed) if item.room == room_name and item.kind in hosts]
+        if candidates:
+            p.on(kind, candidates[int(p.rng.integers(len(candidates)))])
+
+
 _FURNISHERS = {
     "kitchen": _furnish_kitchen,
     "living room": _furnish_living_room,
@@ -494,12 +529,21 @@ _FURNISHERS = {
 }
 
 
-def furnish(apartment: Apartment, rng: np.random.Generator) -> list[SceneObject]:
-    """Seeded furniture and small objects for every room; instance ids 1.. in placement order."""
+def furnish(
+    apartment: Apartment,
+    rng: np.random.Generator,
+    novel_rng: np.random.Generator,
+    novel_categories: frozenset[str] = frozenset(),
+    novel_probability: float = 0.0,
+) -> list[SceneObject]:
+    """Seeded furniture and small objects for every room, then the novel objects (drawn from ``novel_rng``,
+    so the other objects do not depend on them); instance ids 1.. in placement order."""
     placer = _Placer(apartment, rng)
     for room in apartment.rooms:
         _FURNISHERS[room.name](placer, room)
         _decorate(placer, room)
+    placer.rng = novel_rng
+    _add_novel(placer, novel_categories, novel_probability)
     names = sorted(PALETTE)
     colour_orders: dict[str, list[str]] = {}
     objects = []

@@ -18,7 +18,8 @@ Range = tuple[float, float]
 
 @dataclass(frozen=True)
 class Kind:
-    """How one kind of object is built: its ScanNet-200 category, shape, size ranges and texture."""
+    """How one kind of object is built: its category (ScanNet-200, or one of ``NOVEL_CATEGORIES``), shape,
+    size ranges and texture."""
 
     category: str
     shape: str
@@ -154,6 +155,31 @@ def build_shape(shape: str, w: float, d: float, h: float) -> Built:
             ),
             None,
         )
+    if shape == "rocker":
+        # Two runners (front and back), a pedestal, the body along x and the head raised at +x.
+        runner, body = 0.04, 0.12
+        return Built(
+            (
+                _box(-x, x, 0.0, runner, -z, -z + runner),
+                _box(-x, x, 0.0, runner, z - runner, z),
+                _box(-0.3 * x, 0.3 * x, runner, 0.45 * h, -z + runner, z - runner),
+                _box(-0.8 * x, 0.6 * x, 0.45 * h, 0.7 * h, -body, body),
+                _box(0.45 * x, 0.8 * x, 0.7 * h, h, -0.7 * body, 0.7 * body),
+            ),
+            None,
+        )
+    if shape == "telescope":
+        # A round foot, a post and a tube along x at the top, its front segment raised (a coarse tilt).
+        tube = 0.07
+        return Built(
+            (
+                _box(-0.5 * x, 0.5 * x, 0.0, 0.04, -z, z, "cylinder"),
+                _box(-0.02, 0.02, 0.04, h - 2 * tube, -0.02, 0.02),
+                _box(-x, 0.4 * x, h - 2 * tube, h - tube, -tube / 2, tube / 2),
+                _box(0.4 * x, x, h - tube, h, -tube / 2, tube / 2),
+            ),
+            None,
+        )
     raise ValueError(f"unknown shape {shape!r}")
 
 
@@ -227,4 +253,13 @@ KINDS: dict[str, Kind] = {
     "bench": Kind("bench", "table", (1.0, 1.2), (0.35, 0.4), (0.45, 0.48), _WOOD),
     "mat": Kind("mat", "block", (1.0, 1.4), (0.6, 0.8), (0.01, 0.012), _FABRIC),
     "scale": Kind("scale", "block", (0.3, 0.32), (0.3, 0.32), (0.04, 0.05)),
+    # Novel categories (NOVEL_CATEGORIES, outside ScanNet-200).
+    "air purifier": Kind("air purifier", "block", (0.3, 0.38), (0.22, 0.28), (0.55, 0.7), Pattern.STRIPES),
+    "aquarium": Kind("aquarium", "block", (0.5, 0.6), (0.22, 0.26), (0.3, 0.4), Pattern.CHECKER),
+    "birdcage": Kind("birdcage", "cylinder", (0.3, 0.35), (0.3, 0.35), (0.4, 0.5), Pattern.STRIPES),
+    "globe": Kind("globe", "lamp", (0.26, 0.3), (0.26, 0.3), (0.38, 0.45)),
+    "humidifier": Kind("humidifier", "cylinder", (0.18, 0.22), (0.18, 0.22), (0.25, 0.32)),
+    "rocking horse": Kind("rocking horse", "rocker", (0.8, 0.95), (0.3, 0.35), (0.65, 0.8), _WOOD),
+    "telescope": Kind("telescope", "telescope", (0.8, 1.0), (0.4, 0.5), (1.2, 1.35)),
+    "vase": Kind("vase", "cylinder", (0.12, 0.16), (0.12, 0.16), (0.25, 0.35), Pattern.CHECKER),
 }

@@ -25,7 +25,7 @@ from ._stations import StationGraph, build_navmap, place_stations
 from ._viewpoints import object_viewpoints
 from ._writer import write_jpeg, write_json, write_jsonl, write_npz, write_png, write_table
 
-_STAGE_LAYOUT, _STAGE_VIEWPOINTS, _STAGE_EPISODES = 0, 1, 2
+_STAGE_LAYOUT, _STAGE_VIEWPOINTS, _STAGE_EPISODES, _STAGE_NOVEL = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,9 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
     scene_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng([config.seed, scene_index, _STAGE_LAYOUT])
     apartment = generate_apartment(rng)
-    objects = furnish(apartment, rng)
+    novel = frozenset(config.novel_categories)
+    novel_rng = np.random.default_rng([config.seed, scene_index, _STAGE_NOVEL])
+    objects = furnish(apartment, rng, novel_rng, novel, config.novel_probability)
     mesh = build_scene_mesh(list(apartment.surfaces) + [o.surface() for o in objects])
     navmap = build_navmap(apartment, objects, config)
     stations = place_stations(apartment, navmap, config)
@@ -195,8 +197,17 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
         episode_id = f"{scene_id}-e{episode_index}"
         start = int(episode_rng.integers(len(stations.positions)))
         count = int(episode_rng.integers(config.subtasks_min, config.subtasks_max + 1))
+        plan = plan_episode(
+            targets,
+            planner,
+            start,
+            count,
+            episode_rng,
+            novel_categories=novel,
+            novel_fraction=config.novel_goal_fraction,
+        )
         subtasks = []
-        for k, planned in enumerate(plan_episode(targets, planner, start, count, episode_rng)):
+        for k, planned in enumerate(plan):
             image = None
             if planned.image_target is not None:
                 image = f"{schema.GOALS_DIR}/{episode_id}-{k}.jpg"
