@@ -188,18 +188,18 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
     token reduction (graph part, summed over the bucket's queries), and how often the cap bound."""
     print(
         "per query: episode step | objects edges frames_H pairs/frame | O_rel O_k |U| I_total uncapped key "
-        "| key_tokens full_tokens reduction"
+        "| key_tokens key_text full_tokens reduction"
     )
     for q in queries:
         print(
             f"  {q.episode} {q.step:3d} | {q.graph_objects:3d} {q.graph_edges:4d} {q.graph_frames:3d} "
             f"{q.pairs_per_frame:5.1f} | {q.related:2d} {q.key_objects:3d} {q.relevant_edges:4d} "
             f"{q.candidate_images:3d} {q.uncapped_images:3d} {q.key_images:2d} | {q.key_tokens:6d} "
-            f"{q.full_tokens:6d} {1 - q.key_tokens / q.full_tokens:.3f}"
+            f"{q.key_text_tokens:6d} {q.full_tokens:6d} {1 - q.key_tokens / q.full_tokens:.3f}"
         )
     print(
         "by frames in H: bucket queries | mean objects edges frames_H pairs/frame O_rel |U| uncapped key "
-        "| token_reduction cap_bound"
+        "| token_reduction reduction_at_0_images cap_bound"
     )
     for low, high in FRAME_BUCKETS:
         inside = [q for q in queries if q.graph_frames >= low and (high is None or q.graph_frames < high)]
@@ -211,13 +211,15 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
         def mean(name: str, group=inside) -> float:
             return sum(getattr(q, name) for q in group) / len(group)
 
-        reduction = 1 - sum(q.key_tokens for q in inside) / sum(q.full_tokens for q in inside)
+        full = sum(q.full_tokens for q in inside)
+        reduction = 1 - sum(q.key_tokens for q in inside) / full
+        floor = 1 - sum(q.key_text_tokens for q in inside) / full
         bound = sum(max_images is not None and q.uncapped_images > max_images for q in inside) / len(inside)
         print(
             f"  {label:>7} {len(inside):4d} | {mean('graph_objects'):6.1f} {mean('graph_edges'):6.1f} "
             f"{mean('graph_frames'):5.1f} {mean('pairs_per_frame'):5.2f} {mean('related'):5.1f} "
             f"{mean('relevant_edges'):6.1f} {mean('uncapped_images'):5.2f} {mean('key_images'):5.2f} "
-            f"| {reduction:.4f} {bound:.3f}"
+            f"| {reduction:.4f} {floor:.4f} {bound:.3f}"
         )
     bound_all = sum(max_images is not None and q.uncapped_images > max_images for q in queries) / len(queries)
     n = len(queries)
@@ -226,6 +228,13 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
         f"{sum(q.relevant_edges for q in queries) / n:.1f} of {sum(q.graph_edges for q in queries) / n:.1f} "
         f"edges, uncapped cover {sum(q.uncapped_images for q in queries) / n:.2f} images, cap "
         f"{max_images} bound on {bound_all:.3f} of queries"
+    )
+    key_images = sum(q.key_images for q in queries)
+    image_tokens = sum(q.key_tokens - q.key_text_tokens for q in queries)
+    print(
+        f"key prompt: {sum(q.key_text_tokens for q in queries) / n:.0f} text tokens per query (for "
+        f"{sum(q.key_objects for q in queries) / n:.1f} key objects), "
+        f"{image_tokens / key_images if key_images else float('nan'):.0f} tokens per key image"
     )
 
 

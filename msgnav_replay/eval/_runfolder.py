@@ -104,6 +104,8 @@ _SECRET_KEY_WORDS = ("key", "token", "secret", "password")
 _SAFE_EPISODE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _ENV_NAME = re.compile(r"[A-Z_][A-Z0-9_]*")
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)  # read the process umask (it can only be read by setting it)
 
 
 class SecretError(RecordError):
@@ -158,6 +160,7 @@ def write_atomic(path: Path, data: bytes | str) -> None:
             file.write(payload)
             file.flush()
             os.fsync(file.fileno())
+        os.chmod(temporary, 0o666 & ~_UMASK)  # mkstemp makes 0600; a run folder is for sharing
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

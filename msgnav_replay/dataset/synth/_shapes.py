@@ -260,6 +260,6 @@ KINDS: dict[str, Kind] = {
     "globe": Kind("globe", "lamp", (0.26, 0.3), (0.26, 0.3), (0.38, 0.45)),
     "humidifier": Kind("humidifier", "cylinder", (0.18, 0.22), (0.18, 0.22), (0.25, 0.32)),
     "rocking horse": Kind("rocking horse", "rocker", (0.8, 0.95), (0.3, 0.35), (0.65, 0.8), _WOOD),
-    "telescope": Kind("telescope", "telescope", (0.8, 1.0), (0.4, 0.5), (1.2, 1.35)),
+    "telescope": Kind("telescope", "telescope", (0.6, 0.75), (0.32, 0.38), (1.2, 1.35)),
     "vase": Kind("vase", "cylinder", (0.12, 0.16), (0.12, 0.16), (0.25, 0.35), Pattern.CHECKER),
 }
