@@ -1,4 +1,5 @@
-"""Key Subgraph Selection (Algorithm 1) on hand-built graphs whose covers are worked out by hand."""
+"""Key Subgraph Selection (Algorithm 1) on hand-built graphs whose covers are worked out by hand, and the
+oracle's focus answer (the ``O_rel`` it feeds in)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import itertools
 import numpy as np
 import pytest
 from _kss_graphs import make_graph
+from msgnav_plugins.vlm.local_oracle import OracleProvider, focus_order
 
 from msgnav_replay.reasoning.kss import (
     compress_graph,
@@ -114,3 +116,36 @@ def _plain_greedy(frame_pairs, uncovered):
         order.append(-frame_id)
         uncovered = uncovered - frame_pairs[-frame_id]
     return order
+
+
+# Focus step of local/oracle. Target 1; hops: 2, 3 -> 1; 4, 5 -> 2; 6, 7 unreachable.
+#   hop 1: 2 and 3 each link to one hop-0 object; 3 is in the target's room (living room), 2 is not -> 3, 2.
+#   hop 2: 5 links to two hop-1 objects (2, 3), 4 to one (2) -> 5, 4.
+#   unreachable: neither in the target's room; 7 has the target's category (sofa) -> 7, 6.
+FOCUS_GRAPH = [
+    {"id": 1, "category": "sofa", "room": "living room", "neighbors": [2, 3]},
+    {"id": 2, "category": "table", "room": "kitchen", "neighbors": [1, 4, 5]},
+    {"id": 3, "category": "lamp", "room": "living room", "neighbors": [1, 5]},
+    {"id": 4, "category": "tv", "room": "living room", "neighbors": [2]},
+    {"id": 5, "category": "tv", "room": "living room", "neighbors": [2, 3]},
+    {"id": 6, "category": "chair", "room": "bedroom", "neighbors": []},
+    {"id": 7, "category": "sofa", "room": "bedroom", "neighbors": []},
+]
+
+
+def test_oracle_focus_order_ranks_by_closeness_to_the_target():
+    assert focus_order(FOCUS_GRAPH, {1}, "sofa") == [1, 3, 2, 5, 4, 7, 6]
+    # No target in the graph: the target's category first (ids 1, 7), then by id.
+    assert focus_order(FOCUS_GRAPH, set(), "sofa") == [1, 7, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize(
+    ("top_k", "expected"), [(4, ["1", "3", "2", "5"]), (20, ["1", "3", "2", "5", "4", "7", "6"])]
+)
+def test_oracle_focus_answer_gives_top_k_or_every_object(top_k, expected):
+    context = {
+        "template": "kss_select",
+        "variables": {"goal": {"type": "object", "text": "sofa"}, "objects": FOCUS_GRAPH, "top_k": top_k},
+        "ground_truth": {"target_object_ids": [1], "target_category": "sofa"},
+    }
+    assert OracleProvider().complete([], context).splitlines() == expected

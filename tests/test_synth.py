@@ -12,9 +12,11 @@ from click.testing import CliRunner
 from msgnav_replay.cli import main
 from msgnav_replay.dataset import Dataset
 from msgnav_replay.dataset.synth import SynthConfig, synthesize
+from msgnav_replay.dataset.synth._config import NOVEL_CATEGORIES
 from msgnav_replay.dataset.synth._config import SynthConfig as _Config
 from msgnav_replay.dataset.synth._episodes import describe
-from msgnav_replay.dataset.synth._furniture import SceneObject
+from msgnav_replay.dataset.synth._furniture import NOVEL_PLACES, SceneObject, furnish
+from msgnav_replay.dataset.synth._layout import generate_apartment
 from msgnav_replay.dataset.synth._mesh import Part, Pattern, Surface, build_scene_mesh
 from msgnav_replay.dataset.synth._render import Camera, intrinsics_from_hfov, look_pose, render
 from msgnav_replay.dataset.synth._shapes import KINDS
@@ -90,7 +92,7 @@ def test_output_reads_back_with_the_dataset_reader(tiny):
 def test_scene_has_many_categories_repeated_across_rooms(tiny):
     objects = list(Dataset(tiny).scene("s0").objects.values())
     categories = {o.category for o in objects}
-    assert categories <= SCANNET200
+    assert categories - set(NOVEL_CATEGORIES) <= SCANNET200
     assert len(categories) >= 40
     rooms_of: dict[str, set[str]] = {}
     for o in objects:
@@ -100,9 +102,54 @@ def test_scene_has_many_categories_repeated_across_rooms(tiny):
     assert sorted(o.instance_id for o in objects) == list(range(1, len(objects) + 1))
 
 
-def test_every_kind_is_a_scannet200_category():
-    assert {kind.category for kind in KINDS.values()} <= SCANNET200
-    assert len({kind.category for kind in KINDS.values()}) >= 40
+def test_every_kind_is_a_scannet200_category_or_a_novel_one():
+    categories = {kind.category for kind in KINDS.values()}
+    assert categories - set(NOVEL_CATEGORIES) <= SCANNET200
+    assert len(categories - set(NOVEL_CATEGORIES)) >= 40
+    # Novel categories are outside ScanNet-200 and share no word with any of its categories, each has a kind
+    # and at least one place in the scenes.
+    scannet_words = {word for category in SCANNET200 for word in category.split()}
+    assert len(NOVEL_CATEGORIES) >= 6
+    assert all(set(category.split()).isdisjoint(scannet_words) for category in NOVEL_CATEGORIES)
+    assert set(NOVEL_CATEGORIES) <= categories
+    assert {KINDS[kind].category for kind, _, _ in NOVEL_PLACES} == set(NOVEL_CATEGORIES)
+
+
+def test_tiny_dataset_has_novel_objects_and_subtasks_that_target_them(tiny):
+    dataset = Dataset(tiny)
+    objects = dataset.scene("s0").objects
+    novel_ids = {i for i, o in objects.items() if o.category not in SCANNET200}
+    assert novel_ids and all(objects[i].category in NOVEL_CATEGORIES for i in novel_ids)
+    targeting = 0
+    for episode in dataset.episodes:
+        novel_goals = [s.goal.category for s in episode.subtasks if s.goal.category not in SCANNET200]
+        # The vocabulary persists across an episode: a novel category is a goal at most once in it.
+        assert len(novel_goals) == len(set(novel_goals))
+        for subtask in episode.subtasks:
+            if subtask.goal.category in NOVEL_CATEGORIES:
+                assert set(subtask.target_ids) <= novel_ids and len(subtask.viewpoints) > 0
+                targeting += 1
+    assert targeting >= 1
+
+
+def test_novel_objects_come_after_and_do_not_change_the_others():
+    # The novel pass draws from its own stream, so the regular furniture is the same with or without it.
+    def scene(novel: frozenset[str], probability: float) -> list[SceneObject]:
+        rng = np.random.default_rng([3, 0, 0])
+        return furnish(generate_apartment(rng), rng, np.random.default_rng([3, 0, 3]), novel, probability)
+
+    plain = scene(frozenset(), 1.0)
+    with_novel = scene(frozenset(NOVEL_CATEGORIES), 1.0)
+    assert not any(o.category in NOVEL_CATEGORIES for o in plain)
+    assert with_novel[: len(plain)] == plain
+    assert {o.category for o in with_novel[len(plain) :]} <= set(NOVEL_CATEGORIES)
+    assert len(with_novel) > len(plain)
+
+
+def test_config_rejects_unknown_novel_categories_and_bad_fractions():
+    for bad in ({"novel_categories": ("piano",)}, {"novel_probability": 1.5}, {"novel_goal_fraction": -0.1}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            _Config(**bad)
 
 
 def test_episodes_chain_routes_along_nav_graph_links(tiny):

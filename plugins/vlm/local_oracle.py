@@ -9,11 +9,11 @@ and only to this provider, as ``provider_context["ground_truth"]``:
 - ``target_category``: the target's category;
 - ``target_frame_ids`` (optional): frames whose instance image shows a target instance (for AVU answers).
 
-Answers: ``kss_select`` lists the target objects first, then the others by hop distance from a target in the
-compressed graph (then id); ``find_target`` names a shown target object (smallest id), else, when AVU applies
-(a shown image shows the target but its category is not in the vocabulary), ``Image <i>, <category>``,
-else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to the goal; ``verify`` says
-``Yes`` iff the candidate is a target object.
+Answers: ``kss_select`` lists the target objects first, then the others by closeness to a target in the
+compressed graph (:func:`focus_order`), up to top-k; ``find_target`` names a shown target object (smallest
+id), else, when AVU applies (a shown image shows the target but its category is not in the vocabulary),
+``Image <i>, <category>``, else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to
+the goal; ``verify`` says ``Yes`` iff the candidate is a target object.
 """
 
 from __future__ import annotations
@@ -44,11 +44,39 @@ def hop_distances(objects: Sequence[dict], sources: set[int]) -> dict[int, int]:
     return distance
 
 
+def focus_order(objects: Sequence[dict], targets: set[int], target_category: str | None) -> list[int]:
+    """Every listed id, most relevant to the target first: the sort key of object ``o`` is
+
+    ``(hops(o), -|{n in N(o) : hops(n) = hops(o) - 1}|, room(o) not in target rooms, category(o) != target
+    category, id)``
+
+    with ``hops`` the breadth-first hop count from the targets (infinite when unreachable or no target is in
+    the graph). Nearer objects first; within a hop, the ones linked to more objects one hop nearer (seen
+    beside the target's surroundings more often), then those in a target's room, then the target's category
+    (other instances, the only clue when no target is in the graph), then id.
+    """
+    hops = hop_distances(objects, targets)
+    rooms = {o["room"] for o in objects if hops.get(o["id"]) == 0 and o.get("room")}
+
+    def key(entry: dict) -> tuple:
+        hop = hops.get(entry["id"], math.inf)
+        nearer = sum(1 for n in entry["neighbors"] if hop != math.inf and hops.get(n) == hop - 1)
+        return (
+            hop,
+            -nearer,
+            entry.get("room") not in rooms,
+            target_category is None or entry["category"] != target_category,
+            entry["id"],
+        )
+
+    return [entry["id"] for entry in sorted(objects, key=key)]
+
+
 class OracleProvider:
     """Perfect answers from ``context["ground_truth"]``; an error when it is missing."""
 
     label = LABEL
-    version = "1"
+    version = "2"
     """Part of the reply cache key: bump when the answer rules change."""
 
     def complete(self, messages: Sequence[dict], context: dict[str, Any]) -> str:
@@ -60,7 +88,8 @@ class OracleProvider:
         template, variables = context["template"], context["variables"]
         targets = {int(i) for i in truth.get("target_object_ids", [])}
         if template == "kss_select":
-            return self._kss_select(variables, targets)
+            order = focus_order(variables["objects"], targets, truth.get("target_category"))
+            return "\n".join(str(object_id) for object_id in order[: int(variables["top_k"])])
         if template == "find_target":
             return self._find_target(variables, targets, truth, context)
         if template == "explore_frontier":
@@ -68,13 +97,6 @@ class OracleProvider:
         if template == "verify":
             return "Yes" if int(variables["candidate"]["id"]) in targets else "No"
         raise ValueError(f"{LABEL}: no answer rule for template '{template}'")
-
-    @staticmethod
-    def _kss_select(variables: dict, targets: set[int]) -> str:
-        objects = variables["objects"]
-        hops = hop_distances(objects, targets)
-        order = sorted(objects, key=lambda o: (hops.get(o["id"], math.inf), o["id"]))
-        return "\n".join(str(o["id"]) for o in order[: int(variables["top_k"])])
 
     @staticmethod
     def _find_target(variables: dict, targets: set[int], truth: dict, context: dict) -> str:
