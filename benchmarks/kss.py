@@ -250,7 +250,8 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
     print(
         f"key prompt: {sum(q.key_text_tokens for q in queries) / n:.0f} text tokens per query (for "
         f"{sum(q.key_objects for q in queries) / n:.1f} key objects), "
-        f"{image_tokens / key_images if key_images else float('nan'):.0f} tokens per key image"
+        f"{image_tokens / key_images if key_images else float('nan'):.0f} tokens per key image (the image "
+        "and its line of objects)"
     )
 
 

@@ -232,13 +232,17 @@ class EpisodeReplay:
         distances = self.frontier_goal_distances(state, frontiers)
         ground_truth = None
         if self.uses_ground_truth:
-            ground_truth = {
-                "target_object_ids": target_ids,
-                "frontier_goal_distances": {str(i): d for i, d in enumerate(distances)},
-                "target_category": state.subtask.goal.category,
-                "target_frame_ids": [f for f in self.frames_seen
-                                     if self.visible_instances.get(f, frozenset()) & set(state.subtask.target_ids)],
-            }
+            targets = set(state.subtask.target_ids)
+
+            def ground_truth() -> dict:
+                """Read afresh at every call: AVU may add the target to the graph within the step."""
+                return {
+                    "target_object_ids": self.target_object_ids(state.subtask),
+                    "frontier_goal_distances": {str(i): d for i, d in enumerate(distances)},
+                    "target_category": state.subtask.goal.category,
+                    "target_frame_ids": [f for f in self.frames_seen
+                                         if self.visible_instances.get(f, frozenset()) & targets],
+                }
         recent = self.recent_frame_ids(state)
         try:
             outcome = self.agent.step(StepInputs(

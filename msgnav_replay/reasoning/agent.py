@@ -94,8 +94,9 @@ class StepInputs:
     """Views of the last ``verify_steps`` steps, oldest first, to verify with (empty: the agent's record)."""
     frontiers: list[Frontier]
     step_index: int
-    ground_truth: dict | None = None
-    """Only for ``local/oracle`` (see plugins/vlm/local_oracle.py); never passed to another provider."""
+    ground_truth: dict | Callable[[], dict] | None = None
+    """Only for ``local/oracle`` (see plugins/vlm/local_oracle.py); never passed to another provider. A function
+    is called afresh for every call of the step, since AVU can add the target to the graph mid-step."""
 
 
 @dataclass(frozen=True)
@@ -482,7 +483,8 @@ class MSGNavAgent:
         """What local providers may read besides the prompt; ground truth only for ``local/oracle``."""
         context = dict(extra)
         if model_uses_ground_truth(self.config.vlm.model) and inputs.ground_truth is not None:
-            context["ground_truth"] = inputs.ground_truth
+            truth = inputs.ground_truth
+            context["ground_truth"] = truth() if callable(truth) else truth
             context.setdefault("vocabulary", list(self.graph.vocabulary))
         return context
 
