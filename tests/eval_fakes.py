@@ -104,6 +104,7 @@ def make_trace(
         objects=[
             TraceObject(object_id=1, category="chair", position=[2.5, 0.4, 2.0], matched_instance_id=5),
             TraceObject(object_id=2, category="table", position=[1.0, 0.4, 1.5]),
+            TraceObject(object_id=3, category="sofa", position=[0.5, 0.4, 2.5], matched_instance_id=9),
         ],
         steps=[
             TraceStep(
@@ -125,6 +126,7 @@ def make_trace(
         ],
         chosen_object_id=1,
         viewpoints=[[2.5, 0.0, 1.5]],
+        target_ids=[5],
         vvd=VVDTrace(
             candidates=[[2.4, 0.0, 1.6], [3.0, 0.0, 2.0], [2.0, 0.0, 2.5]],
             scores=[0.97, 0.83, 0.05],

@@ -107,3 +107,10 @@ def test_threshold_curve_places_points_by_rate():
     svg = str(threshold_curve_svg(summary, width_px=520, height_px=260))
     # plot box: x from 48 to 520 - 110 = 410, y from 12 (100%) to 260 - 36 = 224 (0%)
     assert 'cx="48" cy="224"' in svg and 'cx="410" cy="12"' in svg
+
+
+def test_only_objects_matched_to_a_target_are_drawn_as_targets(tmp_path):
+    # The fake trace has object 1 matched to instance 5 (the target) and object 3 matched to instance 9 (not).
+    html = write_report(small_run(tmp_path).path).read_text()
+    assert "object 1: chair (matches target instance 5)" in html
+    assert "object 3: sofa" in html and "matches target instance 9" not in html

@@ -254,6 +254,8 @@ class EpisodeReplay:
             self.record_calls(state, station, error.calls)  # calls answered (and paid) before the failure
             state.failed_requests += getattr(error.cause, "attempts", 0)  # requests of the call that failed
             raise
+        if outcome.vocabulary_update is not None:  # AVU may have just brought the target into the graph
+            state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
         self.record_step(state, station, position, frontiers, distances, outcome)
         state.steps += 1
         return outcome
@@ -479,7 +481,8 @@ class EpisodeReplay:
                                  matched_instance_id=matched.get(o.object_id))
                      for o in sorted(self.builder.graph.objects.values(), key=lambda o: o.object_id)],
             steps=state.trace_steps, chosen_object_id=chosen,
-            viewpoints=[[float(v) for v in p] for p in subtask.viewpoints], vvd=state.vvd,
+            viewpoints=[[float(v) for v in p] for p in subtask.viewpoints], target_ids=list(subtask.target_ids),
+            vvd=state.vvd,
         )
         return result, trace
 

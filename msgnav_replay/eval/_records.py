@@ -375,6 +375,8 @@ class SubtaskTrace:
     """Graph object chosen as the target; None if none."""
     viewpoints: list[list[float]] = field(default_factory=list)
     """Ground-truth goal viewpoints [x, y, z] (m)."""
+    target_ids: list[int] = field(default_factory=list)
+    """Ground-truth instances that satisfy the goal (objects matched to them are drawn as targets)."""
     vvd: VVDTrace | None = None
     """The viewpoint decision, when one was made."""
 

@@ -381,11 +381,13 @@ def subtask_map_svg(
                 stroke_linejoin="round",
             )
         )
+    targets = set(trace.target_ids)
     for obj in trace.objects:
         label = f"object {obj.object_id}: {obj.category}"
-        if obj.matched_instance_id is not None:
+        is_target = obj.matched_instance_id is not None and obj.matched_instance_id in targets
+        if is_target:
             label += f" (matches target instance {obj.matched_instance_id})"
-        if obj.matched_instance_id is not None:
+        if is_target:
             parts.append(
                 _element(
                     "polygon",

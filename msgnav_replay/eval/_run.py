@@ -254,9 +254,9 @@ def run_evaluation(dataset_path: str | Path, run_dir: str | Path, config: MSGNav
         folder.update_manifest({"status": "interrupted", "ended_at": _now()})
         return RunOutcome(folder.path, {}, [], interrupted=True)
     summary = folder.finalize()
-    write_report(folder.path)
     failed = list(summary.get("failed_episodes", []))
     folder.update_manifest({"status": "done" if not failed else "failed", "ended_at": _now()})
+    write_report(folder.path)
     return RunOutcome(folder.path, summary, failed)
 
 
