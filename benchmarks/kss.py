@@ -131,7 +131,7 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
         find_calls = [c for c in outcome.calls if c.template == "find_target"]
         if not find_calls:
             return outcome
-        targets = set((inputs.ground_truth or {}).get("target_object_ids", []))
+        targets = set((inputs.current_ground_truth() or {}).get("target_object_ids", []))
         subgraph = outcome.key_subgraph
         frame_ids = subgraph.frame_ids
         if len(set(frame_ids)) != len(frame_ids):

@@ -36,7 +36,7 @@ _SUN = (np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2])).astype(np.f
 def _baseline_pixel_directions(
     width: int, height: int, fx: float, fy: float, cx: float, cy: float
 ) -> np.ndarray:
-    grid_u, grid_v = np.meshgrid((np.arange(width) + 0.5 - cx) / fx, (np.arange(height) + 0.5 - cy) / fy)
+    grid_u, grid_v = np.meshgrid((np.arange(width) - cx) / fx, (np.arange(height) - cy) / fy)
     return np.stack([grid_u, grid_v, np.ones_like(grid_u)], axis=-1).reshape(-1, 3).astype(np.float32)
 
 

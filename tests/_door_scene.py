@@ -33,7 +33,6 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from msgnav_replay.dataset import _schema as schema
 from msgnav_replay.dataset.synth._config import SynthConfig
-from msgnav_replay.dataset.synth._episodes import describe
 from msgnav_replay.dataset.synth._furniture import SceneObject
 from msgnav_replay.dataset.synth._layout import (
     WALL_HEIGHT,
@@ -46,9 +45,9 @@ from msgnav_replay.dataset.synth._layout import (
 )
 from msgnav_replay.dataset.synth._mesh import Part, Pattern, Surface, build_scene_mesh
 from msgnav_replay.dataset.synth._stations import StationGraph, build_navmap, segment_clear
-from msgnav_replay.dataset.synth._synthesize import _record_frames
+from msgnav_replay.dataset.synth._synthesize import write_scene
 from msgnav_replay.dataset.synth._viewpoints import object_viewpoints
-from msgnav_replay.dataset.synth._writer import write_json, write_jsonl, write_npz, write_table
+from msgnav_replay.dataset.synth._writer import write_json, write_jsonl
 
 SCENE_ID = "door0"
 EPISODE_ID = "door0-e0"
@@ -212,41 +211,7 @@ def write_door_dataset(root: Path) -> Path:
     if count != 1:
         raise AssertionError(f"door scene: the nav graph has {count} components")
 
-    write_npz(
-        scene_dir / schema.NAVMAP_NPZ,
-        {
-            "navigable": navmap.navigable,
-            "origin": navmap.origin.astype(np.float64),
-            "resolution": np.float64(navmap.resolution),
-            "floor_y": np.float64(navmap.floor_y),
-        },
-    )
-    write_table(
-        scene_dir / schema.STATIONS_PARQUET,
-        [
-            {"station_id": i, "position": [float(v) for v in p], "neighbors": list(stations.neighbors[i])}
-            for i, p in enumerate(stations.positions)
-        ],
-        schema.STATIONS_SCHEMA,
-    )
-    write_table(
-        scene_dir / schema.OBJECTS_PARQUET,
-        [
-            {
-                "instance_id": o.instance_id,
-                "category": o.category,
-                "room": o.room,
-                "center": [float(v) for v in o.center],
-                "bbox_min": [float(v) for v in o.bbox_min],
-                "bbox_max": [float(v) for v in o.bbox_max],
-                "description": describe(o, objects),
-            }
-            for o in objects
-        ],
-        schema.OBJECTS_SCHEMA,
-    )
-    frame_rows, seen_from = _record_frames(scene_dir, mesh, stations, CONFIG, len(objects))
-    write_table(scene_dir / schema.FRAMES_PARQUET, frame_rows, schema.FRAMES_SCHEMA)
+    seen_from = write_scene(scene_dir, mesh, navmap, stations, objects, CONFIG)
 
     target = OBJECTS[0]
     viewpoints, _ = object_viewpoints(

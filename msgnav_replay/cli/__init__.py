@@ -16,7 +16,7 @@ from ._run import eval_command
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="msgnav-replay")
 def main() -> None:
-    """Offline, deterministic evaluation of MSGNav-style zero-shot navigation agents on recorded RGB-D data."""
+    """Offline, deterministic evaluation of MSGNav-style zero-shot navigation agents on recorded RGB-D."""
 
 
 for command in (eval_command, score, report, compare, datasets, graph, prompts, cache):

@@ -9,6 +9,7 @@ import click
 
 from ..config import ConfigError, load_config
 from ..dataset import DatasetError
+from ._options import config_options
 
 
 @click.command()
@@ -27,20 +28,7 @@ from ..dataset import DatasetError
     help="Scene-graph variant (paper Table 4); default from the config.",
 )
 @click.option("--perception", "plugin", default=None, help="Perception plugin (default from the config: gt).")
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(dir_okay=False, exists=True),
-    default=None,
-    help="JSON or TOML config file (sections as in msgnav_replay/config.py).",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override one setting, e.g. --set graph.voxel_size=0.025 (repeatable).",
-)
+@config_options("graph.voxel_size=0.025")
 @click.option(
     "--save",
     "save_path",

@@ -22,6 +22,7 @@ import click
 
 from ..config import ConfigError, load_config
 from ..dataset import DatasetError
+from ._options import config_options
 
 TEMPLATES = ("kss_select", "find_target", "explore_frontier", "verify")
 
@@ -57,20 +58,7 @@ def prompts() -> None:
 @click.option(
     "--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth)."
 )
-@click.option(
-    "--config",
-    "config_file",
-    type=click.Path(dir_okay=False, exists=True),
-    default=None,
-    help="JSON or TOML config file (sections as in msgnav_replay/config.py).",
-)
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override one setting, e.g. --set prompts.overlay_ids=true (repeatable).",
-)
+@config_options("prompts.overlay_ids=true")
 def render(
     dataset: str,
     episode_id: str,

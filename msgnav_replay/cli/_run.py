@@ -11,6 +11,7 @@ import click
 
 from ..config import ConfigError, load_config
 from ..dataset import DatasetError
+from ._options import config_options
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -22,54 +23,121 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 
 @click.command("eval")
 @click.argument("dataset", type=click.Path(file_okay=False))
-@click.option("--model", default=None, help="litellm model id, e.g. openai/gpt-4o-2024-08-06; default local/semantic "
-              "(an embedded baseline, not a VLM); local/oracle is the ground-truth upper bound.")
+@click.option(
+    "--model",
+    default=None,
+    help="litellm model id, e.g. openai/gpt-4o-2024-08-06; default local/semantic "
+    "(an embedded baseline, not a VLM); local/oracle is the ground-truth upper bound.",
+)
 @click.option("--api-base", default=None, help="Base URL of an OpenAI-compatible server (vLLM, llama.cpp).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="Run folder to create (default runs/DATASET-MODEL-TIME).")
-@click.option("--mode", type=click.Choice(["route", "explore"]), default="route", show_default=True,
-              help="route: follow the recorded routes (open-loop); explore: move by the agent's own decisions.")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Run folder to create (default runs/DATASET-MODEL-TIME).",
+)
+@click.option(
+    "--mode",
+    type=click.Choice(["route", "explore"]),
+    default="route",
+    show_default=True,
+    help="route: follow the recorded routes (open-loop); explore: move by the agent's own decisions.",
+)
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Only the first N episodes.")
 @click.option("--episodes", default=None, help="Comma-separated episode ids to evaluate.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Episodes replayed in parallel processes (results are identical for any N).")
-@click.option("--resume", "resume_dir", type=click.Path(file_okay=False, exists=True), default=None,
-              help="Finish an interrupted run in this folder with its recorded configuration.")
-@click.option("--cache", "cache_policy", type=click.Choice(["read-write", "read-only", "refresh", "off"]),
-              default=None, help="Reply-cache policy (default read-write).")
-@click.option("--cache-dir", default=None, help="Reply-cache folder (default $MSGNAV_CACHE_DIR, else cache/).")
-@click.option("--prompts", "prompts_dir", type=click.Path(file_okay=False, exists=True), default=None,
-              help="A folder of templates overriding the bundled ones by file name.")
-@click.option("--config", "config_file", type=click.Path(dir_okay=False, exists=True), default=None,
-              help="JSON or TOML config file (sections as in msgnav_replay/config.py).")
-@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-              help="Override one setting, e.g. --set vvd.radii=[0.5,1.0] (repeatable).")
-@click.option("--graph", "graph_variant", type=click.Choice(["m3dsg", "node-only", "text"]), default=None,
-              help="Scene-graph variant (paper Table 4).")
-@click.option("--no-vvd", is_flag=True, help="End at the nearest traversable point instead of VVD's viewpoint.")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Episodes replayed in parallel processes (results are identical for any N).",
+)
+@click.option(
+    "--resume",
+    "resume_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="Finish an interrupted run in this folder with its recorded configuration.",
+)
+@click.option(
+    "--cache",
+    "cache_policy",
+    type=click.Choice(["read-write", "read-only", "refresh", "off"]),
+    default=None,
+    help="Reply-cache policy (default read-write).",
+)
+@click.option(
+    "--cache-dir", default=None, help="Reply-cache folder (default $MSGNAV_CACHE_DIR, else cache/)."
+)
+@click.option(
+    "--prompts",
+    "prompts_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A folder of templates overriding the bundled ones by file name.",
+)
+@config_options("vvd.radii=[0.5,1.0]")
+@click.option(
+    "--graph",
+    "graph_variant",
+    type=click.Choice(["m3dsg", "node-only", "text"]),
+    default=None,
+    help="Scene-graph variant (paper Table 4).",
+)
+@click.option(
+    "--no-vvd", is_flag=True, help="End at the nearest traversable point instead of VVD's viewpoint."
+)
 @click.option("--no-avu", is_flag=True, help="Disable the Adaptive Vocabulary Update.")
 @click.option("--no-clr", is_flag=True, help="Disable Closed-Loop Reasoning (decision memory).")
 @click.option("--no-kss", is_flag=True, help="Send the full graph instead of the key subgraph.")
 @click.option("--fail-fast", is_flag=True, help="Stop at the first failure instead of recording it.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def eval_command(dataset: str, model: str | None, api_base: str | None, out_dir: str | None, mode: str,
-                 limit: int | None, episodes: str | None, workers: int, resume_dir: str | None,
-                 cache_policy: str | None, cache_dir: str | None, prompts_dir: str | None, config_file: str | None,
-                 overrides: tuple[str, ...], graph_variant: str | None, no_vvd: bool, no_avu: bool, no_clr: bool,
-                 no_kss: bool, fail_fast: bool, quiet: bool) -> None:
+def eval_command(
+    dataset: str,
+    model: str | None,
+    api_base: str | None,
+    out_dir: str | None,
+    mode: str,
+    limit: int | None,
+    episodes: str | None,
+    workers: int,
+    resume_dir: str | None,
+    cache_policy: str | None,
+    cache_dir: str | None,
+    prompts_dir: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    graph_variant: str | None,
+    no_vvd: bool,
+    no_avu: bool,
+    no_clr: bool,
+    no_kss: bool,
+    fail_fast: bool,
+    quiet: bool,
+) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input."""
     from ..eval import EvalInputError, EvalOptions, RecordError, run_evaluation
     from ..eval._run import EpisodeFailure
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     flags = []
-    for value, key in ((model, "vlm.model"), (api_base, "vlm.api_base"), (cache_policy, "vlm.cache_policy"),
-                       (cache_dir, "vlm.cache_dir"), (prompts_dir, "prompts.templates_dir"),
-                       (graph_variant, "graph.variant")):
+    for value, key in (
+        (model, "vlm.model"),
+        (api_base, "vlm.api_base"),
+        (cache_policy, "vlm.cache_policy"),
+        (cache_dir, "vlm.cache_dir"),
+        (prompts_dir, "prompts.templates_dir"),
+        (graph_variant, "graph.variant"),
+    ):
         if value is not None:
             flags.append((key, value))
-    for flag, key in ((no_vvd, "vvd.enabled"), (no_avu, "reasoning.avu"), (no_clr, "reasoning.clr"),
-                      (no_kss, "kss.enabled")):
+    for flag, key in (
+        (no_vvd, "vvd.enabled"),
+        (no_avu, "reasoning.avu"),
+        (no_clr, "reasoning.clr"),
+        (no_kss, "kss.enabled"),
+    ):
         if flag:
             flags.append((key, False))
     try:
@@ -78,35 +146,55 @@ def eval_command(dataset: str, model: str | None, api_base: str | None, out_dir:
             section, name = key.split(".")
             setattr(getattr(config, section), name, value)
         if resume_dir is not None and (flags or overrides or config_file):
-            raise ConfigError("--resume continues a run with its recorded configuration: "
-                              "drop the configuration options")
-        options = EvalOptions(mode=mode, limit=limit, workers=workers, fail_fast=fail_fast, progress=not quiet,
-                              episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip())
-                              if episodes else None)
-        run_dir = Path(resume_dir) if resume_dir else Path(out_dir) if out_dir else _default_run_dir(
-            dataset, config.vlm.model)
-        outcome = run_evaluation(dataset, run_dir, config, options, command_line=sys.argv,
-                                 resume=resume_dir is not None)
+            raise ConfigError(
+                "--resume continues a run with its recorded configuration: drop the configuration options"
+            )
+        options = EvalOptions(
+            mode=mode,
+            limit=limit,
+            workers=workers,
+            fail_fast=fail_fast,
+            progress=not quiet,
+            episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
+        )
+        run_dir = (
+            Path(resume_dir)
+            if resume_dir
+            else Path(out_dir)
+            if out_dir
+            else _default_run_dir(dataset, config.vlm.model)
+        )
+        outcome = run_evaluation(
+            dataset, run_dir, config, options, command_line=sys.argv, resume=resume_dir is not None
+        )
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
     except EpisodeFailure as error:
-        click.echo(f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)",
-                   err=True)
+        click.echo(
+            f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)", err=True
+        )
         sys.exit(EXIT_EPISODES_FAILED)
     if outcome.interrupted:
-        click.echo(f"interrupted: finished episodes are in {outcome.run_dir}; "
-                   f"continue with: msgnav-replay eval {dataset} --resume {outcome.run_dir}", err=True)
+        click.echo(
+            f"interrupted: finished episodes are in {outcome.run_dir}; "
+            f"continue with: msgnav-replay eval {dataset} --resume {outcome.run_dir}",
+            err=True,
+        )
         sys.exit(130)
     overall = outcome.summary["overall"]
     vlm = outcome.summary["vlm"]
     click.echo(f"run: {outcome.run_dir}")
-    click.echo(f"SR {overall['sr']:.3f}  SPL {overall['spl']:.3f}  subtasks {overall['subtasks']}  "
-               f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
-               f"cost ${vlm['cost_usd']:.4f}")
+    click.echo(
+        f"SR {overall['sr']:.3f}  SPL {overall['spl']:.3f}  subtasks {overall['subtasks']}  "
+        f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
+        f"cost ${vlm['cost_usd']:.4f}"
+    )
     for goal_type, figures in outcome.summary["by_goal_type"].items():
-        click.echo(f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
-                   f"subtasks {figures['subtasks']}")
+        click.echo(
+            f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
+            f"subtasks {figures['subtasks']}"
+        )
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)

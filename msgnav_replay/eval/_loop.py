@@ -6,8 +6,8 @@ verified target ends the subtask at the VVD viewpoint; the path is the route so 
 leg to it.
 
 Explore mode (closed-loop): the agent starts at the episode's start station (later subtasks at the
-last station of the previous one) and moves by its own decisions: a chosen frontier moves it one nav-graph edge
-toward the station nearest that frontier (about 1 m, as MSGNav steps), observing the station it
+last station of the previous one) and moves by its own decisions: a chosen frontier moves it one nav-graph
+edge toward the station geodesically nearest that frontier (about 1 m, as MSGNav steps), observing the station it
 reaches; a step budget max(50, 2 * sqrt(scene area)) ends the subtask as a failure.
 
 Lifelong: the scene graph, the explored map and the vocabulary persist across an episode's subtasks.
@@ -151,8 +151,16 @@ class SubtaskState:
 class EpisodeReplay:
     """Replays one episode: owns its graph, explored map, agent and VLM client."""
 
-    def __init__(self, dataset: Dataset, episode: Episode, config: MSGNavConfig, *, mode: ReplayMode,
-                 cache: ReplyCache | None, store_image: StoreImage | None = None):
+    def __init__(
+        self,
+        dataset: Dataset,
+        episode: Episode,
+        config: MSGNavConfig,
+        *,
+        mode: ReplayMode,
+        cache: ReplyCache | None,
+        store_image: StoreImage | None = None,
+    ):
         self.dataset = dataset
         self.episode = episode
         self.config = config
@@ -170,14 +178,14 @@ class EpisodeReplay:
         self.skipped_frames = 0
         self.uses_ground_truth = model_uses_ground_truth(config.vlm.model)
         self.visible_instances: dict[int, frozenset[int]] = {}
-        """Ground-truth instances each observed frame shows (oracle only: where a target can be pointed at)."""
+        """Ground-truth instances each observed frame shows (oracle only: where a target can be seen)."""
 
     def load_frame(self, frame_id: int) -> Frame:
         return self.scene.load_frame(frame_id)
 
     # -- observation --------------------------------------------------------------------------------------
     def observe(self, station_id: int) -> list[int]:
-        """Integrate a station's views into the graph and the explored map (once per station); its frame ids."""
+        """Integrate a station's views into the graph and explored map (once per station); its frame ids."""
         records = self.scene.frames_by_station.get(station_id, [])
         if station_id in self.observed_stations:
             return [record.frame_id for record in records]
@@ -194,7 +202,8 @@ class EpisodeReplay:
             self.frames_seen.append(record.frame_id)
             if self.uses_ground_truth and frame.instances is not None:
                 self.visible_instances[record.frame_id] = visible_instances(
-                    frame.instances, self.config.perception.min_mask_pixels)
+                    frame.instances, self.config.perception.min_mask_pixels
+                )
         return [record.frame_id for record in records]
 
     def move(self, state: SubtaskState, to_station: int) -> None:
@@ -203,7 +212,9 @@ class EpisodeReplay:
         if to_station == here:
             return
         if to_station not in self.scene.stations[here].neighbors:
-            raise NavGraphError(f"{self.episode.episode_id}: move {here} -> {to_station} is not a nav-graph edge")
+            raise NavGraphError(
+                f"{self.episode.episode_id}: move {here} -> {to_station} is not a nav-graph edge"
+            )
         if to_station in state.path_stations:
             state.revisits += 1
         state.path_stations.append(to_station)
@@ -223,7 +234,9 @@ class EpisodeReplay:
         return [float(d) for d in state.goal_field.distance(positions)]
 
     # -- one decision step ---------------------------------------------------------------------------------
-    def decide(self, state: SubtaskState, current_frames: list[int], goal_image: np.ndarray | None) -> StepOutcome:
+    def decide(
+        self, state: SubtaskState, current_frames: list[int], goal_image: np.ndarray | None
+    ) -> StepOutcome:
         station = state.path_stations[-1]
         position = self.scene.stations[station].position
         frontiers = self.explored.frontiers(position, self.frames_seen)
@@ -240,16 +253,24 @@ class EpisodeReplay:
                     "target_object_ids": self.target_object_ids(state.subtask),
                     "frontier_goal_distances": {str(i): d for i, d in enumerate(distances)},
                     "target_category": state.subtask.goal.category,
-                    "target_frame_ids": [f for f in self.frames_seen
-                                         if self.visible_instances.get(f, frozenset()) & targets],
+                    "target_frame_ids": [
+                        f for f in self.frames_seen if self.visible_instances.get(f, frozenset()) & targets
+                    ],
                 }
+
         recent = self.recent_frame_ids(state)
         try:
-            outcome = self.agent.step(StepInputs(
-                goal=state.subtask.goal, goal_image=goal_image, current_frame_ids=current_frames,
-                recent_frame_ids=recent, frontiers=frontiers, step_index=state.steps,
-                ground_truth=ground_truth,
-            ))
+            outcome = self.agent.step(
+                StepInputs(
+                    goal=state.subtask.goal,
+                    goal_image=goal_image,
+                    current_frame_ids=current_frames,
+                    recent_frame_ids=recent,
+                    frontiers=frontiers,
+                    step_index=state.steps,
+                    ground_truth=ground_truth,
+                )
+            )
         except DecisionError as error:
             self.record_calls(state, station, error.calls)  # calls answered (and paid) before the failure
             state.failed_requests += getattr(error.cause, "attempts", 0)  # requests of the call that failed
@@ -270,8 +291,15 @@ class EpisodeReplay:
                 break
         return [r.frame_id for s in reversed(stations) for r in self.scene.frames_by_station.get(s, [])]
 
-    def record_step(self, state: SubtaskState, station: int, position: np.ndarray, frontiers: Sequence[Frontier],
-                    distances: list[float], outcome: StepOutcome) -> None:
+    def record_step(
+        self,
+        state: SubtaskState,
+        station: int,
+        position: np.ndarray,
+        frontiers: Sequence[Frontier],
+        distances: list[float],
+        outcome: StepOutcome,
+    ) -> None:
         image_hashes, answers = self.record_calls(state, station, outcome.calls)
         chosen = None
         if outcome.kind == "frontier" and outcome.frontier_index is not None:
@@ -279,18 +307,29 @@ class EpisodeReplay:
             finite = [d for d in distances if math.isfinite(d)]
             if finite and math.isfinite(distances[chosen]):
                 state.regrets.append(distances[chosen] - min(finite))
-        state.trace_steps.append(TraceStep(
-            step=state.steps, station_id=station, position=[float(v) for v in position],
-            frontiers=[[float(v) for v in f.position] for f in frontiers], chosen_frontier=chosen,
-            image_hashes=image_hashes, answers=answers,
-        ))
-        state.snapshots.append(ExploredSnapshot.from_grid(
-            step=state.steps, grid=self.explored.states, origin=self.explored.origin,
-            resolution=self.explored.resolution,
-        ))
+        state.trace_steps.append(
+            TraceStep(
+                step=state.steps,
+                station_id=station,
+                position=[float(v) for v in position],
+                frontiers=[[float(v) for v in f.position] for f in frontiers],
+                chosen_frontier=chosen,
+                image_hashes=image_hashes,
+                answers=answers,
+            )
+        )
+        state.snapshots.append(
+            ExploredSnapshot.from_grid(
+                step=state.steps,
+                grid=self.explored.states,
+                origin=self.explored.origin,
+                resolution=self.explored.resolution,
+            )
+        )
 
-    def record_calls(self, state: SubtaskState, station: int,
-                     calls: Sequence[CallRecord]) -> tuple[list[str], list[str]]:
+    def record_calls(
+        self, state: SubtaskState, station: int, calls: Sequence[CallRecord]
+    ) -> tuple[list[str], list[str]]:
         """Record a step's VLM calls (images into the store); return its distinct image hashes and replies."""
         image_hashes: list[str] = []
         answers: list[str] = []
@@ -305,25 +344,38 @@ class EpisodeReplay:
             state.invalid_answers += answer.invalid_count
             state.repairs += answer.repair_count
             state.fallbacks += int(answer.fallback_used)
-            state.decisions.append(DecisionRecord(
-                episode_id=self.episode.episode_id, subtask_index=state.subtask_index, step=state.steps,
-                station_id=station, template=call.prompt.template, text=call.prompt.text, image_hashes=hashes,
-                raw_reply=raw, decision=_json_decision(answer.decision), valid=bool(answer.valid),
-                cache_hit=bool(answer.cache_hit), requests=int(answer.requests_made),
-                tokens_in=int(answer.tokens_in), tokens_out=int(answer.tokens_out),
-                latency_s=float(answer.latency_s), cost_usd=float(answer.cost_usd or 0.0),
-            ))
+            state.decisions.append(
+                DecisionRecord(
+                    episode_id=self.episode.episode_id,
+                    subtask_index=state.subtask_index,
+                    step=state.steps,
+                    station_id=station,
+                    template=call.prompt.template,
+                    text=call.prompt.text,
+                    image_hashes=hashes,
+                    raw_reply=raw,
+                    decision=_json_decision(answer.decision),
+                    valid=bool(answer.valid),
+                    cache_hit=bool(answer.cache_hit),
+                    requests=int(answer.requests_made),
+                    tokens_in=int(answer.tokens_in),
+                    tokens_out=int(answer.tokens_out),
+                    latency_s=float(answer.latency_s),
+                    cost_usd=float(answer.cost_usd or 0.0),
+                )
+            )
         return image_hashes, answers
 
     # -- the last mile ---------------------------------------------------------------------------------------
     def finish_at_target(self, state: SubtaskState, object_id: int) -> None:
-        """VVD (or the nearest traversable point with --no-vvd) picks the final viewpoint; path gains the leg."""
+        """VVD (or, with --no-vvd, the nearest traversable point) picks the final viewpoint and leg."""
         graph_object = self.builder.graph.objects.get(object_id)
         points = graph_object.points if graph_object is not None else np.zeros((0, 3))
         fallback = graph_object.center if graph_object is not None else None
         if self.config.vvd.enabled:
-            decision = choose_viewpoint(points, self.explored.scene_points(), self.navmap, self.config.vvd,
-                                        fallback_position=fallback)
+            decision = choose_viewpoint(
+                points, self.explored.scene_points(), self.navmap, self.config.vvd, fallback_position=fallback
+            )
         else:
             decision = nearest_viewpoint(points, self.navmap, fallback_position=fallback)
         state.chosen_object_id = object_id
@@ -332,7 +384,9 @@ class EpisodeReplay:
         state.vvd = VVDTrace(
             candidates=[[float(v) for v in c] for c in decision.candidates],
             scores=[0.0 if not math.isfinite(s) else float(s) for s in decision.scores],
-            chosen=decision.best_index, target_position=target_position, fallback=decision.fallback_reason,
+            chosen=decision.best_index,
+            target_position=target_position,
+            fallback=decision.fallback_reason,
         )
         if decision.position is None:
             return
@@ -342,12 +396,15 @@ class EpisodeReplay:
             state.final_leg = leg.positions
             state.final_position = np.asarray(decision.position, dtype=np.float64)
 
-    # -- subtasks ----------------------------------------------------------------------------------------------
+    # -- subtasks -------------------------------------------------------------------------------------------
     def new_state(self, index: int, subtask: Subtask, start_station: int) -> SubtaskState:
         return SubtaskState(
-            subtask_index=index, subtask=subtask, start_station=start_station,
+            subtask_index=index,
+            subtask=subtask,
+            start_station=start_station,
             start_position=self.scene.stations[start_station].position,
-            goal_field=DistanceField(self.navmap, subtask.viewpoints), path_stations=[start_station],
+            goal_field=DistanceField(self.navmap, subtask.viewpoints),
+            path_stations=[start_station],
         )
 
     def run_subtask(self, state: SubtaskState) -> None:
@@ -380,7 +437,7 @@ class EpisodeReplay:
         state.end_reason = "route-exhausted"
 
     def run_explore(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        area = float(self.navmap.navigable.sum()) * self.navmap.resolution ** 2
+        area = float(self.navmap.navigable.sum()) * self.navmap.resolution**2
         budget = explore_step_budget(area, self.config.navigation.explore_step_budget)
         goal_station: int | None = None
         while state.steps < budget:
@@ -414,7 +471,8 @@ class EpisodeReplay:
         ties by station id."""
         ids = sorted(self.scene.stations)
         distances = DistanceField(self.navmap, np.asarray(position)).distance(
-            np.stack([self.scene.stations[i].position for i in ids]))
+            np.stack([self.scene.stations[i].position for i in ids])
+        )
         return ids[int(np.argmin(distances))]
 
     def nearest_unobserved_station(self, station: int) -> int | None:
@@ -429,11 +487,13 @@ class EpisodeReplay:
                 best = (length, candidate)
         return None if best is None else best[1]
 
-    # -- outcomes ---------------------------------------------------------------------------------------------
+    # -- outcomes -------------------------------------------------------------------------------------------
     def path_length(self, state: SubtaskState) -> float:
         """L = sum of the nav-graph moves |p_i+1 - p_i| + the length of the final geodesic leg (m)."""
-        moves = sum(station_distance(self.scene, a, b)
-                    for a, b in zip(state.path_stations, state.path_stations[1:], strict=False))
+        moves = sum(
+            station_distance(self.scene, a, b)
+            for a, b in zip(state.path_stations, state.path_stations[1:], strict=False)
+        )
         leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
         return moves + (float(np.linalg.norm(np.diff(leg, axis=0), axis=1).sum()) if len(leg) > 1 else 0.0)
 
@@ -451,37 +511,65 @@ class EpisodeReplay:
         chosen = state.chosen_object_id
         chosen_object = self.builder.graph.objects.get(chosen) if chosen is not None else None
         result = SubtaskResult(
-            episode_id=self.episode.episode_id, subtask_index=state.subtask_index, goal_type=subtask.goal.type,
-            goal_category=subtask.goal.category, success=success,
+            episode_id=self.episode.episode_id,
+            subtask_index=state.subtask_index,
+            goal_type=subtask.goal.type,
+            goal_category=subtask.goal.category,
+            success=success,
             spl=spl_of(success, shortest, path_length) if math.isfinite(shortest) else 0.0,
-            distance_to_goal=distance if math.isfinite(distance) else None, stopped=stopped,
-            path_length=path_length, shortest_path_length=shortest if math.isfinite(shortest) else 0.0,
-            chosen_object_id=chosen, chosen_category=chosen_object.category if chosen_object is not None else None,
-            target_ids=list(subtask.target_ids), target_seen=state.target_seen,
+            distance_to_goal=distance if math.isfinite(distance) else None,
+            stopped=stopped,
+            path_length=path_length,
+            shortest_path_length=shortest if math.isfinite(shortest) else 0.0,
+            chosen_object_id=chosen,
+            chosen_category=chosen_object.category if chosen_object is not None else None,
+            target_ids=list(subtask.target_ids),
+            target_seen=state.target_seen,
             target_chosen=chosen is not None and matched.get(chosen) in set(subtask.target_ids),
-            steps=state.steps, vlm_calls_by_template=dict(sorted(Counter(d.template for d in calls).items())),
-            vlm_calls=len(calls), vlm_requests=sum(d.requests for d in calls) + state.failed_requests,
-            tokens_in=sum(d.tokens_in for d in calls), tokens_out=sum(d.tokens_out for d in calls),
-            images_sent=sum(len(d.image_hashes) for d in calls), cache_hits=sum(d.cache_hit for d in calls),
-            invalid_answers=state.invalid_answers, repairs=state.repairs, fallbacks=state.fallbacks,
+            steps=state.steps,
+            vlm_calls_by_template=dict(sorted(Counter(d.template for d in calls).items())),
+            vlm_calls=len(calls),
+            vlm_requests=sum(d.requests for d in calls) + state.failed_requests,
+            tokens_in=sum(d.tokens_in for d in calls),
+            tokens_out=sum(d.tokens_out for d in calls),
+            images_sent=sum(len(d.image_hashes) for d in calls),
+            cache_hits=sum(d.cache_hit for d in calls),
+            invalid_answers=state.invalid_answers,
+            repairs=state.repairs,
+            fallbacks=state.fallbacks,
             cost_usd=sum(d.cost_usd for d in calls),
             frontier_regret_m=float(np.mean(state.regrets)) if state.regrets else None,
-            frontier_choices=len(state.regrets), revisits=state.revisits,
-            unreachable_frontiers=state.unreachable_frontiers, end_reason=state.end_reason, error=state.error,
+            frontier_choices=len(state.regrets),
+            revisits=state.revisits,
+            unreachable_frontiers=state.unreachable_frontiers,
+            end_reason=state.end_reason,
+            error=state.error,
             wall_time_s=wall_time_s,
         )
         leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
         path = [[float(v) for v in self.scene.stations[s].position] for s in state.path_stations]
         path += [[float(v) for v in p] for p in leg[1:]]
         trace = SubtaskTrace(
-            episode_id=self.episode.episode_id, subtask_index=state.subtask_index, scene=self.scene.scene_id,
-            start_position=[float(v) for v in state.start_position], final_position=[float(v) for v in final],
-            path=path, explored=_few(state.snapshots, 4),
-            objects=[TraceObject(object_id=o.object_id, category=o.category, position=[float(v) for v in o.center],
-                                 matched_instance_id=matched.get(o.object_id))
-                     for o in sorted(self.builder.graph.objects.values(), key=lambda o: o.object_id)],
-            steps=state.trace_steps, chosen_object_id=chosen,
-            viewpoints=[[float(v) for v in p] for p in subtask.viewpoints], target_ids=list(subtask.target_ids),
+            episode_id=self.episode.episode_id,
+            subtask_index=state.subtask_index,
+            scene=self.scene.scene_id,
+            start_position=[float(v) for v in state.start_position],
+            final_position=[float(v) for v in final],
+            path=path,
+            explored=_few(state.snapshots, 4),
+            objects=[
+                TraceObject(
+                    object_id=o.object_id,
+                    category=o.category,
+                    position=[float(v) for v in o.center],
+                    matched_instance_id=matched.get(o.object_id),
+                )
+                for o in sorted(self.builder.graph.objects.values(), key=lambda o: o.object_id)
+            ],
+            steps=state.trace_steps,
+            chosen_object_id=chosen,
+            viewpoints=[[float(v) for v in p] for p in subtask.viewpoints],
+            target_ids=list(subtask.target_ids),
             vvd=state.vvd,
         )
         return result, trace
@@ -508,8 +596,13 @@ class EpisodeReplay:
             decisions.extend(state.decisions)
             traces.append(trace)
             station = state.path_stations[-1]
-        return EpisodeRecord(episode_id=self.episode.episode_id, scene=self.episode.scene, results=results,
-                             decisions=decisions, traces=traces)
+        return EpisodeRecord(
+            episode_id=self.episode.episode_id,
+            scene=self.episode.scene,
+            results=results,
+            decisions=decisions,
+            traces=traces,
+        )
 
 
 def visible_instances(instances: np.ndarray, min_pixels: int) -> frozenset[int]:

@@ -86,7 +86,7 @@ def threshold_key(threshold: float) -> str:
 
 
 def rescore(result: SubtaskResult, success_distance: float) -> SubtaskResult:
-    """The result with S and SPL recomputed at ``success_distance`` from its stop, distance and path lengths."""
+    """The result with S and SPL recomputed at ``success_distance`` (from stop, distance, path lengths)."""
     success = is_success(stop_distance(result), success_distance)
     return dataclasses.replace(
         result, success=success, spl=spl(success, result.shortest_path_length, result.path_length)

@@ -75,8 +75,8 @@ class SubtaskResult:
     """Geodesic distance (m) on the nav map from the final position to the nearest goal viewpoint;
     None when it could not be measured (an error before the agent had a position), counted as a failure."""
     stopped: bool = False
-    """The agent ended the subtask itself, at a target it chose (Habitat's STOP action). A subtask that ran out
-    of route or steps fails wherever it ended, as in Habitat, where success requires calling STOP."""
+    """The agent ended the subtask itself, at a target it chose (Habitat's STOP action). A subtask that ran
+    out of route or steps fails wherever it ended, as in Habitat, where success requires calling STOP."""
     path_length: float
     """L: length (m) of the path the agent took (stations visited, then the final leg)."""
     shortest_path_length: float

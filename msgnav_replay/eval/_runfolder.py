@@ -63,7 +63,7 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("success", pa.bool_(), nullable=False),
         pa.field("spl", pa.float64(), nullable=False),
         pa.field("distance_to_goal", pa.float64()),
-    pa.field("stopped", pa.bool_(), nullable=False),
+        pa.field("stopped", pa.bool_(), nullable=False),
         pa.field("path_length", pa.float64(), nullable=False),
         pa.field("shortest_path_length", pa.float64(), nullable=False),
         pa.field("chosen_object_id", pa.int64()),
@@ -86,8 +86,8 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("frontier_regret_m", pa.float64()),
         pa.field("frontier_choices", pa.int64(), nullable=False),
         pa.field("revisits", pa.int64(), nullable=False),
-    pa.field("unreachable_frontiers", pa.int64(), nullable=False),
-    pa.field("end_reason", pa.string(), nullable=False),
+        pa.field("unreachable_frontiers", pa.int64(), nullable=False),
+        pa.field("end_reason", pa.string(), nullable=False),
         pa.field("error", pa.string()),
         pa.field("wall_time_s", pa.float64(), nullable=False),
     ]
@@ -126,7 +126,9 @@ def find_secrets(value: Any, where: str = "") -> list[str]:
             if str(key).startswith("sk-"):
                 found.append(path)
             secret_name = any(word in str(key).lower() for word in _SECRET_KEY_WORDS)
-            names_a_variable = str(key).endswith("_env") and isinstance(item, str) and _ENV_NAME.fullmatch(item)
+            names_a_variable = (
+                str(key).endswith("_env") and isinstance(item, str) and _ENV_NAME.fullmatch(item)
+            )
             if secret_name and isinstance(item, str) and item and not item.isdigit() and not names_a_variable:
                 found.append(path)
             else:

@@ -20,7 +20,8 @@ def match_to_ground_truth(
     graph: SceneGraph, scene_objects: dict[int, ObjectRecord], *, padding: float = 0.05
 ) -> dict[int, int | None]:
     """Graph object -> the ground-truth instance whose box (padded by ``padding`` m) holds more than half of
-    the object's points; when several do (a pillow inside a bed's box), the smallest box; None when none does."""
+    the object's points; when several do (a pillow inside a bed's box), the smallest box; None when none
+    does."""
     if not scene_objects:
         return {object_id: None for object_id in sorted(graph.objects)}
     instance_ids = np.array(sorted(scene_objects))
@@ -35,8 +36,10 @@ def match_to_ground_truth(
             continue
         # Only boxes that intersect the object's own bounding box can hold most of its points.
         touching = np.flatnonzero(np.all((mins <= points.max(axis=0)) & (maxs >= points.min(axis=0)), axis=1))
-        inside = np.all((points[:, None, :] >= mins[touching][None]) & (points[:, None, :] <= maxs[touching][None]),
-                        axis=2)
+        inside = np.all(
+            (points[:, None, :] >= mins[touching][None]) & (points[:, None, :] <= maxs[touching][None]),
+            axis=2,
+        )
         majority = touching[inside.mean(axis=0) > 0.5]
         if len(majority) == 0:
             matches[object_id] = None

@@ -95,8 +95,13 @@ class StepInputs:
     frontiers: list[Frontier]
     step_index: int
     ground_truth: dict | Callable[[], dict] | None = None
-    """Only for ``local/oracle`` (see plugins/vlm/local_oracle.py); never passed to another provider. A function
-    is called afresh for every call of the step, since AVU can add the target to the graph mid-step."""
+    """Only for ``local/oracle`` (see plugins/vlm/local_oracle.py); never passed to another provider. A
+    function is called afresh for every call of the step, since AVU can add the target to the graph
+    mid-step."""
+
+    def current_ground_truth(self) -> dict | None:
+        """The ground truth as it stands now (calling it when it is a function)."""
+        return self.ground_truth() if callable(self.ground_truth) else self.ground_truth
 
 
 @dataclass(frozen=True)
@@ -483,8 +488,7 @@ class MSGNavAgent:
         """What local providers may read besides the prompt; ground truth only for ``local/oracle``."""
         context = dict(extra)
         if model_uses_ground_truth(self.config.vlm.model) and inputs.ground_truth is not None:
-            truth = inputs.ground_truth
-            context["ground_truth"] = truth() if callable(truth) else truth
+            context["ground_truth"] = inputs.current_ground_truth()
             context.setdefault("vocabulary", list(self.graph.vocabulary))
         return context
 

@@ -1,8 +1,8 @@
 """Vectorised CPU rendering of RGB, depth and instance ids by ray casting (open3d RaycastingScene).
 
-One ray per pixel through the pixel centre, d_cam = ((u + 0.5 - cx) / fx,
-(v + 0.5 - cy) / fy, 1) in OpenCV camera axes, rotated to the world by the
-camera-to-world pose. Because d_cam has unit z, the hit distance t along the
+One ray per pixel through the pixel centre, d_cam = ((u - cx) / fx, (v - cy) / fy, 1) with OpenCV's
+pixel convention (integer (u, v) is a pixel's centre), in OpenCV camera axes, rotated to the world by
+the camera-to-world pose. Because d_cam has unit z, the hit distance t along the
 ray is the z-depth. The three images come from the same rays, so they line up
 pixel for pixel. Shading is Lambertian from the hit triangle's normal (a sun
 from above plus a headlight) times the object's colour and a procedural
@@ -62,9 +62,10 @@ class View:
 
 
 def intrinsics_from_hfov(width: int, height: int, hfov_deg: float) -> tuple[float, float, float, float]:
-    """fx = fy = (W / 2) / tan(hfov / 2), principal point at the image centre (square pixels)."""
+    """fx = fy = (W / 2) / tan(hfov / 2); principal point at the image centre, which in OpenCV's pixel
+    convention (pixel centres at integer coordinates) is cx = (W - 1) / 2, cy = (H - 1) / 2."""
     focal = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-    return float(focal), float(focal), width / 2.0, height / 2.0
+    return float(focal), float(focal), (width - 1) / 2.0, (height - 1) / 2.0
 
 
 def look_pose(position: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndarray:
@@ -84,10 +85,10 @@ def look_pose(position: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndar
 
 @lru_cache(maxsize=8)
 def _pixel_directions(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """float32 [3, H*W], row-major pixels: the camera-frame direction d_cam = ((u + 0.5 - cx) / fx,
-    (v + 0.5 - cy) / fy, 1) as its first two components, and 1 / |d_cam| (a rotation keeps the length,
+    """float32 [3, H*W], row-major pixels: the camera-frame direction d_cam = ((u - cx) / fx,
+    (v - cy) / fy, 1) as its first two components, and 1 / |d_cam| (a rotation keeps the length,
     so it is also 1 / |d_world|)."""
-    grid_u, grid_v = np.meshgrid((np.arange(width) + 0.5 - cx) / fx, (np.arange(height) + 0.5 - cy) / fy)
+    grid_u, grid_v = np.meshgrid((np.arange(width) - cx) / fx, (np.arange(height) - cy) / fy)
     inverse_length = 1.0 / np.sqrt(grid_u**2 + grid_v**2 + 1.0)
     return np.stack([grid_u.ravel(), grid_v.ravel(), inverse_length.ravel()]).astype(np.float32)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import _schema as schema
+from .._types import NavMap
 from ._config import SynthConfig
 from ._episodes import PlannedSubtask, RoutePlanner, SceneTargets, describe, plan_episode
 from ._furniture import SceneObject, furnish
@@ -128,20 +129,16 @@ def _subtask_json(planned: PlannedSubtask, image: str | None) -> dict:
     }
 
 
-def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tuple[list[dict], SceneSummary]:
-    """Generate, render and write one scene; its episode lines and a summary."""
-    scene_id = f"s{scene_index}"
-    scene_dir = out_dir / schema.SCENES_DIR / scene_id
-    scene_dir.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng([config.seed, scene_index, _STAGE_LAYOUT])
-    apartment = generate_apartment(rng)
-    novel = frozenset(config.novel_categories)
-    novel_rng = np.random.default_rng([config.seed, scene_index, _STAGE_NOVEL])
-    objects = furnish(apartment, rng, novel_rng, novel, config.novel_probability)
-    mesh = build_scene_mesh(list(apartment.surfaces) + [o.surface() for o in objects])
-    navmap = build_navmap(apartment, objects, config)
-    stations = place_stations(apartment, navmap, config)
-
+def write_scene(
+    scene_dir: Path,
+    mesh: SceneMesh,
+    navmap: NavMap,
+    stations: StationGraph,
+    objects: list[SceneObject],
+    config: SynthConfig,
+) -> dict[int, set[int]]:
+    """Write a scene's nav map, stations, objects and rendered frames; return, per instance id, the
+    stations whose views show it (``_record_frames``)."""
     write_npz(
         scene_dir / schema.NAVMAP_NPZ,
         {
@@ -177,6 +174,24 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
     )
     frame_rows, seen_from = _record_frames(scene_dir, mesh, stations, config, len(objects))
     write_table(scene_dir / schema.FRAMES_PARQUET, frame_rows, schema.FRAMES_SCHEMA)
+    return seen_from
+
+
+def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tuple[list[dict], SceneSummary]:
+    """Generate, render and write one scene; its episode lines and a summary."""
+    scene_id = f"s{scene_index}"
+    scene_dir = out_dir / schema.SCENES_DIR / scene_id
+    scene_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng([config.seed, scene_index, _STAGE_LAYOUT])
+    apartment = generate_apartment(rng)
+    novel = frozenset(config.novel_categories)
+    novel_rng = np.random.default_rng([config.seed, scene_index, _STAGE_NOVEL])
+    objects = furnish(apartment, rng, novel_rng, novel, config.novel_probability)
+    mesh = build_scene_mesh(list(apartment.surfaces) + [o.surface() for o in objects])
+    navmap = build_navmap(apartment, objects, config)
+    stations = place_stations(apartment, navmap, config)
+
+    seen_from = write_scene(scene_dir, mesh, navmap, stations, objects, config)
 
     view_rng = np.random.default_rng([config.seed, scene_index, _STAGE_VIEWPOINTS])
     viewpoints, fractions = {}, {}
@@ -230,7 +245,7 @@ def synthesize_scene(out_dir: Path, scene_index: int, config: SynthConfig) -> tu
         len(objects),
         len({o.category for o in objects}),
         len(stations.positions),
-        len(frame_rows),
+        len(stations.positions) * len(view_yaws(config)),
         len(lines),
     )
     return lines, summary

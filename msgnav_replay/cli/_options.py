@@ -1,0 +1,33 @@
+"""Options shared by the commands that build a configuration (``eval``, ``graph``, ``prompts render``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import click
+
+
+def config_options(example: str) -> Callable:
+    """``--config FILE`` and repeatable ``--set KEY=VALUE``, passed on as ``config_file`` and ``overrides``.
+
+    Args:
+        example: an override shown in the help, e.g. ``vvd.radii=[0.5,1.0]``.
+    """
+
+    def decorate(command: Callable) -> Callable:
+        command = click.option(
+            "--set",
+            "overrides",
+            multiple=True,
+            metavar="KEY=VALUE",
+            help=f"Override one setting, e.g. --set {example} (repeatable).",
+        )(command)
+        return click.option(
+            "--config",
+            "config_file",
+            type=click.Path(dir_okay=False, exists=True),
+            default=None,
+            help="JSON or TOML config file (sections as in msgnav_replay/config.py).",
+        )(command)
+
+    return decorate
