@@ -163,7 +163,12 @@ class ReasoningConfig:
     verify: bool = True
     """Task-completion verification before a target ends the subtask."""
     verify_steps: int = 3
-    """Views of this many last steps go into the verification prompt."""
+    """Views of this many last steps go into the verification prompt (``verify_views="recent"``)."""
+    verify_views: Literal["candidate", "recent"] = "candidate"
+    """What verification looks at. MSGNav verifies after walking to the target, over its last steps'
+    observations; a replay records no views on the way there, so ``candidate`` shows the latest recorded
+    views in which the candidate was detected (what the agent saw of it, at most verify_steps *
+    max_current_views), and ``recent`` the views of the last verify_steps steps wherever the agent stands."""
     max_frontier_images: int = 8
     """Frontier images in the explore_frontier prompt (frontiers in the loop's order, nearest first)."""
     max_current_views: int = 7

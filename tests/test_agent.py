@@ -7,6 +7,7 @@ looking +z) shows the chair, frame 2 (station 1, looking +z) shows the chair and
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
@@ -327,3 +328,22 @@ def test_prompts_render_writes_what_would_be_sent(scene, tmp_path):
         ],
     )
     assert bad.exit_code != 0 and "station 2 is not on the route of subtask 0" in bad.output
+
+
+
+def test_verification_shows_the_views_of_the_candidate_not_where_the_agent_stands(scene):
+    # The graph is built from stations 0 and 1 (frames 0-3). The chair (x = 0.5, z = 1.25) is seen only by the
+    # +z views (frames 0 and 2); the -z views (frames 1 and 3) look at the other wall.
+    agent, provider = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    assert sorted(agent.graph.objects[chair].boxes) == [0, 2]
+    step = dataclasses.replace(inputs(scene, 0), recent_frame_ids=[1, 3])  # the chair is not in these views
+    assert agent.verification_views(step, chair) == [0, 2]
+    provider.script = {"kss_select": [f"{chair}"], "find_target": [f"Object {chair}"], "verify": ["Yes"]}
+    outcome = agent.step(step)
+    verify = next(call for call in outcome.calls if call.template == "verify")
+    assert len(verify.prompt.images) == 2  # the two views of the chair (an object goal: no goal image)
+
+    # "recent": the views of the last steps, wherever the agent stands.
+    agent, _ = make_agent(scene, make_config(verify_views="recent"), {})
+    assert agent.verification_views(step, chair_id(agent)) == [1, 3]

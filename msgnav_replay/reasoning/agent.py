@@ -6,7 +6,8 @@
 2. **Find target** (``find_target``, Prompt 2) over the key subgraph's objects and images, the current views,
    the goal and the decision memory (CLR, :mod:`.clr`). ``Image i, <category>`` triggers the Adaptive
    Vocabulary Update (:mod:`.avu`), whose new object becomes the candidate.
-3. **Verify** (``verify``, Prompt 4) a candidate over the views of the last ``verify_steps`` steps; a rejected
+3. **Verify** (``verify``, Prompt 4) a candidate over the views that show it (or, configurably, the views of
+   the last ``verify_steps`` steps); a rejected
    candidate goes into the memory and the step goes on to exploration.
 4. **Explore frontier** (``explore_frontier``, Prompt 3) over the frontier images when no target is accepted
    (a single frontier is taken without asking; no frontier at all ends the step with ``stop``).
@@ -29,7 +30,7 @@ from ..dataset import DatasetError
 from ._images import PromptImageInput
 from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
 from ._templates import PromptError, RenderedPrompt, render_prompt
-from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update
+from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update, box_area
 from .clr import DecisionMemory
 from .kss import KeySubgraph, compress_graph, covered_graph, full_graph, key_subgraph
 
@@ -332,12 +333,12 @@ class MSGNavAgent:
 
     # ------------------------------------------------------------------------------------------ verify
     def verify_prompt(self, candidate: int, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
-        """Prompt 4: the candidate and the views of the last ``verify_steps`` steps, oldest first."""
+        """Prompt 4: the candidate and the views :meth:`verification_views` picks, oldest first."""
         graph = self.graph
         images = self._goal_images(inputs)
         image_boxes: dict[int, dict[int, list[float]]] = {}
         views = []
-        for frame_id in self.recent_views(inputs):
+        for frame_id in self.verification_views(inputs, candidate):
             frame = self.frame(frame_id)
             if frame is None:
                 continue
@@ -360,13 +361,19 @@ class MSGNavAgent:
         }
         return self._render("verify", variables, images), self._provider_context(inputs, extra)
 
-    def recent_views(self, inputs: StepInputs) -> list[int]:
-        """Frames for verification: the loop's ``recent_frame_ids``, else the agent's record of its last
-        ``verify_steps`` steps; at most ``verify_steps * max_current_views``, the latest kept."""
+    def verification_views(self, inputs: StepInputs, candidate: int) -> list[int]:
+        """Frames for verification, at most ``verify_steps * max_current_views``: with
+        ``verify_views="candidate"`` the frames in which the candidate's mask box is largest (in frame-id
+        order); with ``"recent"`` the loop's ``recent_frame_ids``, else the agent's record of its last
+        ``verify_steps`` steps (the latest kept)."""
         reasoning = self.config.reasoning
+        cap = max(reasoning.verify_steps, 1) * reasoning.max_current_views
+        if reasoning.verify_views == "candidate":
+            boxes = self.graph.objects[candidate].boxes
+            largest = sorted(boxes, key=lambda frame_id: (-box_area(boxes[frame_id]), frame_id))[:cap]
+            return sorted(largest)
         frames = inputs.recent_frame_ids or [f for views in self._views_by_step for f in views]
-        frames = list(dict.fromkeys(frames))
-        return frames[-max(reasoning.verify_steps, 1) * reasoning.max_current_views :]
+        return list(dict.fromkeys(frames))[-cap:]
 
     def _verify(self, candidate: int, inputs: StepInputs, calls: list[CallRecord]) -> bool:
         prompt, context = self.verify_prompt(candidate, inputs)
