@@ -161,6 +161,26 @@ def test_semantic_kss_and_find_target_rank_by_sentence_similarity():
     assert provider.complete([], {"template": "find_target", "variables": find}) == "Continue Exploration"
 
 
+def test_semantic_description_goal_uses_its_own_threshold():
+    # The described towel scores about 0.61 against "towel in bathroom" (see the threshold's docstring):
+    # below the 0.7 category-goal bar, above the 0.5 description bar; the sink in the same room stays below.
+    objects = [
+        {"id": 1, "category": "towel", "room": "bathroom", "neighbors": []},
+        {"id": 2, "category": "toilet", "room": "bathroom", "neighbors": []},
+    ]
+    find = {
+        "goal": {"type": "description", "text": "the red towel in the bathroom, next to the sink and the mirror"},
+        "objects": objects,
+        "images": [],
+        "views": [],
+        "memory": [],
+        "allow_new_category": True,
+    }
+    context = {"template": "find_target", "variables": find}
+    assert SemanticBaselineProvider().complete([], context) == "Object 1"
+    assert SemanticBaselineProvider(description_threshold=0.7).complete([], context) == "Continue Exploration"
+
+
 def test_semantic_frontier_follows_the_categories_seen_in_each_frontier_image():
     variables = {
         "goal": {"type": "object", "text": "toilet"},

@@ -140,11 +140,15 @@ class SemanticBaselineProvider:
     """find_target: the best object's text score must reach this to be named."""
     verify_threshold: float = 0.6
     """verify: the candidate's text score must reach this."""
+    description_threshold: float = 0.5
+    """Description goals, in find_target and verify: a long description scores lower against a short
+    object phrase (all-MiniLM-L6-v2 gives the described object about 0.45-0.7 on the sample, other objects
+    of its room about 0.4-0.55), so it needs its own, lower bar."""
     colour_threshold: float = 0.5
     """Image goals: histogram intersection needed to name an object (find_target) or to verify it."""
 
     label = LABEL
-    version = "1"
+    version = "2"
     """Part of the reply cache key: bump when the answer rules change."""
 
     def complete(self, messages: Sequence[dict], context: dict[str, Any]) -> str:
@@ -195,7 +199,7 @@ class SemanticBaselineProvider:
                 object_phrase(o["category"], o.get("room"), neighbours.get(o["id"], [])) for o in objects
             ]
             scores = text_scores(variables["goal"]["text"], [o["category"] for o in objects], phrases)
-            threshold = self.object_threshold
+            threshold = self._text_threshold(variables, self.object_threshold)
         best = min(range(len(objects)), key=lambda i: (-scores[i], objects[i]["id"]))
         return f"Object {objects[best]['id']}" if scores[best] >= threshold else "Continue Exploration"
 
@@ -251,4 +255,9 @@ class SemanticBaselineProvider:
         neighbours = _int_keys(context.get("object_neighbors")).get(candidate["id"], [])
         phrase = object_phrase(candidate["category"], context.get("candidate_room"), neighbours)
         score = float(text_scores(variables["goal"]["text"], [candidate["category"]], [phrase])[0])
-        return "Yes" if score >= self.verify_threshold else "No"
+        return "Yes" if score >= self._text_threshold(variables, self.verify_threshold) else "No"
+
+    def _text_threshold(self, variables: dict, category_threshold: float) -> float:
+        """The bar a text score must reach: ``description_threshold`` for descriptions, else the given."""
+        is_description = variables["goal"]["type"] == "description"
+        return self.description_threshold if is_description else category_threshold
