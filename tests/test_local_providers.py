@@ -169,7 +169,10 @@ def test_semantic_description_goal_uses_its_own_threshold():
         {"id": 2, "category": "toilet", "room": "bathroom", "neighbors": []},
     ]
     find = {
-        "goal": {"type": "description", "text": "the red towel in the bathroom, next to the sink and the mirror"},
+        "goal": {
+            "type": "description",
+            "text": "the red towel in the bathroom, next to the sink and the mirror",
+        },
         "objects": objects,
         "images": [],
         "views": [],

@@ -6,9 +6,9 @@ verified target ends the subtask at the VVD viewpoint; the path is the route so 
 leg to it.
 
 Explore mode (closed-loop): the agent starts at the episode's start station (later subtasks at the
-last station of the previous one) and moves by its own decisions: a chosen frontier moves it one nav-graph
-edge toward the station geodesically nearest that frontier (about 1 m, as MSGNav steps), observing the station it
-reaches; a step budget max(50, 2 * sqrt(scene area)) ends the subtask as a failure.
+last station of the previous one) and moves by its own decisions: a chosen frontier moves it one
+nav-graph edge toward the station geodesically nearest the frontier (about 1 m, as MSGNav steps),
+observing the station it reaches; a step budget max(50, 2 * sqrt(scene area)) ends the subtask as a failure.
 
 Lifelong: the scene graph, the explored map and the vocabulary persist across an episode's subtasks.
 Every move is checked to be a nav-graph edge.
@@ -16,6 +16,7 @@ Every move is checked to be a nav-graph edge.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import logging
 import math
@@ -368,16 +369,23 @@ class EpisodeReplay:
 
     # -- the last mile ---------------------------------------------------------------------------------------
     def finish_at_target(self, state: SubtaskState, object_id: int) -> None:
-        """VVD (or, with --no-vvd, the nearest traversable point) picks the final viewpoint and leg."""
+        """VVD (or, with --no-vvd, the nearest traversable point) picks the final viewpoint and leg.
+
+        Traversable means reachable from where the agent stands: a navigable cell behind a wall, in a part
+        of the nav map the agent cannot walk to, is neither a candidate nor a fallback."""
         graph_object = self.builder.graph.objects.get(object_id)
         points = graph_object.points if graph_object is not None else np.zeros((0, 3))
         fallback = graph_object.center if graph_object is not None else None
+        here = self.scene.stations[state.path_stations[-1]].position
+        reachable = dataclasses.replace(
+            self.navmap, navigable=np.isfinite(DistanceField(self.navmap, here).grid)
+        )
         if self.config.vvd.enabled:
             decision = choose_viewpoint(
-                points, self.explored.scene_points(), self.navmap, self.config.vvd, fallback_position=fallback
+                points, self.explored.scene_points(), reachable, self.config.vvd, fallback_position=fallback
             )
         else:
-            decision = nearest_viewpoint(points, self.navmap, fallback_position=fallback)
+            decision = nearest_viewpoint(points, reachable, fallback_position=fallback)
         state.chosen_object_id = object_id
         state.end_reason = "verified-target"
         target_position = None if fallback is None else [float(v) for v in fallback]
@@ -390,7 +398,6 @@ class EpisodeReplay:
         )
         if decision.position is None:
             return
-        here = self.scene.stations[state.path_stations[-1]].position
         leg = shortest_path(self.navmap, here, decision.position)
         if math.isfinite(leg.length):
             state.final_leg = leg.positions
@@ -629,8 +636,6 @@ def _few(items: list, count: int) -> list:
 
 def _json_decision(decision: object) -> object:
     """A parsed decision as a JSON value (dataclasses and tuples become dicts and lists)."""
-    import dataclasses
-
     if dataclasses.is_dataclass(decision) and not isinstance(decision, type):
         return {k: _json_decision(v) for k, v in dataclasses.asdict(decision).items()}
     if isinstance(decision, dict):
