@@ -127,11 +127,12 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
         full_tokens = prompt_tokens(agent.find_target_prompt(no_views, everything)[0])
         full_sent_tokens = prompt_tokens(agent.find_target_prompt(inputs, everything)[0])
         cover_tokens = prompt_tokens(agent.find_target_prompt(no_views, cover)[0])
+        # Targets in the graph as KSS sees it: one that AVU adds later in the step was not there to keep.
+        targets = set((inputs.current_ground_truth() or {}).get("target_object_ids", []))
         outcome = original_step(inputs)
         find_calls = [c for c in outcome.calls if c.template == "find_target"]
         if not find_calls:
             return outcome
-        targets = set((inputs.current_ground_truth() or {}).get("target_object_ids", []))
         subgraph = outcome.key_subgraph
         frame_ids = subgraph.frame_ids
         if len(set(frame_ids)) != len(frame_ids):

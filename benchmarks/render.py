@@ -126,7 +126,7 @@ def _best_of(function, repeats: int) -> float:
 def main() -> None:
     rng = np.random.default_rng([0, 0, 0])
     apartment = generate_apartment(rng)
-    objects = furnish(apartment, rng)
+    objects = furnish(apartment, rng, np.random.default_rng([0, 0, 1]))
     mesh = build_scene_mesh(list(apartment.surfaces) + [o.surface() for o in objects])
     room = apartment.room("living room").interior
     eye = np.array([room.centre[0], 1.5, room.centre[1]])

@@ -318,6 +318,18 @@ def test_bad_input_exits_2_with_one_line_naming_the_problem(tmp_path):
     assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
 
 
+def test_an_existing_run_is_kept_unless_overwrite_is_asked(tmp_path):
+    dataset = build_dataset(tmp_path / "ds")
+    args = eval_args(dataset, tmp_path / "run", tmp_path / "cache", "--episodes", "tiny0-e0")
+    assert_clean_exit(run_cli(*args), 0)
+    (tmp_path / "run" / "note.txt").write_text("kept until --overwrite")
+    again = run_cli(*args)
+    assert_clean_exit(again, 2)
+    assert "already holds a run" in one_line_error(again) and (tmp_path / "run" / "note.txt").exists()
+    assert_clean_exit(run_cli(*args, "--overwrite"), 0)
+    assert not (tmp_path / "run" / "note.txt").exists() and manifest(tmp_path / "run")["status"] == "done"
+
+
 def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("OPENAI_API_KEY", FAKE_KEY)
     dataset = build_dataset(tmp_path / "ds")

@@ -92,6 +92,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 @click.option("--no-clr", is_flag=True, help="Disable Closed-Loop Reasoning (decision memory).")
 @click.option("--no-kss", is_flag=True, help="Send the full graph instead of the key subgraph.")
 @click.option("--fail-fast", is_flag=True, help="Stop at the first failure instead of recording it.")
+@click.option("--overwrite", is_flag=True, help="Replace the run already in --out (the reply cache is kept).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def eval_command(
     dataset: str,
@@ -114,6 +115,7 @@ def eval_command(
     no_clr: bool,
     no_kss: bool,
     fail_fast: bool,
+    overwrite: bool,
     quiet: bool,
 ) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input."""
@@ -154,6 +156,7 @@ def eval_command(
             limit=limit,
             workers=workers,
             fail_fast=fail_fast,
+            overwrite=overwrite,
             progress=not quiet,
             episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
         )

@@ -12,6 +12,7 @@ import hashlib
 import importlib.metadata
 import logging
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -72,6 +73,8 @@ class EvalOptions:
     """Stop at the first failed subtask instead of recording it and going on."""
     progress: bool = True
     """Show a progress bar on stderr."""
+    overwrite: bool = False
+    """Replace a run folder that already holds a run (its cached replies stay in the cache)."""
 
 
 @dataclass(frozen=True)
@@ -270,10 +273,17 @@ def run_evaluation(
         folder.clean_temp_files()
         folder.update_manifest({"status": "running", "resumed_at": _now()})
     else:
-        if folder.manifest_path.exists():
+        if folder.manifest_path.exists() and not options.overwrite:
             raise EvalInputError(
-                f"{folder.path} already holds a run: use --resume {folder.path}, or another --out"
+                f"{folder.path} already holds a run: --resume {folder.path} finishes it, "
+                "--overwrite replaces it"
             )
+        if folder.manifest_path.exists():
+            if folder.read_manifest().get("tool") != "msgnav-replay":
+                raise EvalInputError(
+                    f"--overwrite: {folder.manifest_path} is not a msgnav-replay run manifest"
+                )
+            shutil.rmtree(folder.path)
         episodes = select_episodes(dataset, options)
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
