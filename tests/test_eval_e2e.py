@@ -230,8 +230,11 @@ def episode_files(run: Path) -> list[Path]:
 
 
 def start_eval(*args: str, env: dict) -> subprocess.Popen:
+    """The command in a subprocess that takes Ctrl-C as a terminal would deliver it. A shell that runs the
+    tests in the background (as CI may) starts them with SIGINT ignored, which the child would inherit."""
     return subprocess.Popen([str(VENV_BIN / "msgnav-replay"), *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def wait_for_episodes(process: subprocess.Popen, run: Path, count: int, timeout_s: float = 60.0) -> None:
