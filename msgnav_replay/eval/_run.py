@@ -302,7 +302,7 @@ def run_evaluation(
         dynamic_ncols=True,
     )
     progress.update(sum(len(e.subtasks) for e in episodes if e.episode_id in done))
-    tally = _Tally()
+    tally = _Tally(len(episodes), len(episodes) - len(pending))
     arguments = [
         (str(dataset.root), e.episode_id, config.to_dict(), options.mode, str(folder.path), options.fail_fast)
         for e in pending
@@ -356,13 +356,15 @@ def _run_parallel(arguments: list[tuple], workers: int, finished: Callable[[Epis
 
 
 class _Tally:
-    """Running figures for the progress bar: SR so far, VLM calls, cache hits, spend."""
+    """Running figures for the progress bar: episodes done, SR so far, VLM calls, cache hits, spend."""
 
-    def __init__(self) -> None:
+    def __init__(self, episodes_total: int, episodes_done: int) -> None:
+        self.episodes_total, self.episodes_done = episodes_total, episodes_done
         self.subtasks = self.successes = self.calls = self.hits = 0
         self.cost = 0.0
 
     def add(self, record: EpisodeRecord) -> None:
+        self.episodes_done += 1
         for result in record.results:
             self.subtasks += 1
             self.successes += int(result.success)
@@ -372,4 +374,5 @@ class _Tally:
 
     def describe(self) -> str:
         sr = self.successes / self.subtasks if self.subtasks else 0.0
-        return f"SR {sr:.2f} calls {self.calls} hits {self.hits} ${self.cost:.4f}"
+        return (f"episodes {self.episodes_done}/{self.episodes_total} SR {sr:.2f} calls {self.calls} "
+                f"hits {self.hits} ${self.cost:.4f}")
