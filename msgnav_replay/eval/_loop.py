@@ -71,17 +71,6 @@ class NavGraphError(AssertionError):
     """A move that is not a nav-graph edge: a bug in the loop, never tolerated (as R2R's evaluator)."""
 
 
-@dataclass
-class StoreImage:
-    """Where prompt images go: a callback ``(sha256, jpeg_bytes) -> None`` (the run folder's image store)."""
-
-    callback: Callable[[str, bytes], object] | None = None
-
-    def __call__(self, sha256: str, jpeg: bytes) -> None:
-        if self.callback is not None:
-            self.callback(sha256, jpeg)
-
-
 def explore_step_budget(navmap_area_m2: float, configured: int | None) -> int:
     """MSGNav's budget: max(50, 2 * sqrt(scene area in m^2)) unless configured."""
     if configured is not None:
@@ -160,7 +149,7 @@ class EpisodeReplay:
         *,
         mode: ReplayMode,
         cache: ReplyCache | None,
-        store_image: StoreImage | None = None,
+        store_image: Callable[[str, bytes], object] | None = None,
     ):
         self.dataset = dataset
         self.episode = episode
@@ -173,7 +162,8 @@ class EpisodeReplay:
         self.explored = ExploredMap(self.navmap, config.navigation)
         self.client = VLMClient(config.vlm, cache=cache)
         self.agent = MSGNavAgent(config, self.client, self.builder, load_frame=self.load_frame)
-        self.store_image = store_image or StoreImage()
+        self.store_image = store_image
+        """Where prompt images go, ``(sha256, jpeg) -> None`` (the run folder's store); None keeps none."""
         self.observed_stations: set[int] = set()
         self.frames_seen: list[int] = []
         self.skipped_frames = 0
@@ -337,7 +327,8 @@ class EpisodeReplay:
         for call in calls:
             hashes = [image.sha256 for image in call.prompt.images]
             for image in call.prompt.images:
-                self.store_image(image.sha256, image.jpeg)
+                if self.store_image is not None:
+                    self.store_image(image.sha256, image.jpeg)
             image_hashes.extend(h for h in hashes if h not in image_hashes)
             answer = call.answer
             raw = "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from ..config import MSGNavConfig, config_from_dict
 from ..dataset import Dataset, Episode
 from ..reasoning import ReplyCache, available_templates, load_template_source, resolve_cache_dir
-from ._loop import EpisodeReplay, ReplayMode, StoreImage
+from ._loop import EpisodeReplay, ReplayMode
 from ._records import EpisodeRecord, SubtaskResult
 from ._report import write_report
 from ._runfolder import RunFolder
@@ -224,7 +224,7 @@ def evaluate_episode(
         cache = ReplyCache(resolve_cache_dir(config.vlm.cache_dir), config.vlm.cache_policy)
     try:
         replay = EpisodeReplay(
-            dataset, episode, config, mode=mode, cache=cache, store_image=StoreImage(folder.store_image)
+            dataset, episode, config, mode=mode, cache=cache, store_image=folder.store_image
         )
         return replay.run(fail_fast=fail_fast)
     except Exception as error:
