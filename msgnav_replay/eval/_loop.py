@@ -60,6 +60,7 @@ from ._records import (
     TraceObject,
     TraceStep,
     VVDTrace,
+    to_json,
 )
 
 logger = logging.getLogger(__name__)
@@ -83,19 +84,14 @@ def station_distance(scene: Scene, a: int, b: int) -> float:
     return float(np.linalg.norm(scene.stations[a].position - scene.stations[b].position))
 
 
-def station_path(scene: Scene, start: int, goal: int) -> list[int] | None:
-    """Shortest station sequence start..goal over nav-graph edges (Dijkstra, edge length = distance);
-    ties broken by station id; None if the graph is cut between them."""
+def station_tree(scene: Scene, start: int) -> tuple[dict[int, float], dict[int, int]]:
+    """Shortest paths from ``start`` over nav-graph edges (Dijkstra, edge length = distance): each reachable
+    station's distance and its predecessor; neighbours are relaxed in id order, so ties go to lower ids."""
     best = {start: 0.0}
     previous: dict[int, int] = {}
     queue = [(0.0, start)]
     while queue:
         cost, station = heapq.heappop(queue)
-        if station == goal:
-            path = [goal]
-            while path[-1] != start:
-                path.append(previous[path[-1]])
-            return path[::-1]
         if cost > best[station]:
             continue
         for neighbor in sorted(scene.stations[station].neighbors):
@@ -104,7 +100,18 @@ def station_path(scene: Scene, start: int, goal: int) -> list[int] | None:
                 best[neighbor] = candidate
                 previous[neighbor] = station
                 heapq.heappush(queue, (candidate, neighbor))
-    return None
+    return best, previous
+
+
+def station_path(scene: Scene, start: int, goal: int) -> list[int] | None:
+    """Shortest station sequence start..goal (:func:`station_tree`); None if the graph is cut between them."""
+    best, previous = station_tree(scene, start)
+    if goal not in best:
+        return None
+    path = [goal]
+    while path[-1] != start:
+        path.append(previous[path[-1]])
+    return path[::-1]
 
 
 @dataclass
@@ -125,7 +132,8 @@ class SubtaskState:
     target_seen: bool = False
     chosen_object_id: int | None = None
     vvd: VVDTrace | None = None
-    final_leg: np.ndarray | None = None
+    final_leg: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """The geodesic leg from the last station to the final viewpoint ([0, 3] when none was walked)."""
     final_position: np.ndarray | None = None
     end_reason: str = "route-exhausted"
     error: str | None = None
@@ -346,7 +354,7 @@ class EpisodeReplay:
                     text=call.prompt.text,
                     image_hashes=hashes,
                     raw_reply=raw,
-                    decision=_json_decision(answer.decision),
+                    decision=to_json(answer.decision, "decision"),
                     valid=bool(answer.valid),
                     cache_hit=bool(answer.cache_hit),
                     requests=int(answer.requests_made),
@@ -474,16 +482,10 @@ class EpisodeReplay:
         return ids[int(np.argmin(distances))]
 
     def nearest_unobserved_station(self, station: int) -> int | None:
-        """The closest (over the nav graph) station not yet observed, so exploration never stalls."""
-        best: tuple[float, int] | None = None
-        for candidate in sorted(set(self.scene.stations) - self.observed_stations):
-            path = station_path(self.scene, station, candidate)
-            if path is None:
-                continue
-            length = sum(station_distance(self.scene, a, b) for a, b in zip(path, path[1:], strict=False))
-            if best is None or length < best[0]:
-                best = (length, candidate)
-        return None if best is None else best[1]
+        """The closest station (over the nav graph; ties by id) not yet observed: exploration never stalls."""
+        distances, _ = station_tree(self.scene, station)
+        unobserved = [(d, s) for s, d in distances.items() if s not in self.observed_stations]
+        return min(unobserved)[1] if unobserved else None
 
     # -- outcomes -------------------------------------------------------------------------------------------
     def path_length(self, state: SubtaskState) -> float:
@@ -492,8 +494,7 @@ class EpisodeReplay:
             station_distance(self.scene, a, b)
             for a, b in zip(state.path_stations, state.path_stations[1:], strict=False)
         )
-        leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
-        return moves + (float(np.linalg.norm(np.diff(leg, axis=0), axis=1).sum()) if len(leg) > 1 else 0.0)
+        return moves + float(np.linalg.norm(np.diff(state.final_leg, axis=0), axis=1).sum())
 
     def result_of(self, state: SubtaskState, wall_time_s: float) -> tuple[SubtaskResult, SubtaskTrace]:
         subtask = state.subtask
@@ -544,9 +545,8 @@ class EpisodeReplay:
             error=state.error,
             wall_time_s=wall_time_s,
         )
-        leg = state.final_leg if state.final_leg is not None else np.zeros((0, 3))
         path = [[float(v) for v in self.scene.stations[s].position] for s in state.path_stations]
-        path += [[float(v) for v in p] for p in leg[1:]]
+        path += [[float(v) for v in p] for p in state.final_leg[1:]]
         trace = SubtaskTrace(
             episode_id=self.episode.episode_id,
             subtask_index=state.subtask_index,
@@ -623,14 +623,3 @@ def _few(items: list, count: int) -> list:
         return list(items)
     picks = np.linspace(0, len(items) - 1, count).round().astype(int)
     return [items[i] for i in sorted(set(picks.tolist()))]
-
-
-def _json_decision(decision: object) -> object:
-    """A parsed decision as a JSON value (dataclasses and tuples become dicts and lists)."""
-    if dataclasses.is_dataclass(decision) and not isinstance(decision, type):
-        return {k: _json_decision(v) for k, v in dataclasses.asdict(decision).items()}
-    if isinstance(decision, dict):
-        return {str(k): _json_decision(v) for k, v in decision.items()}
-    if isinstance(decision, list | tuple):
-        return [_json_decision(v) for v in decision]
-    return decision
