@@ -26,10 +26,10 @@ from msgnav_replay.dataset import Dataset, DatasetError, Episode, Frame, Scene
 from msgnav_replay.navigation import (
     ExploredMap,
     ViewpointDecision,
-    backproject,
     choose_viewpoint,
+    depth_points,
+    snap_to_voxels,
     visibility_scores_reference,
-    voxel_downsample,
 )
 
 FAST_REPEATS = 5
@@ -43,7 +43,7 @@ def instance_points(frame: Frame, instance_ids: set[int], config: NavigationConf
     lifted = {}
     for instance_id in sorted(instance_ids & set(np.unique(frame.instances).tolist())):
         masked_depth = np.where(frame.instances == instance_id, frame.depth, 0.0)
-        points = backproject(
+        points = depth_points(
             masked_depth,
             frame.record.intrinsics,
             frame.record.pose,
@@ -74,7 +74,7 @@ def episode_targets(scene: Scene, episode: Episode, config: NavigationConfig):
                     seen.setdefault(instance_id, []).append(points)
         for instance_id in subtask.target_ids:
             if instance_id in seen:
-                target = voxel_downsample(np.concatenate(seen[instance_id]), config.scene_voxel_size)
+                target = snap_to_voxels(np.concatenate(seen[instance_id]), config.scene_voxel_size)
                 yield f"{episode.episode_id}/{number}/{instance_id}", target, explored.scene_points()
 
 

@@ -1,6 +1,6 @@
 """Stage 5: navigation geometry (paper section 3.3): explored area, frontiers, geodesics, VVD."""
 
-from ._explored import ExploredMap, backproject, voxel_downsample
+from ._explored import ExploredMap, depth_points, snap_to_voxels
 from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, frontier_clusters, frontier_mask
 from ._geodesic import (
     DistanceField,
@@ -31,9 +31,9 @@ __all__ = [
     "ShortestPath",
     "StoredView",
     "ViewpointDecision",
-    "backproject",
     "candidate_viewpoints",
     "choose_viewpoint",
+    "depth_points",
     "frontier_clusters",
     "frontier_mask",
     "geodesic_distance",
@@ -41,7 +41,7 @@ __all__ = [
     "nearest_viewpoint",
     "shortest_path",
     "snap_counts",
+    "snap_to_voxels",
     "visibility_scores",
     "visibility_scores_reference",
-    "voxel_downsample",
 ]

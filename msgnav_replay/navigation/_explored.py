@@ -26,38 +26,18 @@ import numpy as np
 
 from ..config import NavigationConfig
 from ..dataset import Frame, FrameRecord, NavMap
+from ..perception import backproject, voxel_centres, voxel_keys
 from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, best_view, frontier_clusters
 
 logger = logging.getLogger(__name__)
 
-_KEY_BITS = 21
-_KEY_OFFSET = 1 << (_KEY_BITS - 1)
-_KEY_MASK = (1 << _KEY_BITS) - 1
-
-
-def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """int64 [N] keys packing the voxel index floor(p / voxel) of each point, 21 bits per axis
-    (about +-52 km at 5 cm)."""
-    index = np.floor(np.asarray(points, dtype=np.float64) / voxel_size).astype(np.int64) + _KEY_OFFSET
-    return (index[:, 0] << (2 * _KEY_BITS)) | (index[:, 1] << _KEY_BITS) | index[:, 2]
-
-
-def voxel_centres(keys: np.ndarray, voxel_size: float) -> np.ndarray:
-    """float32 [N, 3] centres (index + 0.5) * voxel of packed voxel keys."""
-    keys = np.asarray(keys, dtype=np.int64)
-    index = np.stack(
-        [(keys >> (2 * _KEY_BITS)) & _KEY_MASK, (keys >> _KEY_BITS) & _KEY_MASK, keys & _KEY_MASK], 1
-    )
-    return ((index - _KEY_OFFSET + 0.5) * voxel_size).astype(np.float32)
-
-
-def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """float32 [M, 3]: centres of the voxels the points fall in (sorted by key), as in the scene cloud."""
+def snap_to_voxels(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [M, 3]: centres of the voxels the finite points fall in (by key), as in the scene cloud."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return voxel_centres(np.unique(voxel_keys(points[np.isfinite(points).all(1)], voxel_size)), voxel_size)
 
 
-def backproject(
+def depth_points(
     depth: np.ndarray,
     intrinsics: np.ndarray,
     pose: np.ndarray,
@@ -66,18 +46,14 @@ def backproject(
     depth_min: float,
     depth_max: float,
 ) -> np.ndarray:
-    """World points float64 [N, 3] of every ``stride``-th pixel with depth in [depth_min, depth_max] (m):
-    p_world = R (d (u - cx) / fx, d (v - cy) / fy, d) + t."""
+    """World points float64 [N, 3] of every ``stride``-th pixel with depth in [depth_min, depth_max] (m),
+    back-projected by :func:`perception.backproject`."""
     rows = np.arange(0, depth.shape[0], stride)
     cols = np.arange(0, depth.shape[1], stride)
     d = depth[np.ix_(rows, cols)].astype(np.float64)
     valid = np.isfinite(d) & (d >= depth_min) & (d <= depth_max)
     v, u = np.meshgrid(rows, cols, indexing="ij")
-    d, u, v = d[valid], u[valid], v[valid]
-    camera = np.stack(
-        [d * (u - intrinsics[0, 2]) / intrinsics[0, 0], d * (v - intrinsics[1, 2]) / intrinsics[1, 1], d], 1
-    )
-    return camera @ pose[:3, :3].T + pose[:3, 3]
+    return backproject(u[valid], v[valid], d[valid], intrinsics, pose, dtype=np.float64)
 
 
 def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: float) -> np.ndarray:
@@ -129,7 +105,7 @@ class ExploredMap:
             logger.warning("frame %s skipped by the explored map: %s", record.frame_id, reason)
             return False
         config = self.config
-        points = backproject(
+        points = depth_points(
             frame.depth,
             record.intrinsics,
             record.pose,

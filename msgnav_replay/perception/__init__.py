@@ -1,7 +1,15 @@
 """Stage 2: perception (paper 3.2, Object Update): plugins turn frames into detections; masks are lifted to
 3D."""
 
-from ._lifting import backproject, largest_cluster, lift_mask, mask_box, voxel_downsample, voxel_keys
+from ._lifting import (
+    backproject,
+    largest_cluster,
+    lift_mask,
+    mask_box,
+    voxel_centres,
+    voxel_downsample,
+    voxel_keys,
+)
 from ._registry import (
     BUILTIN_PLUGINS,
     ENTRY_POINT_GROUP,
@@ -29,6 +37,7 @@ __all__ = [
     "load_perception",
     "mask_box",
     "observe",
+    "voxel_centres",
     "voxel_downsample",
     "voxel_keys",
 ]

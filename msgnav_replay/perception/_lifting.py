@@ -12,12 +12,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-_KEY_OFFSET = 1 << 20
+_KEY_BITS = 21
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+_KEY_MASK = (1 << _KEY_BITS) - 1
 """Voxel indices are packed into one int64 as three 21-bit fields, valid for |index| < 2^20."""
 
 
 def backproject(
-    u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, intrinsics: np.ndarray, camera_to_world: np.ndarray
+    u: np.ndarray,
+    v: np.ndarray,
+    depth_m: np.ndarray,
+    intrinsics: np.ndarray,
+    camera_to_world: np.ndarray,
+    *,
+    dtype: type = np.float32,
 ) -> np.ndarray:
     """World points of pixels: p_cam = ((u - cx) z / fx, (v - cy) z / fy, z); p_world = R p_cam + t.
 
@@ -27,14 +35,16 @@ def backproject(
         intrinsics: K, [3, 3].
         camera_to_world: [4, 4] pose, OpenCV camera axes.
 
+        dtype: of the result (computed in float64).
+
     Returns:
-        float32 [N, 3] world points.
+        [N, 3] world points.
     """
     fx, fy, cx, cy = intrinsics[0, 0], intrinsics[1, 1], intrinsics[0, 2], intrinsics[1, 2]
     z = depth_m.astype(np.float64)
     camera = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
     world = camera @ camera_to_world[:3, :3].T + camera_to_world[:3, 3]
-    return world.astype(np.float32)
+    return world.astype(dtype)
 
 
 def lift_mask(
@@ -58,7 +68,16 @@ def lift_mask(
 def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """One int64 per point naming its voxel: floor(p / voxel_size) packed as three 21-bit fields."""
     index = np.floor(points / voxel_size).astype(np.int64) + _KEY_OFFSET
-    return (index[:, 0] << 42) | (index[:, 1] << 21) | index[:, 2]
+    return (index[:, 0] << (2 * _KEY_BITS)) | (index[:, 1] << _KEY_BITS) | index[:, 2]
+
+
+def voxel_centres(keys: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [N, 3] centres (index + 0.5) * voxel of packed voxel keys (:func:`voxel_keys`)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    index = np.stack(
+        [(keys >> (2 * _KEY_BITS)) & _KEY_MASK, (keys >> _KEY_BITS) & _KEY_MASK, keys & _KEY_MASK], 1
+    )
+    return ((index - _KEY_OFFSET + 0.5) * voxel_size).astype(np.float32)
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
