@@ -23,11 +23,9 @@ from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
+from ._context import int_keys
+
 LABEL = "local/oracle (ground-truth answers, upper bound)"
-
-
-def _int_keys(mapping: dict | None) -> dict[int, Any]:
-    return {int(key): value for key, value in (mapping or {}).items()}
 
 
 def hop_distances(objects: Sequence[dict], sources: set[int]) -> dict[int, int]:
@@ -107,7 +105,7 @@ class OracleProvider:
         vocabulary = set(context.get("vocabulary", []))
         if variables.get("allow_new_category") and category and category not in vocabulary:
             target_frames = {int(f) for f in truth.get("target_frame_ids", [])}
-            frames = _int_keys(context.get("image_frame_ids"))
+            frames = int_keys(context.get("image_frame_ids"))
             showing = sorted(index for index, frame_id in frames.items() if int(frame_id) in target_frames)
             if showing:
                 return f"Image {showing[0]}, {category}"
@@ -116,8 +114,8 @@ class OracleProvider:
     @staticmethod
     def _explore_frontier(variables: dict, truth: dict, context: dict) -> str:
         indices = [f["index"] for f in variables["frontiers"]]
-        frontier_ids = _int_keys(context.get("frontier_ids"))
-        distances = _int_keys(truth.get("frontier_goal_distances"))
+        frontier_ids = int_keys(context.get("frontier_ids"))
+        distances = int_keys(truth.get("frontier_goal_distances"))
 
         def distance(index: int) -> float:
             value = distances.get(frontier_ids.get(index, index))

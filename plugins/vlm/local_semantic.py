@@ -29,6 +29,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from ._context import int_keys
+
 LABEL = "local/semantic (deterministic baseline, not a VLM)"
 """How this provider is named in reports."""
 
@@ -130,10 +132,6 @@ def rejected_object_ids(memory: Sequence[dict]) -> set[int]:
     return rejected
 
 
-def _int_keys(mapping: dict | None) -> dict[int, Any]:
-    return {int(key): value for key, value in (mapping or {}).items()}
-
-
 @dataclass
 class SemanticBaselineProvider:
     """Deterministic baseline provider (not a VLM): sentence-embedding and colour similarity."""
@@ -196,7 +194,7 @@ class SemanticBaselineProvider:
             scores = self._colour_scores(images, [o["id"] for o in objects], context)
             threshold = self.colour_threshold
         else:
-            neighbours = _int_keys(context.get("object_neighbors"))
+            neighbours = int_keys(context.get("object_neighbors"))
             phrases = [
                 object_phrase(o["category"], o.get("room"), neighbours.get(o["id"], [])) for o in objects
             ]
@@ -211,12 +209,12 @@ class SemanticBaselineProvider:
         if not images:
             return scores
         goal = hsv_histogram(images[0])
-        boxes_by_image = _int_keys(context.get("image_boxes"))
+        boxes_by_image = int_keys(context.get("image_boxes"))
         position = {object_id: i for i, object_id in enumerate(object_ids)}
         for index in sorted(boxes_by_image):
             if not 2 <= index <= len(images):
                 continue
-            for object_id, box in sorted(_int_keys(boxes_by_image[index]).items()):
+            for object_id, box in sorted(int_keys(boxes_by_image[index]).items()):
                 piece = crop(images[index - 1], box)
                 if object_id in position and piece is not None:
                     i = position[object_id]
@@ -233,7 +231,7 @@ class SemanticBaselineProvider:
             goal = hsv_histogram(images[0])
             scores = [histogram_intersection(goal, hsv_histogram(images[i - 1])) for i in indices]
         else:
-            seen = _int_keys(context.get("frontier_categories"))
+            seen = int_keys(context.get("frontier_categories"))
             scores = []
             for index in indices:
                 categories = sorted(set(seen.get(index, [])))
@@ -247,14 +245,14 @@ class SemanticBaselineProvider:
     # verify ------------------------------------------------------------------------------------------
     def _verify(self, messages, variables, context) -> str:
         candidate = variables["candidate"]
-        view_boxes = _int_keys(context.get("image_boxes"))
-        seen_in = [i for i in sorted(view_boxes) if candidate["id"] in _int_keys(view_boxes[i])]
+        view_boxes = int_keys(context.get("image_boxes"))
+        seen_in = [i for i in sorted(view_boxes) if candidate["id"] in int_keys(view_boxes[i])]
         if not seen_in:
             return "No"
         if variables["goal"]["type"] == "image":
             score = float(self._colour_scores(prompt_images(messages), [candidate["id"]], context)[0])
             return "Yes" if score >= self.colour_threshold else "No"
-        neighbours = _int_keys(context.get("object_neighbors")).get(candidate["id"], [])
+        neighbours = int_keys(context.get("object_neighbors")).get(candidate["id"], [])
         phrase = object_phrase(candidate["category"], context.get("candidate_room"), neighbours)
         score = float(text_scores(variables["goal"]["text"], [candidate["category"]], [phrase])[0])
         return "Yes" if score >= self._text_threshold(variables, self.verify_threshold) else "No"
