@@ -247,7 +247,6 @@ def run_evaluation(
     *,
     command_line: Sequence[str] = (),
     resume: bool = False,
-    on_episode: Callable[[EpisodeRecord], None] | None = None,
 ) -> RunOutcome:
     """Run (or, with ``resume``, finish) an evaluation and assemble its run folder and report."""
     dataset = Dataset(dataset_path)
@@ -313,8 +312,6 @@ def run_evaluation(
         tally.add(record)
         progress.update(len(record.results))
         progress.set_postfix_str(tally.describe(), refresh=False)
-        if on_episode is not None:
-            on_episode(record)
 
     interrupted = False
     try:
@@ -347,7 +344,7 @@ def _run_parallel(arguments: list[tuple], workers: int, finished: Callable[[Epis
         try:
             while futures:
                 complete, futures = wait(futures, return_when=FIRST_COMPLETED)
-                for future in sorted(complete, key=lambda f: id(f)):
+                for future in complete:  # episode files are ordered by the manifest, not by arrival
                     finished(future.result())
         except BaseException:
             for future in futures:
