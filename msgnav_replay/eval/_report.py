@@ -257,19 +257,8 @@ def _navmap_defs(navmaps: dict[str, NavMap], scene_ids: dict[str, str]) -> Marku
         step = max(1, math.ceil(max(navigable.shape) / NAVMAP_MAX_SIDE))
         shown = navigable[::step, ::step]
         pixels = np.where(shown[..., None], np.uint8(236), np.uint8(170)).repeat(3, axis=2)
-        height, width = navigable.shape
         images.append(
-            _element(
-                "image",
-                id=scene_ids[scene],
-                x=float(navmap.origin[0]),
-                y=float(navmap.origin[1]),
-                width=float(width * navmap.resolution),
-                height=float(height * navmap.resolution),
-                preserveAspectRatio="none",
-                style="image-rendering:pixelated",
-                href=_png_data_uri(pixels),
-            )
+            _world_raster(pixels, navmap.origin, navigable.shape, navmap.resolution, id=scene_ids[scene])
         )
     if not images:
         return Markup("")
@@ -284,16 +273,23 @@ def _snapshot_image(snapshot: ExploredSnapshot) -> str:
     rgba = np.zeros((*grid.shape, 4), dtype=np.uint8)  # BGRA for OpenCV
     rgba[grid == EXPLORED_FREE] = (235, 170, 90, 110)
     rgba[grid == EXPLORED_OBSTACLE] = (60, 60, 60, 220)
-    height, width = grid.shape
+    return _world_raster(rgba, snapshot.origin, grid.shape, snapshot.resolution)
+
+
+def _world_raster(pixels: np.ndarray, origin, cells: tuple[int, int], resolution: float, **attributes) -> str:
+    """An SVG image of a grid laid on the floor: corner at ``origin`` (x, z), ``cells`` (rows, cols) of
+    ``resolution`` m each, whatever resolution ``pixels`` has."""
+    height, width = cells
     return _element(
         "image",
-        x=float(snapshot.origin[0]),
-        y=float(snapshot.origin[1]),
-        width=float(width * snapshot.resolution),
-        height=float(height * snapshot.resolution),
+        **attributes,
+        x=float(origin[0]),
+        y=float(origin[1]),
+        width=float(width * resolution),
+        height=float(height * resolution),
         preserveAspectRatio="none",
         style="image-rendering:pixelated",
-        href=_png_data_uri(rgba),
+        href=_png_data_uri(pixels),
     )
 
 
