@@ -291,3 +291,15 @@ def test_cli_rejects_a_bad_size_and_a_non_empty_folder(tmp_path):
     result = runner.invoke(main, ["datasets", "synth", str(tmp_path / "full"), "--overwrite"])
     assert result.exit_code == 1 and "not removing" in result.output
     assert (tmp_path / "full" / "notes.txt").read_text() == "keep me"
+
+
+def test_cli_subtasks_range_sets_the_episode_length(tmp_path):
+    runner = CliRunner()
+    bad = runner.invoke(main, ["datasets", "synth", str(tmp_path / "bad"), "--subtasks", "five"])
+    assert bad.exit_code == 2 and "MIN-MAX" in bad.output
+    reversed_range = runner.invoke(main, ["datasets", "synth", str(tmp_path / "bad"), "--subtasks", "6-5"])
+    assert reversed_range.exit_code == 2 and "subtasks_min" in reversed_range.output
+    args = ["--scenes", "1", "--episodes-per-scene", "2", "--size", "40x40", "--station-spacing", "1.5"]
+    made = runner.invoke(main, ["datasets", "synth", str(tmp_path / "two"), *args, "--subtasks", "2"])
+    assert made.exit_code == 0, made.output
+    assert [len(e.subtasks) for e in Dataset(tmp_path / "two").episodes] == [2, 2]

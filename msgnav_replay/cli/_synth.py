@@ -14,6 +14,14 @@ if TYPE_CHECKING:
     from ..dataset.synth import SceneSummary
 
 
+def _parse_range(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
+    match = re.fullmatch(r"(\d+)(?:-(\d+))?", value.strip())
+    if not match:
+        raise click.BadParameter(f"expected MIN-MAX such as 5-10 (or one number), got '{value}'")
+    low = int(match.group(1))
+    return low, int(match.group(2) or low)
+
+
 def _parse_size(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
     match = re.fullmatch(r"(\d+)x(\d+)", value.strip().lower())
     if not match:
@@ -28,7 +36,14 @@ def _parse_size(_ctx: click.Context, _param: click.Parameter, value: str) -> tup
     "--episodes-per-scene",
     default=SynthConfig.episodes_per_scene,
     show_default=True,
-    help="Lifelong episodes (3-5 subtasks each) per scene.",
+    help="Lifelong episodes per scene.",
+)
+@click.option(
+    "--subtasks",
+    default=f"{SynthConfig.subtasks_min}-{SynthConfig.subtasks_max}",
+    show_default=True,
+    callback=_parse_range,
+    help="Subtasks per episode MIN-MAX, drawn uniformly (GOAT-Bench: 5-10).",
 )
 @click.option("--seed", default=SynthConfig.seed, show_default=True, help="Same seed, byte-identical files.")
 @click.option(
@@ -60,6 +75,7 @@ def synth(
     out: Path,
     scenes: int,
     episodes_per_scene: int,
+    subtasks: tuple[int, int],
     seed: int,
     size: tuple[int, int],
     hfov_deg: float,
@@ -74,6 +90,8 @@ def synth(
         config = SynthConfig(
             scenes=scenes,
             episodes_per_scene=episodes_per_scene,
+            subtasks_min=subtasks[0],
+            subtasks_max=subtasks[1],
             seed=seed,
             width=size[0],
             height=size[1],

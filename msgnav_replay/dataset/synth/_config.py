@@ -57,7 +57,8 @@ class SynthConfig:
     """Field of view of image-goal pictures."""
     subtasks_min: int = 3
     subtasks_max: int = 5
-    """Subtasks per episode, drawn uniformly in [min, max]."""
+    """Subtasks per episode, drawn uniformly in [min, max] (GOAT-Bench's episodes have 5-10: 2669 subtasks
+    in 360 episodes; the sample keeps 3-5 so that its evaluation stays about a minute)."""
     success_distance: float = 0.25
     """GOAT-like success threshold written to dataset.json (m)."""
     viewpoint_radius: float = 1.0
