@@ -1,6 +1,8 @@
 """Key Subgraph Selection against the full graph, over every find-target query of a dataset's route replays.
 
-The replay loop runs in route mode with ``local/oracle`` (the focus step answers as a perfect VLM would).
+The replay loop runs in route mode with ``local/oracle`` (the focus step answers as a perfect VLM would: the
+fewest informative objects that Prompt 1 asks for, i.e. the targets when they are in the graph, else the one
+object seen beside the target most often; see ``msgnav_plugins.vlm.local_oracle.focus_answer``).
 At each decision step, before the step runs, the find-target prompt over the full graph (every object and
 every image of the M3DSG: what ``--no-kss`` sends, the paper's ablation) is rendered on the same graph
 state, and for reference the one over a greedy cover of every edge (every object, each relation shown
@@ -40,8 +42,6 @@ from msgnav_replay.reasoning.kss import greedy_image_cover  # noqa: E402
 
 FRAME_BUCKETS = ((0, 25), (25, 50), (50, 100), (100, None))
 """Buckets of the breakdown by frames in H: [low, high) (None = no upper bound)."""
-PREFIX_SIZES = (1, 5, 10)
-"""For reference only: uncapped covers for the first n ids of O_rel, to show how |O_rel| drives the images."""
 
 TOKEN_MODEL = "openai/gpt-4o-2024-08-06"
 """Tokenizer and image-token rule for the counts (images: 512 x 512 -> one tile)."""
@@ -92,8 +92,6 @@ class Query:
     """|I_total|."""
     uncapped_images: int
     """Images a greedy cover of U needs without the cap."""
-    prefix_uncapped_images: tuple[int, ...]
-    """The same for O_rel cut to its first PREFIX_SIZES ids (the focus answer is most relevant first)."""
 
 
 def graph_snapshot(graph) -> tuple[int, dict, dict]:
@@ -140,9 +138,6 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
                 f"{replay.episode.episode_id} step {inputs.step_index}: an image chosen twice"
             )
         relevant, candidates, uncapped = uncapped_cover(edges, frame_pairs, set(subgraph.related_ids))
-        prefix_uncapped = tuple(
-            uncapped_cover(edges, frame_pairs, set(subgraph.related_ids[:size]))[2] for size in PREFIX_SIZES
-        )
         # The key prompt is rendered with the memory the full one saw, not with the step's own decision.
         memory_after = agent.memory.snapshot()
         agent.memory.restore(memory_before)
@@ -184,7 +179,6 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
                 relevant_edges=relevant,
                 candidate_images=candidates,
                 uncapped_images=uncapped,
-                prefix_uncapped_images=prefix_uncapped,
             )
         )
         return outcome
@@ -237,14 +231,6 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
         f"{sum(q.relevant_edges for q in queries) / n:.1f} of {sum(q.graph_edges for q in queries) / n:.1f} "
         f"edges, uncapped cover {sum(q.uncapped_images for q in queries) / n:.2f} images, cap "
         f"{max_images} bound on {bound_all:.3f} of queries"
-    )
-    prefixes = ", ".join(
-        f"{size}: {sum(q.prefix_uncapped_images[i] for q in queries) / n:.2f}"
-        for i, size in enumerate(PREFIX_SIZES)
-    )
-    print(
-        f"uncapped cover for O_rel cut to its first n ids (reference, not used): {prefixes}, "
-        f"all ({sum(q.related for q in queries) / n:.1f}): {sum(q.uncapped_images for q in queries) / n:.2f}"
     )
     key_images = sum(q.key_images for q in queries)
     image_tokens = sum(q.key_tokens - q.key_text_tokens for q in queries)

@@ -62,7 +62,7 @@ def scripted_vlm(body: dict, delay_s: float = 0.0) -> Scripted:
     (the first of chair/table the target line mentions, else chair: the tiny image goal shows the chair)
     or continues; verify says Yes; explore takes the first frontier."""
     text = prompt_text(body)
-    if "Select at most" in text:
+    if "Select the objects that are most informative" in text:
         return reply("\n".join(re.findall(r"^(\d+): ", text, re.M)) or "none", delay_s=delay_s)
     if "do these observations show the target" in text:
         return reply("Yes", delay_s=delay_s)

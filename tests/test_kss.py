@@ -8,7 +8,7 @@ import itertools
 import numpy as np
 import pytest
 from _kss_graphs import make_graph
-from msgnav_plugins.vlm.local_oracle import OracleProvider, focus_order
+from msgnav_plugins.vlm.local_oracle import OracleProvider, focus_answer
 
 from msgnav_replay.reasoning.kss import (
     compress_graph,
@@ -118,10 +118,7 @@ def _plain_greedy(frame_pairs, uncovered):
     return order
 
 
-# Focus step of local/oracle. Target 1; hops: 2, 3 -> 1; 4, 5 -> 2; 6, 7 unreachable.
-#   hop 1: 2 and 3 each link to one hop-0 object; 3 is in the target's room (living room), 2 is not -> 3, 2.
-#   hop 2: 5 links to two hop-1 objects (2, 3), 4 to one (2) -> 5, 4.
-#   unreachable: neither in the target's room; 7 has the target's category (sofa) -> 7, 6.
+# Focus step of local/oracle: the fewest informative objects (Prompt 1).
 FOCUS_GRAPH = [
     {"id": 1, "category": "sofa", "room": "living room", "neighbors": [2, 3]},
     {"id": 2, "category": "table", "room": "kitchen", "neighbors": [1, 4, 5]},
@@ -133,19 +130,34 @@ FOCUS_GRAPH = [
 ]
 
 
-def test_oracle_focus_order_ranks_by_closeness_to_the_target():
-    assert focus_order(FOCUS_GRAPH, {1}, "sofa") == [1, 3, 2, 5, 4, 7, 6]
-    # No target in the graph: the target's category first (ids 1, 7), then by id.
-    assert focus_order(FOCUS_GRAPH, set(), "sofa") == [1, 7, 2, 3, 4, 5, 6]
-
-
 @pytest.mark.parametrize(
-    ("top_k", "expected"), [(4, ["1", "3", "2", "5"]), (20, ["1", "3", "2", "5", "4", "7", "6"])]
+    ("targets", "beside", "category", "expected"),
+    [
+        ({7, 1}, [2], "sofa", [1, 7]),  # targets in the graph: all of them, by id; nothing else
+        ({9}, [9, 5, 3], "tv", [5]),  # not in the graph: the listed object seen beside it most often
+        (set(), [], "tv", [4]),  # never seen: the first object of its category
+        (set(), [], "plant", [1]),  # nothing to go on: the first listed object
+    ],
 )
-def test_oracle_focus_answer_gives_top_k_or_every_object(top_k, expected):
+def test_oracle_focus_answer_names_the_fewest_informative_objects(targets, beside, category, expected):
+    assert focus_answer(FOCUS_GRAPH, targets, beside, category) == expected
+
+
+def test_objects_seen_in_frames_most_first(graph):
+    # Frames per object (from EDGE_FRAMES): 1: 10-13, 2: 10 13, 3: 10 11, 4: 11 12, 5: 11 12, 6: 11.
+    # In {11, 13}: 1 twice, every other object once (ties by id).
+    assert graph.objects_seen_in({11, 13}) == [1, 2, 3, 4, 5, 6]
+    # In {12}: 1, 4, 5 once each (ties by id); none in {99}.
+    assert graph.objects_seen_in({12}) == [1, 4, 5]
+    assert graph.objects_seen_in({99}) == []
+
+
+def test_oracle_focus_answer_through_the_provider_is_cut_to_top_k():
     context = {
         "template": "kss_select",
-        "variables": {"goal": {"type": "object", "text": "sofa"}, "objects": FOCUS_GRAPH, "top_k": top_k},
-        "ground_truth": {"target_object_ids": [1], "target_category": "sofa"},
+        "variables": {"goal": {"type": "object", "text": "sofa"}, "objects": FOCUS_GRAPH, "top_k": 1},
+        "ground_truth": {"target_object_ids": [7, 1], "target_category": "sofa"},
     }
-    assert OracleProvider().complete([], context).splitlines() == expected
+    assert OracleProvider().complete([], context).splitlines() == ["1"]
+    context["variables"]["top_k"] = 20
+    assert OracleProvider().complete([], context).splitlines() == ["1", "7"]

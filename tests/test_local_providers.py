@@ -9,7 +9,7 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 import numpy as np
 import pytest
-from msgnav_plugins.vlm.local_oracle import OracleProvider, hop_distances
+from msgnav_plugins.vlm.local_oracle import OracleProvider
 from msgnav_plugins.vlm.local_semantic import (
     SemanticBaselineProvider,
     histogram_intersection,
@@ -41,18 +41,12 @@ def oracle(template, variables, **truth):
     return OracleProvider().complete([], context)
 
 
-def test_hop_distances_by_breadth_first_search():
-    assert hop_distances(COMPRESSED, {3}) == {3: 0, 2: 1, 4: 1, 1: 2}
-
-
-def test_oracle_kss_lists_targets_then_nearest_objects():
-    # Target 3: hops 3 -> 0; 2, 4 -> 1; 1 -> 2; 5 unreachable (last). top_k = 4 cuts 5.
-    answer = oracle(
-        "kss_select",
-        {"goal": {"type": "object", "text": "lamp"}, "objects": COMPRESSED, "top_k": 4},
-        target_object_ids=[3],
-    )
-    assert answer.splitlines() == ["3", "2", "4", "1"]
+def test_oracle_kss_names_the_targets_or_the_object_seen_beside_them():
+    variables = {"goal": {"type": "object", "text": "lamp"}, "objects": COMPRESSED, "top_k": 4}
+    assert oracle("kss_select", variables, target_object_ids=[3]).splitlines() == ["3"]
+    # Target not in the graph yet: the object seen with it in most frames (4 before 2).
+    beside = oracle("kss_select", variables, beside_target_object_ids=[4, 2], target_category="vase")
+    assert beside.splitlines() == ["4"]
 
 
 def test_oracle_find_target_object_avu_and_continue():

@@ -69,7 +69,8 @@ def test_kss_select_lists_the_compressed_graph_and_top_k():
     prompt = render_prompt("kss_select", variables, [], PromptConfig())
     assert "1: chair [kitchen] -> 2, 3\n2: table -> none\n" in prompt.text
     assert 'Target: the object described as "plant near the window".' in prompt.text
-    assert "Select at most 20 objects" in prompt.text
+    assert "for finding the target, at most 20:" in prompt.text
+    assert "do not choose a neighbour of an object you already chose" in prompt.text
     assert "one id per line" in prompt.text
     assert prompt.images == []
 

@@ -248,13 +248,15 @@ class EpisodeReplay:
 
             def ground_truth() -> dict:
                 """Read afresh at every call: AVU may add the target to the graph within the step."""
+                target_frames = [
+                    f for f in self.frames_seen if self.visible_instances.get(f, frozenset()) & targets
+                ]
                 return {
                     "target_object_ids": self.target_object_ids(state.subtask),
                     "frontier_goal_distances": {str(i): d for i, d in enumerate(distances)},
                     "target_category": state.subtask.goal.category,
-                    "target_frame_ids": [
-                        f for f in self.frames_seen if self.visible_instances.get(f, frozenset()) & targets
-                    ],
+                    "target_frame_ids": target_frames,
+                    "beside_target_object_ids": self.builder.graph.objects_seen_in(set(target_frames)),
                 }
 
         recent = self.recent_frame_ids(state)

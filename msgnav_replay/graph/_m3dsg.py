@@ -49,6 +49,11 @@ class SceneGraph:
         ``object_id``."""
         return set(self._adjacency.get(object_id, ()))
 
+    def objects_seen_in(self, frame_ids: set[int]) -> list[int]:
+        """Objects detected in any of ``frame_ids``, ordered by ``(-|frames(o) ∩ frame_ids|, id)``."""
+        counts = {i: len(frame_ids.intersection(o.frame_ids)) for i, o in self.objects.items()}
+        return sorted((i for i, n in counts.items() if n), key=lambda i: (-counts[i], i))
+
     def new_object_id(self) -> int:
         object_id = self.next_object_id
         self.next_object_id += 1

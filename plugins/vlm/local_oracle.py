@@ -7,10 +7,11 @@ and only to this provider, as ``provider_context["ground_truth"]``:
 - ``frontier_goal_distances``: {frontier index (``Frontier.index``): geodesic distance to the nearest goal
   viewpoint (m)};
 - ``target_category``: the target's category;
-- ``target_frame_ids`` (optional): frames whose instance image shows a target instance (for AVU answers).
+- ``target_frame_ids`` (optional): frames whose instance image shows a target instance (for AVU answers);
+- ``beside_target_object_ids`` (optional): graph objects detected in those frames, most such frames first.
 
-Answers: ``kss_select`` lists the target objects first, then the others by closeness to a target in the
-compressed graph (:func:`focus_order`), up to top-k; ``find_target`` names a shown target object (smallest
+Answers: ``kss_select`` names the fewest informative objects, as Prompt 1 asks (:func:`focus_answer`: the
+targets when they are in the graph), at most top-k; ``find_target`` names a shown target object (smallest
 id), else, when AVU applies (a shown image shows the target but its category is not in the vocabulary),
 ``Image <i>, <category>``, else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to
 the goal; ``verify`` says ``Yes`` iff the candidate is a target object.
@@ -19,7 +20,6 @@ the goal; ``verify`` says ``Yes`` iff the candidate is a target object.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -28,53 +28,33 @@ from ._context import int_keys
 LABEL = "local/oracle (ground-truth answers, upper bound)"
 
 
-def hop_distances(objects: Sequence[dict], sources: set[int]) -> dict[int, int]:
-    """Breadth-first hop count from ``sources`` over the compressed graph's neighbour lists."""
-    neighbours = {o["id"]: o["neighbors"] for o in objects}
-    distance = {source: 0 for source in sources if source in neighbours}
-    queue = deque(sorted(distance))
-    while queue:
-        current = queue.popleft()
-        for neighbour in neighbours.get(current, []):
-            if neighbour in neighbours and neighbour not in distance:
-                distance[neighbour] = distance[current] + 1
-                queue.append(neighbour)
-    return distance
+def focus_answer(
+    objects: Sequence[dict], targets: set[int], beside_target: Sequence[int], target_category: str | None
+) -> list[int]:
+    """``O_rel`` as a perfect reader of Prompt 1 chooses it: the fewest objects that hold what finding the
+    target needs (Algorithm 1 brings in their neighbours and the images that show them together).
 
-
-def focus_order(objects: Sequence[dict], targets: set[int], target_category: str | None) -> list[int]:
-    """Every listed id, most relevant to the target first: the sort key of object ``o`` is
-
-    ``(hops(o), -|{n in N(o) : hops(n) = hops(o) - 1}|, room(o) not in target rooms, category(o) != target
-    category, id)``
-
-    with ``hops`` the breadth-first hop count from the targets (infinite when unreachable or no target is in
-    the graph). Nearer objects first; within a hop, the ones linked to more objects one hop nearer (seen
-    beside the target's surroundings more often), then those in a target's room, then the target's category
-    (other instances, the only clue when no target is in the graph), then id.
+    1. The target objects in the graph (all of them, by id), when there are any.
+    2. Else one object: the one seen beside the target most often (``beside_target``, ordered by the
+       number of frames that show it with the target: its images are where an unlisted target shows, for
+       AVU); when the target has not been seen, the first object of the target's category; else the first
+       listed object (nothing in the graph tells where the target is; one id keeps the answer valid).
     """
-    hops = hop_distances(objects, targets)
-    rooms = {o["room"] for o in objects if hops.get(o["id"]) == 0 and o.get("room")}
-
-    def key(entry: dict) -> tuple:
-        hop = hops.get(entry["id"], math.inf)
-        nearer = sum(1 for n in entry["neighbors"] if hop != math.inf and hops.get(n) == hop - 1)
-        return (
-            hop,
-            -nearer,
-            entry.get("room") not in rooms,
-            target_category is None or entry["category"] != target_category,
-            entry["id"],
-        )
-
-    return [entry["id"] for entry in sorted(objects, key=key)]
+    listed = [int(o["id"]) for o in objects]
+    in_graph = set(listed)
+    found = sorted(targets & in_graph)
+    if found:
+        return found
+    seen_beside = [i for i in beside_target if i in in_graph]
+    same_category = [int(o["id"]) for o in objects if target_category and o["category"] == target_category]
+    return (seen_beside or same_category or listed)[:1]
 
 
 class OracleProvider:
     """Perfect answers from ``context["ground_truth"]``; an error when it is missing."""
 
     label = LABEL
-    version = "2"
+    version = "3"
     """Part of the reply cache key: bump when the answer rules change."""
 
     def complete(self, messages: Sequence[dict], context: dict[str, Any]) -> str:
@@ -86,8 +66,13 @@ class OracleProvider:
         template, variables = context["template"], context["variables"]
         targets = {int(i) for i in truth.get("target_object_ids", [])}
         if template == "kss_select":
-            order = focus_order(variables["objects"], targets, truth.get("target_category"))
-            return "\n".join(str(object_id) for object_id in order[: int(variables["top_k"])])
+            answer = focus_answer(
+                variables["objects"],
+                targets,
+                [int(i) for i in truth.get("beside_target_object_ids", [])],
+                truth.get("target_category"),
+            )
+            return "\n".join(str(object_id) for object_id in answer[: int(variables["top_k"])])
         if template == "find_target":
             return self._find_target(variables, targets, truth, context)
         if template == "explore_frontier":
