@@ -143,6 +143,8 @@ class VLMConfig:
     """Retries after rate limits, 5xx, timeouts and dropped connections."""
     backoff_s: float = 1.0
     """First backoff; doubled each retry, with jitter."""
+    max_retry_after_s: float = 60.0
+    """A server's ``Retry-After`` (or ``retry-after-ms``) lengthens the wait before a retry up to this (s)."""
     max_concurrency: int = 4
     """Requests in flight at once per client."""
     repair_retries: int = 1

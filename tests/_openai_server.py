@@ -36,14 +36,17 @@ class Scripted:
     error_code: str | None = None
     error_message: str | None = None
     """Default: "scripted status <status>"."""
+    headers: tuple[tuple[str, str], ...] = ()
+    """Extra response headers, e.g. (("Retry-After", "2"),)."""
 
 
 def reply(text: str, *, delay_s: float = 0.0) -> Scripted:
     return Scripted(text=text, delay_s=delay_s)
 
 
-def rate_limited() -> Scripted:
-    return Scripted(status=429)
+def rate_limited(retry_after: str | None = None) -> Scripted:
+    """HTTP 429, with a ``Retry-After`` header when ``retry_after`` is given (seconds or an HTTP date)."""
+    return Scripted(status=429, headers=(("Retry-After", retry_after),) if retry_after is not None else ())
 
 
 def server_error() -> Scripted:
@@ -167,11 +170,15 @@ class OpenAIServer:
             def log_message(self, format: str, *args: Any) -> None:  # quiet
                 return
 
-            def _send_json(self, status: int, payload: dict[str, Any]) -> None:
+            def _send_json(
+                self, status: int, payload: dict[str, Any], headers: tuple[tuple[str, str], ...] = ()
+            ) -> None:
                 data = json.dumps(payload).encode()
                 self.send_response(status)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(data)))
+                for name, value in headers:
+                    self.send_header(name, value)
                 self.end_headers()
                 self.wfile.write(data)
 
@@ -199,7 +206,7 @@ class OpenAIServer:
                         "type": action.error_type,
                         "code": action.error_code,
                     }
-                    self._send_json(action.status, {"error": error})
+                    self._send_json(action.status, {"error": error}, action.headers)
                     return
                 message = {"role": "assistant", "content": action.text}
                 self._send_json(

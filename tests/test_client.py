@@ -5,6 +5,7 @@ refusals, the concurrency cap, and a warm re-run that sends nothing."""
 from __future__ import annotations
 
 import threading
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -42,6 +43,8 @@ from msgnav_replay.reasoning import (
     render_prompt,
     unregister_local_provider,
 )
+from msgnav_replay.reasoning import _client as client_module
+from msgnav_replay.reasoning._client import retry_after_s
 
 MODEL = "openai/scripted-vlm"
 
@@ -324,3 +327,32 @@ def test_price_comes_from_litellms_cost_map():
     # 1000 * 2.5e-6 + 100 * 1e-5 = 0.0035
     assert price_usd("openai/gpt-4o-2024-08-06", 1000, 100) == pytest.approx(0.0035)
     assert price_usd("openai/scripted-vlm", 1000, 100) is None
+
+
+@pytest.mark.parametrize(
+    ("headers", "expected"),
+    [
+        ({"Retry-After": "3"}, 3.0),
+        ({"retry-after": "0.5"}, 0.5),
+        ({"retry-after-ms": "250", "Retry-After": "9"}, 0.25),  # the finer one wins
+        ({"Retry-After": "Sat, 12 Dec 2026 10:00:07 GMT"}, 7.0),  # an HTTP date, 7 s after "now"
+        ({"Retry-After": "Sat, 12 Dec 2026 09:59:00 GMT"}, 0.0),  # already past
+        ({"Retry-After": "soon"}, None),
+        ({"Content-Type": "application/json"}, None),
+        (None, None),
+    ],
+)
+def test_retry_after_reads_seconds_milliseconds_and_http_dates(headers, expected):
+    now = datetime(2026, 12, 12, 10, 0, 0, tzinfo=UTC)
+    assert retry_after_s(headers, now=now) == expected
+
+
+@pytest.mark.parametrize(("asked", "expected_s"), [("0.2", 0.2), ("30", 0.5)], ids=["honoured", "capped"])
+def test_a_429_waits_as_retry_after_asks_up_to_the_cap(server, tmp_path, monkeypatch, asked, expected_s):
+    waits: list[float] = []
+    monkeypatch.setattr(client_module.time, "sleep", waits.append)
+    server.push(rate_limited(asked))
+    config = config_for(server, backoff_s=0.001, max_retry_after_s=0.5)
+    answer = VLMClient(config, cache=ReplyCache(tmp_path)).ask(find_target_prompt(), parse_find_target)
+    assert answer.valid and answer.transient_retries == 1
+    assert waits == [expected_s]  # the backoff alone would be about 1 ms

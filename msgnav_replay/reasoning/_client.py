@@ -23,8 +23,10 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from email.utils import parsedate_to_datetime
 from typing import Any
 
 import litellm
@@ -133,6 +135,39 @@ def _error_chain(error: BaseException) -> list[BaseException]:
     return chain
 
 
+def retry_after_s(headers: Mapping[str, str] | None, now: datetime | None = None) -> float | None:
+    """The wait a server asks for: ``retry-after-ms`` / 1000, else ``retry-after`` in seconds or as an HTTP
+    date (that date minus ``now``, at least 0); None when neither is there or readable."""
+    if not headers:
+        return None
+    lowered = {str(name).lower(): str(value).strip() for name, value in headers.items()}
+    try:
+        if "retry-after-ms" in lowered:
+            return max(0.0, float(lowered["retry-after-ms"]) / 1000.0)
+        if "retry-after" not in lowered:
+            return None
+        value = lowered["retry-after"]
+        try:
+            return max(0.0, float(value))
+        except ValueError:
+            when = parsedate_to_datetime(value)
+            return max(0.0, (when - (now or datetime.now(UTC))).total_seconds())
+    except (TypeError, ValueError):
+        return None
+
+
+def _response_headers(error: BaseException) -> Mapping[str, str] | None:
+    """Headers of the HTTP response behind ``error`` (litellm keeps the provider's response), if any."""
+    for link in _error_chain(error):
+        try:
+            headers = getattr(getattr(link, "response", None), "headers", None)
+        except Exception:  # some exception types raise on a missing response instead of returning None
+            continue
+        if headers:
+            return headers
+    return None
+
+
 def backoff_delay(base_s: float, attempt: int, key: str) -> float:
     """base_s * 2**attempt * (1 + u), u ~ U[0, 0.5) from a generator seeded by (key, attempt)."""
     rng = np.random.default_rng([int(key[:16], 16), attempt])
@@ -217,6 +252,9 @@ class VLMClient:
                         template, self.config.model, f"{type(error).__name__}: {error}", attempts=attempts
                     ) from error
                 delay = backoff_delay(self.config.backoff_s, attempt, key)
+                asked = retry_after_s(_response_headers(error))
+                if asked is not None:
+                    delay = max(delay, min(asked, self.config.max_retry_after_s))
                 counters["retries"] += 1
                 logger.warning(
                     "%s: %s (%s); retry %d/%d in %.2f s",
