@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msgnav_replay.config import NavigationConfig, VVDConfig
+from msgnav_replay.config import NavigationConfig, load_config
 from msgnav_replay.dataset import Dataset, DatasetError, Episode, Frame, Scene
 from msgnav_replay.navigation import (
     ExploredMap,
@@ -94,14 +94,23 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dataset", default="datasets/sample", type=Path)
     parser.add_argument("--max-targets", default=30, type=int, help="stop after this many targets")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. vvd.ray_end_margin=0.15 (both scorers use it)",
+    )
     args = parser.parse_args()
+    config = load_config(None, args.overrides)
     try:
         dataset = Dataset(args.dataset)
         episodes = dataset.episodes
     except DatasetError as error:
         print(f"error: {error.describe()}", file=sys.stderr)
         return 2
-    navigation, vvd = NavigationConfig(), VVDConfig()
+    navigation, vvd = config.navigation, config.vvd
     count = same = 0
     max_diff = 0.0
     fast_seconds = reference_seconds = 0.0

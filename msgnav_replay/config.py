@@ -210,6 +210,10 @@ class VVDConfig:
     """h: camera height of candidates (m)."""
     obstruction_distance: float = 0.05
     """tau: a ray is blocked where it passes closer than this to a scene point (m)."""
+    ray_end_margin: float | None = None
+    """m: each ray is tested from m after the viewpoint to m before the target point (m); None = tau, as the
+    paper writes it. The public code trims 3 tau (0.15 m), which keeps a ray that meets the target's surface
+    at a grazing angle from being blocked by the target's own neighbouring points."""
     max_target_points: int = 1000
     """Target points scored (seeded sub-sample)."""
     seed: int = 0

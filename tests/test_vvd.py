@@ -57,6 +57,18 @@ def test_vvd_wall_hides_one_side_and_a_post_hides_one_point(scorer):
 
 
 @pytest.mark.parametrize("scorer", SCORERS)
+@pytest.mark.parametrize(("margin", "expected"), [(None, 0.0), (0.05, 0.0), (0.15, 1.0)])
+def test_ray_end_margin_decides_whether_a_grazing_neighbour_blocks(scorer, margin, expected):
+    # Ray from v = (0, 0, 0) to p = (1, 0, 0); the target's neighbouring point q = (0.93, 0.03, 0) lies 0.07 m
+    # before p and 0.03 m off the ray. With m = tau = 0.05 the ray is tested up to t = 0.95, and its sample
+    # at t = 0.93 is 0.03 m < tau from q: blocked. With m = 0.15 it stops at t = 0.85, 0.085 m from q and
+    # 0.15 m from p: visible.
+    v, p, q = np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.array([[0.93, 0.03, 0.0]])
+    scores = scorer(v, p, np.concatenate([p, q]), 0.05, margin)
+    np.testing.assert_allclose(scores, [expected])
+
+
+@pytest.mark.parametrize("scorer", SCORERS)
 def test_vvd_falls_back_when_all_candidates_score_zero(scorer):
     # A closed shell of points 0.2 m around the stick blocks every ray.
     grid = np.arange(-0.2, 0.2001, 0.02)

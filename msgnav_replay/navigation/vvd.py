@@ -4,10 +4,11 @@
    in the xz plane, K angles theta_k = 2 pi k / K each, at camera height h above
    the floor: v = (c_x + r cos theta, floor_y + h, c_z + r sin theta), index
    j * K + k for radius j. A candidate is kept if its nav-map cell is navigable.
-2. Ray: Q(v, p) = {v + t (p - v) / |p - v| : t in [tau, |p - v| - tau]}.
+2. Ray: Q(v, p) = {v + t (p - v) / |p - v| : t in [m, |p - v| - m]}, with the end margin m = tau
+   as the paper writes it (``VVDConfig.ray_end_margin``; the public code trims 3 tau).
 3. Occlusion: p is visible from v iff min_{s in PC} |q - s| >= tau for every q in Q
-   (an empty segment, |p - v| < 2 tau, is visible). The target's own points are in PC;
-   the tau margin at the far end is what lets a ray reach them.
+   (an empty segment, |p - v| < 2 m, is visible). The target's own points are in PC;
+   the margin at the far end is what lets a ray reach them.
 4. Score S_v = (visible target points) / (target points), on a seeded sub-sample of
    at most ``max_target_points``; the best candidate wins, ties to the lowest index.
    Fallback to the nearest navigable point of the centroid when no candidate is
@@ -45,8 +46,9 @@ REFERENCE_STEP_FRACTION = 0.25
 FAST_STEP_FRACTION = 0.5
 """The fast scorer samples each segment at most tau * this apart."""
 
-Scorer = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
-"""(candidates [M, 3], target points [P, 3], scene points [N, 3], tau) -> visibility scores float64 [M]."""
+Scorer = Callable[[np.ndarray, np.ndarray, np.ndarray, float, float | None], np.ndarray]
+"""(candidates [M, 3], target points [P, 3], scene points [N, 3], tau, end margin m) -> visibility scores
+float64 [M]."""
 
 
 @dataclass(frozen=True)
@@ -89,11 +91,17 @@ def subsample_points(points: np.ndarray, max_points: int, seed: int) -> np.ndarr
 
 
 def visibility_scores_reference(
-    candidates: np.ndarray, target_points: np.ndarray, scene_points: np.ndarray, tau: float
+    candidates: np.ndarray,
+    target_points: np.ndarray,
+    scene_points: np.ndarray,
+    tau: float,
+    margin: float | None = None,
 ) -> np.ndarray:
-    """Algorithm 2 point by point: for each candidate v and target point p, sample Q(v, p) at most
-    tau/4 apart (both ends included), take each sample's nearest scene point (KD-tree) and call p
-    visible iff every distance is >= tau. S_v = visible / |targets|. float64 [M]."""
+    """Algorithm 2 point by point: for each candidate v and target point p, sample Q(v, p) (t in
+    [m, |p - v| - m], m = ``margin``, default tau) at most tau/4 apart (both ends included), take each
+    sample's nearest scene point (KD-tree) and call p visible iff every distance is >= tau.
+    S_v = visible / |targets|. float64 [M]."""
+    margin = tau if margin is None else margin
     scene = np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
     scene = scene[np.isfinite(scene).all(axis=1)]
     tree = cKDTree(scene) if len(scene) else None
@@ -103,12 +111,12 @@ def visibility_scores_reference(
         visible = 0
         for point in targets:
             length = float(np.linalg.norm(point - viewpoint))
-            span = length - 2.0 * tau
+            span = length - 2.0 * margin
             if span < 0 or tree is None:
                 visible += 1
                 continue
             count = int(math.ceil(span / (tau * REFERENCE_STEP_FRACTION))) + 1
-            t = np.linspace(tau, length - tau, count)
+            t = np.linspace(margin, length - margin, count)
             samples = viewpoint + t[:, None] * (point - viewpoint) / length
             distances, _ = tree.query(samples)
             visible += bool(np.all(distances >= tau - DISTANCE_TOLERANCE))
@@ -169,17 +177,23 @@ def _flat_index(cells: np.ndarray, shape: np.ndarray) -> np.ndarray:
 
 
 def visibility_scores(
-    candidates: np.ndarray, target_points: np.ndarray, scene_points: np.ndarray, tau: float
+    candidates: np.ndarray,
+    target_points: np.ndarray,
+    scene_points: np.ndarray,
+    tau: float,
+    margin: float | None = None,
 ) -> np.ndarray:
     """Algorithm 2, vectorised over all candidates' rays at once.
 
-    Every segment Q(v, p) is sampled at the same n fractions s_j = j / (n - 1) of its length, n chosen so
-    samples are at most tau / 2 apart on the longest segment. Samples are tested from the target end (where
+    Every segment Q(v, p) (t in [m, |p - v| - m], m = ``margin``, default tau) is sampled at the same n
+    fractions s_j = j / (n - 1) of its length, n chosen so samples are at most tau / 2 apart on the longest
+    segment. Samples are tested from the target end (where
     the target's own surface occludes) one fraction per round, each round only for the rays not yet
     blocked. A sample is settled by the lookups of :class:`_OcclusionGrids` where they are certain and by
     the exact bounded nearest-point distance (KD-tree) elsewhere, so the result is the sampled test
     itself, not an approximation of it. S_v = visible / |targets|. float64 [M].
     """
+    margin = tau if margin is None else margin
     candidates = np.asarray(candidates, dtype=np.float64).reshape(-1, 3)
     targets = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
     if len(targets) == 0 or len(candidates) == 0:
@@ -194,10 +208,11 @@ def visibility_scores(
     tree = cKDTree(scene)
     offsets = (targets[None, :, :] - candidates[:, None, :]).reshape(-1, 3)
     lengths = np.sqrt(np.einsum("ij,ij->i", offsets, offsets))
-    spans = lengths - 2.0 * tau
+    spans = lengths - 2.0 * margin
     directions = offsets / np.maximum(lengths, 1e-12)[:, None]
     rays = np.flatnonzero(spans >= 0)  # shorter segments are empty, hence visible
-    starts = (np.repeat(candidates, len(targets), axis=0)[rays] + tau * directions[rays] - low) / grids.cell
+    origins = np.repeat(candidates, len(targets), axis=0)[rays]
+    starts = (origins + margin * directions[rays] - low) / grids.cell
     segments = directions[rays] * (spans[rays] / grids.cell)[:, None]
     count = int(np.ceil(float(spans.max(initial=0.0)) / (tau * FAST_STEP_FRACTION))) + 1
     blocked = np.zeros(len(lengths), dtype=bool)
@@ -255,7 +270,7 @@ def choose_viewpoint(
         target_points: float [P, 3] the target object's points (world, m).
         scene_points: float [N, 3] the scene cloud (the target's own points included).
         navmap: decides traversability and the fallback.
-        config: R, K, h, tau, max_target_points, seed.
+        config: R, K, h, tau, ray end margin, max_target_points, seed.
         fallback_position: where to fall back to when the target has no points (e.g. its recorded centre).
         scorer: :func:`visibility_scores` (runs) or :func:`visibility_scores_reference` (tests).
     """
@@ -276,6 +291,7 @@ def choose_viewpoint(
         scored,
         np.asarray(scene_points).reshape(-1, 3),
         config.obstruction_distance,
+        config.ray_end_margin,
     )
     best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties
     if scores[best] <= 0.0:
