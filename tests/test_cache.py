@@ -167,6 +167,18 @@ def test_prune_by_age_and_template(tmp_path):
         assert cache.stats().entries == 1
 
 
+def test_prune_never_removes_kept_keys(tmp_path):
+    now = populate(tmp_path)
+    with ReplyCache(tmp_path) as cache:
+        # Both old entries match the age filter; old-find is kept.
+        assert cache.prune(older_than_s=5 * DAY, keep_keys={"old-find"}, now=now) == 1
+        assert cache.lookup("old-find", template="find_target") is not None
+        assert cache.lookup("old-verify", template="verify") is None
+        # Keep alone: everything else goes.
+        assert cache.prune(keep_keys={"new-find"}, now=now) == 1
+        assert cache.stats().entries == 1
+
+
 def test_prune_and_clear_commands(tmp_path):
     populate(tmp_path)  # entries dated day 990 and 999 after the epoch: all older than 30 days now
     runner = CliRunner()

@@ -398,3 +398,26 @@ def test_read_only_cache_miss_is_an_error_per_subtask_naming_the_template(tmp_pa
     for row in rows:
         assert row["end_reason"] == "error" and row["vlm_requests"] == 0
         assert "read-only" in row["error"] and "'kss_select'" in row["error"], row["error"]
+
+
+def test_cache_prune_keep_run_keeps_exactly_what_a_read_only_rerun_needs(tmp_path):
+    dataset, cache = build_dataset(tmp_path / "ds"), tmp_path / "cache"
+    assert_clean_exit(run_cli(*eval_args(dataset, tmp_path / "oracle", cache, "--model", "local/oracle")), 0)
+    assert_clean_exit(run_cli(*eval_args(dataset, tmp_path / "semantic", cache)), 0)
+    used = {key for line in (tmp_path / "oracle" / "decisions.jsonl").read_text().splitlines()
+            for key in json.loads(line)["cache_keys"]}
+    assert used  # every call recorded the keys of its replies
+    pruned = run_cli("cache", "prune", "--cache-dir", str(cache), "--keep-run", str(tmp_path / "oracle"))
+    assert_clean_exit(pruned, 0)
+    assert f"kept the {len(used)} entries of 1 run(s)" in pruned.output
+    stats = run_cli("cache", "stats", "--cache-dir", str(cache), "--json")
+    assert json.loads(stats.output)["entries"] == len(used)
+    # The oracle run replays from the pruned cache without a miss; the semantic run's replies are gone.
+    read_only = ("--model", "local/oracle", "--cache", "read-only")
+    again = run_cli(*eval_args(dataset, tmp_path / "again", cache, *read_only))
+    assert_clean_exit(again, 0)
+    assert results(tmp_path / "again", COUNTERS) == results(tmp_path / "oracle", COUNTERS)
+    gone = run_cli(*eval_args(dataset, tmp_path / "gone", cache, "--cache", "read-only"))
+    assert_clean_exit(gone, 1)
+    missing = run_cli("cache", "prune", "--cache-dir", str(cache), "--keep-run", str(tmp_path / "ds"))
+    assert missing.exit_code == 1 and "no recorded VLM calls" in missing.output

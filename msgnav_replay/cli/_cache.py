@@ -2,7 +2,8 @@
 
 The folder is ``--cache-dir``, else $MSGNAV_CACHE_DIR, else ``cache/`` in the current directory.
 ``prune`` removes entries by age (``--older-than DAYS``), template and/or model (all given filters must
-match); ``clear`` removes everything.
+match), never those a run folder's calls used (``--keep-run RUN``, alone: everything else); ``clear``
+removes everything.
 """
 
 from __future__ import annotations
@@ -85,11 +86,47 @@ def clear(cache_dir: str | None, yes: bool) -> None:
 )
 @click.option("--template", default=None, help="Entries of this template (e.g. find_target).")
 @click.option("--model", default=None, help="Entries of this model id.")
-def prune(cache_dir: str | None, older_than: float | None, template: str | None, model: str | None) -> None:
-    """Remove the entries matching every given filter (at least one is needed)."""
-    if older_than is None and template is None and model is None:
-        raise click.UsageError("give at least one of --older-than, --template, --model")
+@click.option(
+    "--keep-run",
+    "keep_runs",
+    multiple=True,
+    type=click.Path(exists=True, file_okay=False),
+    help="Keep every entry this run folder's calls used (repeatable; alone: remove all others).",
+)
+def prune(
+    cache_dir: str | None,
+    older_than: float | None,
+    template: str | None,
+    model: str | None,
+    keep_runs: tuple[str, ...],
+) -> None:
+    """Remove the entries matching every given filter (at least one filter or --keep-run is needed)."""
+    if older_than is None and template is None and model is None and not keep_runs:
+        raise click.UsageError("give at least one of --older-than, --template, --model, --keep-run")
+    keep = _run_cache_keys(keep_runs) if keep_runs else None
     older_than_s = None if older_than is None else older_than * SECONDS_PER_DAY
     with _open(cache_dir) as reply_cache:
-        removed = reply_cache.prune(older_than_s=older_than_s, template=template, model=model)
-    click.echo(f"removed {removed} entries")
+        removed = reply_cache.prune(older_than_s=older_than_s, template=template, model=model, keep_keys=keep)
+    kept = f", kept the {len(keep)} entries of {len(keep_runs)} run(s)" if keep is not None else ""
+    click.echo(f"removed {removed} entries{kept}")
+
+
+def _run_cache_keys(runs: tuple[str, ...]) -> set[str]:
+    """Reply-cache keys recorded in the decisions of each run folder (finished or interrupted)."""
+    from ..eval import RecordError, RunFolder
+
+    keys: set[str] = set()
+    for run in runs:
+        try:
+            decisions = RunFolder(run).decisions()
+        except RecordError as error:
+            raise click.ClickException(str(error)) from None
+        if not decisions:
+            raise click.ClickException(f"{run}: no recorded VLM calls (decisions.jsonl or episodes/)")
+        if any(decision.raw_reply is not None and not decision.cache_keys for decision in decisions):
+            raise click.ClickException(
+                f"{run}: its decisions carry no cache_keys (recorded by an older version); "
+                "re-run it against this cache (--resume or a new --out) to record them"
+            )
+        keys.update(key for decision in decisions for key in decision.cache_keys)
+    return keys

@@ -364,6 +364,7 @@ class EpisodeReplay:
                     tokens_out=int(answer.tokens_out),
                     latency_s=float(answer.latency_s),
                     cost_usd=float(answer.cost_usd or 0.0),
+                    cache_keys=list(answer.cache_keys),
                 )
             )
         return image_hashes, answers

@@ -211,6 +211,9 @@ class DecisionRecord:
     """Wall-clock latency of the call (s). Nondeterministic."""
     cost_usd: float = 0.0
     """Provider cost of the call (USD)."""
+    cache_keys: list[str] = field(default_factory=list)
+    """Reply-cache keys of the call's replies (the answer, then any repairs): what ``cache prune
+    --keep-run`` keeps."""
 
     def __post_init__(self) -> None:
         _check(bool(self.episode_id), "episode_id", "must be a non-empty string")

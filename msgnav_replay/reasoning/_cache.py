@@ -218,18 +218,21 @@ class ReplyCache:
         older_than_s: float | None = None,
         template: str | None = None,
         model: str | None = None,
+        keep_keys: set[str] | None = None,
         now: float | None = None,
     ) -> int:
         """Remove entries matching all given filters: received more than ``older_than_s`` seconds before
-        ``now`` (default: the current time), of ``template``, of ``model``. Unreadable entries always go.
-        Returns how many were removed."""
-        if older_than_s is None and template is None and model is None:
-            raise ValueError("prune needs at least one filter (older than, template or model)")
+        ``now`` (default: the current time), of ``template``, of ``model``; never an entry whose key is in
+        ``keep_keys`` (alone, it removes every other entry). Unreadable entries always go. Returns how many
+        were removed."""
+        if older_than_s is None and template is None and model is None and keep_keys is None:
+            raise ValueError("prune needs at least one filter (older than, template, model or keep)")
+        keep = keep_keys or set()
         cutoff = (time.time() if now is None else now) - older_than_s if older_than_s is not None else None
         store = self._open()
         removed = 0
         for key, stored in self._entries():
-            if stored is None:
+            if stored is None or key in keep:
                 continue
             try:
                 reply = CachedReply.from_json(stored)
