@@ -2,7 +2,8 @@
 
 The replay loop runs in route mode with ``local/oracle`` (the focus step answers as a perfect VLM would: the
 fewest informative objects that Prompt 1 asks for, i.e. the targets when they are in the graph, else the one
-object seen beside the target most often; see ``msgnav_plugins.vlm.local_oracle.focus_answer``).
+object seen beside the target most often; see ``msgnav_plugins.vlm.local_oracle.focus_answer``);
+``--set vlm.model=...`` measures another focus model (e.g. ``local/semantic``, or a VLM through its cache).
 At each decision step, before the step runs, the find-target prompt over the full graph (every object and
 every image of the M3DSG: what ``--no-kss`` sends, the paper's ablation) is rendered on the same graph
 state, and for reference the one over a greedy cover of every edge (every object, each relation shown
@@ -115,7 +116,14 @@ def uncapped_cover(edges: dict, frame_pairs: dict, related: set[int]) -> tuple[i
 def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
     """Wrap the replay's decision step to measure each find-target query on the graph state it sees."""
     agent = replay.agent
-    original_step = agent.step
+    original_step, original_decide = agent.step, replay.decide
+    deciding = []
+    """The subtask state of the decision in progress (the targets are read from it, not from the provider's
+    ground truth, so that any focus model can be measured)."""
+
+    def tracked_decide(state, *args, **kwargs):
+        deciding[:] = [state]
+        return original_decide(state, *args, **kwargs)
 
     def measured_step(inputs):
         no_views = dataclasses.replace(inputs, current_frame_ids=[])
@@ -126,7 +134,7 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
         full_sent_tokens = prompt_tokens(agent.find_target_prompt(inputs, everything)[0])
         cover_tokens = prompt_tokens(agent.find_target_prompt(no_views, cover)[0])
         # Targets in the graph as KSS sees it: one that AVU adds later in the step was not there to keep.
-        targets = set((inputs.current_ground_truth() or {}).get("target_object_ids", []))
+        targets = set(replay.target_object_ids(deciding[0].subtask))
         outcome = original_step(inputs)
         find_calls = [c for c in outcome.calls if c.template == "find_target"]
         if not find_calls:
@@ -183,7 +191,7 @@ def instrument(replay: EpisodeReplay, queries: list[Query]) -> None:
         )
         return outcome
 
-    agent.step = measured_step
+    agent.step, replay.decide = measured_step, tracked_decide
 
 
 def print_breakdown(queries: list[Query], max_images: int | None) -> None:
