@@ -82,19 +82,19 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "scenes": self.scenes >= 1,
-            "episodes_per_scene": self.episodes_per_scene >= 1,
-            "width": self.width >= 16,
-            "height": self.height >= 16,
-            "hfov_deg": 10.0 <= self.hfov_deg < 170.0,
-            "views_per_station": self.views_per_station >= 1,
-            "station_spacing": self.station_spacing >= 0.5,
-            "subtasks_min": 1 <= self.subtasks_min <= self.subtasks_max,
-            "jpeg_quality": 1 <= self.jpeg_quality <= 100,
-            "novel_categories": set(self.novel_categories) <= set(NOVEL_CATEGORIES),
-            "novel_probability": 0.0 <= self.novel_probability <= 1.0,
-            "novel_goal_fraction": 0.0 <= self.novel_goal_fraction <= 1.0,
+            "scenes >= 1": self.scenes >= 1,
+            "episodes_per_scene >= 1": self.episodes_per_scene >= 1,
+            "width >= 16": self.width >= 16,
+            "height >= 16": self.height >= 16,
+            "10 <= hfov_deg < 170": 10.0 <= self.hfov_deg < 170.0,
+            "views_per_station >= 1": self.views_per_station >= 1,
+            "station_spacing >= 0.5": self.station_spacing >= 0.5,
+            "1 <= subtasks_min <= subtasks_max": 1 <= self.subtasks_min <= self.subtasks_max,
+            "1 <= jpeg_quality <= 100": 1 <= self.jpeg_quality <= 100,
+            "novel_categories within NOVEL_CATEGORIES": set(self.novel_categories) <= set(NOVEL_CATEGORIES),
+            "0 <= novel_probability <= 1": 0.0 <= self.novel_probability <= 1.0,
+            "0 <= novel_goal_fraction <= 1": 0.0 <= self.novel_goal_fraction <= 1.0,
         }
-        bad = [name for name, ok in checks.items() if not ok]
+        bad = [rule for rule, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"invalid synth setting(s): {', '.join(bad)}")
+            raise ValueError(f"invalid synth setting(s), each must hold: {'; '.join(bad)}")
