@@ -38,6 +38,10 @@ class PerceptionConfig:
     """gt plugin: std of multiplicative depth noise (fraction of depth)."""
     pose_drift_std: float = 0.0
     """gt plugin: std of the per-frame translation drift added to poses (m)."""
+    label_similarity: float | None = 0.65
+    """gt plugin: a label the Adaptive Vocabulary Update added (outside ScanNet-200) also names the instances
+    whose category it means, as an open-vocabulary detector would ("fish tank" finds the aquarium): sentence-
+    embedding cosine >= this. None: exact names only."""
     weights_dir: str | None = None
     """yolo-world plugin: folder holding the YOLO-World, SAM and CLIP weights."""
     yolo_world_weights: str = "yolov8l-worldv2.pt"

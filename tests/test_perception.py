@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from _graph_frames import make_frame
-from msgnav_plugins.perception.gt import GroundTruthPerception, similar_categories
+from msgnav_plugins.perception.gt import GroundTruthPerception, label_meanings, similar_categories
 
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.perception import (
@@ -122,6 +122,29 @@ def test_gt_plugin_reports_only_vocabulary_categories_and_drops_tiny_masks():
         "chair",
         "table",
     ]
+
+
+def test_label_meanings_take_the_most_similar_label_at_or_above_the_threshold():
+    # similarity[label, category]: "fish tank" means aquarium (0.82); "toy" is closest to "rocking horse"
+    # (0.66) but below 0.7; nothing names the globe.
+    labels, categories = ("fish tank", "toy"), ("aquarium", "rocking horse", "globe")
+    similarity = np.array([[0.82, 0.10, 0.30], [0.20, 0.66, 0.40]])
+    assert label_meanings(labels, categories, similarity, 0.7) == {"aquarium": "fish tank"}
+    both = {"aquarium": "fish tank", "rocking horse": "toy"}
+    assert label_meanings(labels, categories, similarity, 0.6) == both
+
+
+def test_gt_plugin_detects_an_added_label_by_meaning_but_never_by_an_initial_one():
+    scene = _scene({1: "aquarium", 2: "table"})
+    plugin = GroundTruthPerception(PerceptionConfig(min_mask_pixels=60), scene)
+    # "fish tank" (added by AVU) means the aquarium: detected, carrying the label it was asked for.
+    found = plugin.detect(_instance_frame(), ["table", "fish tank"])
+    assert [d.category for d in found] == ["fish tank", "table"]
+    # An unrelated added label, or an initial-vocabulary name (ScanNet-200's "water cooler"), finds nothing.
+    assert [d.category for d in plugin.detect(_instance_frame(), ["table", "spyglass"])] == ["table"]
+    assert [d.category for d in plugin.detect(_instance_frame(), ["table", "water cooler"])] == ["table"]
+    exact_only = GroundTruthPerception(PerceptionConfig(min_mask_pixels=60, label_similarity=None), scene)
+    assert [d.category for d in exact_only.detect(_instance_frame(), ["table", "fish tank"])] == ["table"]
 
 
 def test_gt_plugin_hands_over_no_instance_ids():

@@ -2,7 +2,10 @@
 
 Masks come from the dataset's instance images and categories from
 ``objects.parquet``, but the plugin reports only categories of the current
-vocabulary (so the Adaptive Vocabulary Update has something to do), hands
+vocabulary (so the Adaptive Vocabulary Update has something to do). A label
+outside the initial vocabulary (one AVU added, e.g. "fish tank") also names
+the instances whose category it means (:func:`label_meanings`), as a detector
+prompted with that text would find them; the detection carries the label. It hands
 over no instance ids (association is the graph's job), drops masks smaller
 than ``min_mask_pixels`` and can add seeded noise to measure robustness:
 missed detections, label confusion between similar categories, mask
@@ -22,7 +25,7 @@ import numpy as np
 
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.dataset import Frame, Scene
-from msgnav_replay.perception import Detection
+from msgnav_replay.perception import Detection, initial_vocabulary
 
 _MISS_STREAM, _CONFUSION_STREAM, _DEPTH_STREAM, _DRIFT_STREAM = 0, 1, 2, 3
 
@@ -32,6 +35,21 @@ def similar_categories(category: str, candidates: Sequence[str]) -> list[str]:
     sorted."""
     words = set(category.split())
     return sorted(other for other in set(candidates) if other != category and words & set(other.split()))
+
+
+def label_meanings(
+    labels: Sequence[str], categories: Sequence[str], similarity: np.ndarray, threshold: float
+) -> dict[str, str]:
+    """{category: the label that names it}: for each category, the label of highest cosine
+    ``similarity[label, category]`` when it is at least ``threshold`` (ties to the first label)."""
+    meanings = {}
+    for column, category in enumerate(categories):
+        if len(labels) == 0:
+            break
+        best = int(np.argmax(similarity[:, column]))
+        if similarity[best, column] >= threshold:
+            meanings[category] = labels[best]
+    return meanings
 
 
 class GroundTruthPerception:
@@ -47,6 +65,8 @@ class GroundTruthPerception:
         self.scene_categories = sorted(set(self.categories.values()))
         self.warnings: Counter[str] = Counter()
         """Skipped inputs by reason (frames without instance image, unknown instance ids)."""
+        self._initial = frozenset(initial_vocabulary())
+        self._meanings: dict[tuple[tuple[str, ...], tuple[str, ...]], dict[str, str]] = {}
         self._drift: dict[int, np.ndarray] = {}
         self._drift_total = np.zeros(3)
 
@@ -84,6 +104,7 @@ class GroundTruthPerception:
             return []
         config = self.config
         allowed = set(vocabulary)
+        named_by = self.named_by(vocabulary)
         pixel_counts = np.bincount(frame.instances.ravel())
         detections = []
         for instance_id in np.flatnonzero(pixel_counts[1:] >= config.min_mask_pixels) + 1:
@@ -93,7 +114,9 @@ class GroundTruthPerception:
                 self.warnings["instance id not in objects.parquet"] += 1
                 continue
             if category not in allowed:
-                continue
+                if category not in named_by:
+                    continue
+                category = named_by[category]
             if config.miss_rate > 0:
                 miss_rng = np.random.default_rng([config.seed, _MISS_STREAM, frame.frame_id, instance_id])
                 if miss_rng.random() < config.miss_rate:
@@ -109,6 +132,21 @@ class GroundTruthPerception:
                 Detection(mask=mask, category=category, confidence=1.0, room=self.rooms[instance_id])
             )
         return detections
+
+    def named_by(self, vocabulary: Sequence[str]) -> dict[str, str]:
+        """{scene category outside ``vocabulary``: the added label that means it} (:func:`label_meanings`
+        over the labels that are neither initial-vocabulary names nor scene categories)."""
+        threshold = self.config.label_similarity
+        labels = tuple(sorted({v for v in vocabulary if v not in self._initial} - set(self.scene_categories)))
+        if threshold is None or not labels:
+            return {}
+        unnamed = tuple(c for c in self.scene_categories if c not in vocabulary)
+        if (labels, unnamed) not in self._meanings:
+            from msgnav_plugins._text_embedding import embed
+
+            similarity = embed(labels) @ embed(unnamed).T if unnamed else np.zeros((len(labels), 0))
+            self._meanings[labels, unnamed] = label_meanings(labels, unnamed, similarity, threshold)
+        return self._meanings[labels, unnamed]
 
     def _confuse(self, category: str, allowed: set[str], frame_id: int, instance_id: int) -> str:
         """With probability ``confusion_rate``, a similar vocabulary category (shared word, else another of
