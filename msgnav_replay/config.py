@@ -41,7 +41,9 @@ class PerceptionConfig:
     label_similarity: float | None = 0.65
     """gt plugin: a label the Adaptive Vocabulary Update added (outside ScanNet-200) also names the instances
     whose category it means, as an open-vocabulary detector would ("fish tank" finds the aquarium): sentence-
-    embedding cosine >= this. None: exact names only."""
+    embedding cosine >= this (all-MiniLM-L6-v2: "fish tank"/"aquarium" 0.82, "bird cage"/"birdcage" 0.67,
+    while no ScanNet-200 name comes above 0.50 to any of the generator's novel categories). None: exact
+    names only."""
     weights_dir: str | None = None
     """yolo-world plugin: folder holding the YOLO-World, SAM and CLIP weights."""
     yolo_world_weights: str = "yolov8l-worldv2.pt"
