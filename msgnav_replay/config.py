@@ -220,6 +220,10 @@ class VVDConfig:
     """m: each ray is tested from m after the viewpoint to m before the target point (m); None = tau, as the
     paper writes it. The public code trims 3 tau (0.15 m), which keeps a ray that meets the target's surface
     at a grazing angle from being blocked by the target's own neighbouring points."""
+    snap_candidates: bool = False
+    """Before falling back (no traversable candidate, or all score 0), score the untraversable candidates
+    moved to their nearest navigable points and take the best of them if it scores above 0, as the public
+    code does; off: fall back at once, as the paper writes it."""
     max_target_points: int = 1000
     """Target points scored (seeded sub-sample)."""
     seed: int = 0

@@ -1,9 +1,12 @@
 """Visibility-based Viewpoint Decision (Algorithm 2): hand-worked scenes, fallbacks, both scorers agreeing."""
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from msgnav_replay.config import VVDConfig
+from msgnav_replay.config import VVDConfig, load_config
 from msgnav_replay.dataset import NavMap
 from msgnav_replay.navigation import (
     candidate_viewpoints,
@@ -98,6 +101,24 @@ def test_vvd_falls_back_when_no_candidate_is_traversable():
     np.testing.assert_allclose(decision.position, [0.55, 0.0, 0.25])  # that cell's centre
 
 
+@pytest.mark.parametrize("scorer", SCORERS)
+def test_snapped_candidates_are_scored_before_the_fallback_when_asked(scorer):
+    # Only the cell of (0.55, 0.25) is navigable: none of the four candidates is. Snapped, all four land on
+    # that cell's centre (one candidate after dropping repeats), 0.60 m from the stick, which it sees whole.
+    navigable = np.zeros((40, 40), bool)
+    navigable[22, 25] = True
+    navmap = NavMap(navigable, np.array([-2.0, -2.0]), 0.1, 0.0)
+    snapping = dataclasses.replace(CONFIG, snap_candidates=True)
+    decision = choose_viewpoint(TARGET, TARGET, navmap, snapping, scorer=scorer)
+    assert decision.snapped == 1 and decision.best_index == 4 and decision.fallback_reason is None
+    np.testing.assert_allclose(decision.candidates[4], [0.55, 1.0, 0.25])
+    np.testing.assert_allclose(decision.scores[4], 1.0)
+    np.testing.assert_allclose(decision.position, [0.55, 0.0, 0.25])
+    # A wall between that point and the stick: the snapped candidate scores 0, so VVD falls back.
+    blocked = choose_viewpoint(TARGET, np.concatenate([TARGET, wall(0.3)]), navmap, snapping, scorer=scorer)
+    assert blocked.fallback_reason == "no traversable candidate" and blocked.best_index is None
+
+
 def test_vvd_keeps_only_traversable_candidates():
     navigable = np.ones((40, 40), bool)
     navigable[20, 25] = False  # the +x candidate (0.5, z = 0) falls in cell row 20, col 25
@@ -153,3 +174,10 @@ def test_subsampling_is_seeded():
     np.testing.assert_array_equal(first.scores, again.scores)
     # Scores are fractions of the 50 sub-sampled points.
     np.testing.assert_allclose(first.scores * 50, np.round(first.scores * 50), atol=1e-9)
+
+
+def test_the_public_code_profile_sets_both_differences_from_the_paper():
+    profile = Path(__file__).parents[1] / "configs" / "vvd-public-code.toml"
+    vvd = load_config(profile).vvd
+    assert vvd.ray_end_margin == pytest.approx(3 * vvd.obstruction_distance) and vvd.snap_candidates
+    assert (VVDConfig().ray_end_margin, VVDConfig().snap_candidates) == (None, False)  # the paper's defaults

@@ -397,6 +397,7 @@ class EpisodeReplay:
             chosen=decision.best_index,
             target_position=target_position,
             fallback=decision.fallback_reason,
+            snapped=decision.snapped,
         )
         if decision.position is None:
             return

@@ -337,6 +337,9 @@ class VVDTrace:
     """Centre [x, y, z] of the target the viewpoints look at."""
     fallback: str | None = None
     """Why VVD fell back to the nearest traversable point, if it did."""
+    snapped: int = 0
+    """The last ``snapped`` candidates are untraversable ones moved to their nearest navigable points
+    (``vvd.snap_candidates``)."""
 
     def __post_init__(self) -> None:
         _check(

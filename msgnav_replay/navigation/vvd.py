@@ -12,7 +12,9 @@
 4. Score S_v = (visible target points) / (target points), on a seeded sub-sample of
    at most ``max_target_points``; the best candidate wins, ties to the lowest index.
    Fallback to the nearest navigable point of the centroid when no candidate is
-   traversable or all score 0.
+   traversable or all score 0; with ``snap_candidates`` (the public code) the
+   untraversable candidates moved to their nearest navigable points are scored
+   first, and the best of them wins if it scores above 0.
 
 Two scorers share one signature: :func:`visibility_scores_reference` follows the
 algorithm point by point (KD-tree distances at ray samples tau/4 apart) and
@@ -70,6 +72,9 @@ class ViewpointDecision:
     """Why the decision fell back (no points, no traversable candidate, all scores 0); None otherwise."""
     method: str = "vvd"
     """"vvd" or "nearest" (the ``--no-vvd`` ablation)."""
+    snapped: int = 0
+    """The last ``snapped`` candidates are untraversable ones moved to their nearest navigable points
+    (``VVDConfig.snap_candidates``)."""
 
 
 def candidate_viewpoints(centroid: np.ndarray, floor_y: float, config: VVDConfig) -> np.ndarray:
@@ -283,21 +288,65 @@ def choose_viewpoint(
     candidates = candidate_viewpoints(centroid, navmap.floor_y, config)
     traversable = navmap.is_navigable(candidates[:, [0, 2]])
     scores = np.full(len(candidates), np.nan)
-    if not traversable.any():
-        return _fallback("no traversable candidate", centroid, navmap, candidates, traversable, scores)
     scored = subsample_points(targets, config.max_target_points, config.seed)
-    scores[traversable] = scorer(
-        candidates[traversable],
-        scored,
-        np.asarray(scene_points).reshape(-1, 3),
-        config.obstruction_distance,
-        config.ray_end_margin,
+    scene = np.asarray(scene_points).reshape(-1, 3)
+
+    def score(viewpoints: np.ndarray) -> np.ndarray:
+        return scorer(viewpoints, scored, scene, config.obstruction_distance, config.ray_end_margin)
+
+    reason = "no traversable candidate"
+    if traversable.any():
+        scores[traversable] = score(candidates[traversable])
+        best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties
+        if scores[best] > 0.0:
+            position = np.array([candidates[best, 0], navmap.floor_y, candidates[best, 2]])
+            return ViewpointDecision(position, candidates, traversable, scores, best, None)
+        reason = "all candidates score 0"
+    if config.snap_candidates:
+        decision = _snapped_decision(candidates, traversable, scores, navmap, config.camera_height, score)
+        if decision is not None:
+            return decision
+    return _fallback(reason, centroid, navmap, candidates, traversable, scores)
+
+
+def _snapped_decision(
+    candidates: np.ndarray,
+    traversable: np.ndarray,
+    scores: np.ndarray,
+    navmap: NavMap,
+    camera_height: float,
+    score: Callable[[np.ndarray], np.ndarray],
+) -> ViewpointDecision | None:
+    """The public code's step before the fallback: the untraversable candidates moved to their nearest
+    navigable points (:func:`snapped_candidates`) are scored and appended; the best wins if it scores
+    above 0 (ties to the first), else None."""
+    snapped = snapped_candidates(candidates[~traversable], navmap, camera_height)
+    if len(snapped) == 0:
+        return None
+    snapped_scores = score(snapped)
+    best = int(np.argmax(snapped_scores))
+    if snapped_scores[best] <= 0.0:
+        return None
+    return ViewpointDecision(
+        position=np.array([snapped[best, 0], navmap.floor_y, snapped[best, 2]]),
+        candidates=np.concatenate([candidates, snapped]),
+        traversable=np.concatenate([traversable, np.ones(len(snapped), bool)]),
+        scores=np.concatenate([scores, snapped_scores]),
+        best_index=len(candidates) + best,
+        fallback_reason=None,
+        snapped=len(snapped),
     )
-    best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties
-    if scores[best] <= 0.0:
-        return _fallback("all candidates score 0", centroid, navmap, candidates, traversable, scores)
-    position = np.array([candidates[best, 0], navmap.floor_y, candidates[best, 2]])
-    return ViewpointDecision(position, candidates, traversable, scores, best, None)
+
+
+def snapped_candidates(candidates: np.ndarray, navmap: NavMap, camera_height: float) -> np.ndarray:
+    """Each candidate moved to its nearest navigable point (:func:`nearest_navigable`), at camera height
+    ``floor_y + h``; repeats dropped (first kept). float64 [S, 3]."""
+    if len(candidates) == 0:
+        return np.zeros((0, 3))
+    moved = np.stack([nearest_navigable(navmap, c) for c in candidates])
+    moved[:, 1] = navmap.floor_y + camera_height
+    _, first = np.unique(np.round(moved, 6), axis=0, return_index=True)
+    return moved[np.sort(first)]
 
 
 def nearest_viewpoint(
