@@ -436,13 +436,16 @@ def subtask_map_svg(
         )
     if trace.vvd:
         order = np.argsort(trace.vvd.scores, kind="stable")  # best drawn last, on top
+        first_snapped = len(trace.vvd.candidates) - trace.vvd.snapped
         for index in order.tolist():
             candidate, score = trace.vvd.candidates[index], trace.vvd.scores[index]
             chosen = index == trace.vvd.chosen
+            notes = " (moved to the nav map)" if index >= first_snapped else ""
+            notes += " (chosen)" if chosen else ""
             parts.append(
                 _element(
                     "circle",
-                    _title(f"VVD candidate {index}: visibility {score:.2f}{' (chosen)' if chosen else ''}"),
+                    _title(f"VVD candidate {index}: visibility {score:.2f}{notes}"),
                     cx=candidate[0],
                     cy=candidate[2],
                     r=unit * (1.5 if chosen else 0.9),
