@@ -15,6 +15,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -260,16 +262,39 @@ def _set_path(config: MSGNavConfig, dotted: str, value: Any, *, source: str) -> 
     fields = {f.name: f for f in dataclasses.fields(target)} if dataclasses.is_dataclass(target) else {}
     if name not in fields or dataclasses.is_dataclass(getattr(target, name)):
         raise ConfigError(f"{source}: unknown config key '{dotted}'")
-    current = getattr(target, name)
-    if isinstance(current, tuple) and isinstance(value, list):
-        value = tuple(value)
-    elif isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    elif current is not None and value is not None and not isinstance(value, type(current)):
-        raise ConfigError(
-            f"{source}: '{dotted}' expects {type(current).__name__}, got {type(value).__name__} ({value!r})"
-        )
-    setattr(target, name, value)
+    hint = typing.get_type_hints(type(target))[name]
+    setattr(target, name, _as_field_type(value, hint, source, dotted))
+
+
+def _as_field_type(value: Any, hint: Any, source: str, dotted: str) -> Any:
+    """``value`` as a field declared ``hint`` holds it (a JSON list becomes a tuple, an int a float), or a
+    ConfigError naming ``source`` and the key. Hints: bool, int, float, str, ``X | None``, ``tuple[X, ...]``,
+    Literal."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    where = f"{source}: '{dotted}'"
+    if origin is Literal:
+        if value in args:
+            return value
+        raise ConfigError(f"{where} expects one of {', '.join(map(repr, args))}, got {value!r}")
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        problems = []
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _as_field_type(value, option, source, dotted)
+            except ConfigError as error:
+                problems.append(str(error))
+        raise ConfigError(problems[0] if len(problems) == 1 else f"{where} expects {hint}, got {value!r}")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where} expects a list, got {type(value).__name__} ({value!r})")
+        return tuple(_as_field_type(item, args[0], source, f"{dotted}[{i}]") for i, item in enumerate(value))
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if not isinstance(value, hint) or (hint is not bool and isinstance(value, bool)):
+        raise ConfigError(f"{where} expects {hint.__name__}, got {type(value).__name__} ({value!r})")
+    return value
 
 
 def _apply_nested(config: MSGNavConfig, raw: dict, *, source: str, prefix: str = "") -> None:
