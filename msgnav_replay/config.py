@@ -21,6 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+GraphVariant = Literal["m3dsg", "node-only", "text"]
+"""Scene-graph variants (paper Table 4): image edges, no edges, text relations."""
+GRAPH_VARIANTS: tuple[str, ...] = typing.get_args(GraphVariant)
+
+CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
+"""Reply-cache policies (see ``VLMConfig.cache_policy``)."""
+CACHE_POLICIES: tuple[str, ...] = typing.get_args(CachePolicy)
+
 
 @dataclass
 class PerceptionConfig:
@@ -66,7 +74,7 @@ class PerceptionConfig:
 
 @dataclass
 class GraphConfig:
-    variant: Literal["m3dsg", "node-only", "text"] = "m3dsg"
+    variant: GraphVariant = "m3dsg"
     """M3DSG (image edges), node-only (no edges) or text (ConceptGraphs-style text relations); paper
     Table 4."""
     adjacency_distance: float = 3.5
@@ -157,7 +165,7 @@ class VLMConfig:
     """Requests in flight at once per client."""
     repair_retries: int = 1
     """Re-asks that tell the model what was wrong with an invalid answer."""
-    cache_policy: Literal["read-write", "read-only", "refresh", "off"] = "read-write"
+    cache_policy: CachePolicy = "read-write"
     """read-write; read-only (a miss is an error: deterministic tests and CI); refresh (ignore hits, store
     replies); off."""
     cache_dir: str | None = None

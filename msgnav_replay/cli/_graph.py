@@ -7,7 +7,7 @@ import logging
 
 import click
 
-from ..config import ConfigError, load_config
+from ..config import GRAPH_VARIANTS, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
@@ -23,7 +23,7 @@ from ._options import config_options
 )
 @click.option(
     "--variant",
-    type=click.Choice(["m3dsg", "node-only", "text"]),
+    type=click.Choice(GRAPH_VARIANTS),
     default=None,
     help="Scene-graph variant (paper Table 4); default from the config.",
 )

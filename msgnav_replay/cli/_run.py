@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from ..config import ConfigError, load_config
+from ..config import CACHE_POLICIES, GRAPH_VARIANTS, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
@@ -63,7 +63,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 @click.option(
     "--cache",
     "cache_policy",
-    type=click.Choice(["read-write", "read-only", "refresh", "off"]),
+    type=click.Choice(CACHE_POLICIES),
     default=None,
     help="Reply-cache policy (default read-write).",
 )
@@ -81,7 +81,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 @click.option(
     "--graph",
     "graph_variant",
-    type=click.Choice(["m3dsg", "node-only", "text"]),
+    type=click.Choice(GRAPH_VARIANTS),
     default=None,
     help="Scene-graph variant (paper Table 4).",
 )

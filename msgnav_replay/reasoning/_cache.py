@@ -19,12 +19,12 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import diskcache
 
-CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
-CACHE_POLICIES: tuple[str, ...] = ("read-write", "read-only", "refresh", "off")
+from ..config import CACHE_POLICIES, CachePolicy
+
 CACHE_DIR_ENV = "MSGNAV_CACHE_DIR"
 DEFAULT_CACHE_DIR = "cache"
 KEY_SCHEMA = "msgnav-replay/vlm-reply/1"
