@@ -44,6 +44,23 @@ def _inset(w: float, d: float, margin: float) -> Rect:
     return Rect(-w / 2 + margin, -d / 2 + margin, w / 2 - margin, d / 2 - margin)
 
 
+def _legs(x: float, z: float, *, inset: float, side: float, top: float) -> tuple[Part, ...]:
+    """Four square legs of width ``side`` from the floor to ``top``, centred at (+-(x - inset), +-(z - inset))
+    under a top spanning [-x, x] x [-z, z]."""
+    return tuple(
+        _box(
+            sx * (x - inset) - side / 2,
+            sx * (x - inset) + side / 2,
+            0.0,
+            top,
+            sz * (z - inset) - side / 2,
+            sz * (z - inset) + side / 2,
+        )
+        for sx in (-1, 1)
+        for sz in (-1, 1)
+    )
+
+
 def build_shape(shape: str, w: float, d: float, h: float) -> Built:
     """Parts of a shape of width w, depth d and height h (m), in the local frame."""
     x, z = w / 2.0, d / 2.0
@@ -51,34 +68,11 @@ def build_shape(shape: str, w: float, d: float, h: float) -> Built:
         kind = "box" if shape == "block" else "cylinder"
         return Built((_box(-x, x, 0.0, h, -z, z, kind),), (_inset(w, d, 0.03), h))
     if shape == "table":
-        leg, inset = 0.05, 0.03
-        legs = tuple(
-            _box(
-                sx * (x - inset) - leg / 2,
-                sx * (x - inset) + leg / 2,
-                0.0,
-                h - 0.04,
-                sz * (z - inset) - leg / 2,
-                sz * (z - inset) + leg / 2,
-            )
-            for sx in (-1, 1)
-            for sz in (-1, 1)
-        )
+        legs = _legs(x, z, inset=0.03, side=0.05, top=h - 0.04)
         return Built((_box(-x, x, h - 0.04, h, -z, z),) + legs, (_inset(w, d, 0.04), h))
     if shape == "chair":
-        seat, leg = 0.45, 0.04
-        legs = tuple(
-            _box(
-                sx * (x - leg) - leg / 2,
-                sx * (x - leg) + leg / 2,
-                0.0,
-                seat - 0.05,
-                sz * (z - leg) - leg / 2,
-                sz * (z - leg) + leg / 2,
-            )
-            for sx in (-1, 1)
-            for sz in (-1, 1)
-        )
+        seat = 0.45
+        legs = _legs(x, z, inset=0.04, side=0.04, top=seat - 0.05)
         return Built(
             (_box(-x, x, seat - 0.05, seat, -z, z), _box(-x, x, seat, h, -z, -z + 0.05)) + legs, None
         )
