@@ -141,13 +141,17 @@ def _node_positions(graph: _GridGraph, nodes: np.ndarray) -> np.ndarray:
 
 
 def nearest_navigable(navmap: NavMap, position: np.ndarray) -> np.ndarray:
-    """The floor point of ``position``: itself (y set to the floor) when its cell is navigable, else the
-    centre of the nearest navigable cell (Euclidean in the xz plane). float64 [3]."""
-    position = np.asarray(position, dtype=np.float64).reshape(3)
+    """The floor point of each position: itself (y set to the floor) when its cell is navigable, else the
+    centre of the nearest navigable cell (Euclidean in the xz plane). float64 [3] for a position [3],
+    [N, 3] for positions [N, 3]."""
+    points = np.asarray(position, dtype=np.float64)
+    flat = points.reshape(-1, 3)
     graph = _grid_graph(navmap)
-    if navmap.is_navigable(position[[0, 2]]):
-        return np.array([position[0], navmap.floor_y, position[2]])
-    return _node_positions(graph, _snap_nodes(graph, position))[0]
+    floor = np.column_stack([flat[:, 0], np.full(len(flat), navmap.floor_y), flat[:, 2]])
+    off = ~np.asarray(navmap.is_navigable(flat[:, [0, 2]]), dtype=bool)
+    if off.any():
+        floor[off] = _node_positions(graph, _snap_nodes(graph, flat[off]))
+    return floor[0] if points.ndim == 1 else floor
 
 
 class ShortestPath(NamedTuple):

@@ -343,7 +343,7 @@ def snapped_candidates(candidates: np.ndarray, navmap: NavMap, camera_height: fl
     ``floor_y + h``; repeats dropped (first kept). float64 [S, 3]."""
     if len(candidates) == 0:
         return np.zeros((0, 3))
-    moved = np.stack([nearest_navigable(navmap, c) for c in candidates])
+    moved = nearest_navigable(navmap, candidates)
     moved[:, 1] = navmap.floor_y + camera_height
     _, first = np.unique(np.round(moved, 6), axis=0, return_index=True)
     return moved[np.sort(first)]
