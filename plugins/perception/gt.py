@@ -65,7 +65,8 @@ class GroundTruthPerception:
         self.scene_categories = sorted(set(self.categories.values()))
         self.warnings: Counter[str] = Counter()
         """Skipped inputs by reason (frames without instance image, unknown instance ids)."""
-        self._initial = frozenset(initial_vocabulary())
+        self._plain_names = frozenset(initial_vocabulary()) | frozenset(self.scene_categories)
+        """Names that are never matched by meaning: the initial vocabulary's and the scene's categories."""
         self._meanings: dict[tuple[tuple[str, ...], tuple[str, ...]], dict[str, str]] = {}
         self._drift: dict[int, np.ndarray] = {}
         self._drift_total = np.zeros(3)
@@ -104,7 +105,7 @@ class GroundTruthPerception:
             return []
         config = self.config
         allowed = set(vocabulary)
-        named_by = self.named_by(vocabulary)
+        named_by = self.named_by(allowed)
         pixel_counts = np.bincount(frame.instances.ravel())
         detections = []
         for instance_id in np.flatnonzero(pixel_counts[1:] >= config.min_mask_pixels) + 1:
@@ -133,11 +134,11 @@ class GroundTruthPerception:
             )
         return detections
 
-    def named_by(self, vocabulary: Sequence[str]) -> dict[str, str]:
+    def named_by(self, vocabulary: set[str]) -> dict[str, str]:
         """{scene category outside ``vocabulary``: the added label that means it} (:func:`label_meanings`
         over the labels that are neither initial-vocabulary names nor scene categories)."""
         threshold = self.config.label_similarity
-        labels = tuple(sorted({v for v in vocabulary if v not in self._initial} - set(self.scene_categories)))
+        labels = tuple(sorted(vocabulary - self._plain_names))
         if threshold is None or not labels:
             return {}
         unnamed = tuple(c for c in self.scene_categories if c not in vocabulary)
