@@ -75,6 +75,9 @@ CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
 """Reply-cache policies (see ``VLMConfig.cache_policy``)."""
 CACHE_POLICIES: tuple[str, ...] = typing.get_args(CachePolicy)
 
+DEFAULT_STOP_AFTER = 3
+"""VLM requests failing in a row in a way retrying cannot mend that stop a run (``--stop-after-errors``)."""
+
 
 DEFAULT_PERCEPTION_PLUGIN = "gt"
 

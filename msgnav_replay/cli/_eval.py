@@ -8,7 +8,14 @@ from pathlib import Path
 
 import click
 
-from ..config import CACHE_POLICIES, GRAPH_VARIANTS, REPLAY_MODES, ConfigError, load_config
+from ..config import (
+    CACHE_POLICIES,
+    DEFAULT_STOP_AFTER,
+    GRAPH_VARIANTS,
+    REPLAY_MODES,
+    ConfigError,
+    load_config,
+)
 from ..dataset import Dataset, DatasetError
 from ._options import config_options
 
@@ -134,7 +141,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     default=None,
     metavar="N",
     help="Stop the run (resumable) after N VLM requests in a row fail in a way retrying cannot mend: "
-    "authentication, permission, unknown model, connection refused (default 3, vlm.DEFAULT_STOP_AFTER).",
+    f"authentication, permission, unknown model, connection refused (default {DEFAULT_STOP_AFTER}).",
 )
 @click.option("--overwrite", is_flag=True, help="Replace the run already in --out (the reply cache is kept).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")

@@ -31,13 +31,11 @@ import urllib.request
 import litellm
 import openai
 
-from ..config import VLMConfig
+from ..config import DEFAULT_STOP_AFTER, VLMConfig
 from ._providers import LocalProviderError, is_local_model, local_provider_names, provider_info
 
 PREFLIGHT_TIMEOUT_S = 10.0
 """How long the endpoint check waits for an answer (s)."""
-DEFAULT_STOP_AFTER = 3
-"""Unrecoverable failures in a row that stop a run."""
 OPENAI_BASE = "https://api.openai.com/v1"
 READ_ONLY_HINT = "a run answered wholly from the reply cache needs none: --cache read-only"
 
