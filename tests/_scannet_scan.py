@@ -22,12 +22,16 @@ at the room's middle; colour JPEGs at 324x242 (ScanNet's 1296x968 / 4) and 16-bi
 at 160x120 (640x480 / 4), each with ScanNet's intrinsics / 4, rendered from the mesh by the pipeline's
 ray caster; poses printed '%f' as ScanNet does, frame ``LOST_FRAME`` all -inf (lost tracking). Optional:
 ``instance-filt/N.png`` at colour resolution (8-bit, objectId + 1), the label map TSV with its 17 columns,
-and the SensReader c++ layout (frame-000000.color.jpg, .depth.pgm with swapped bytes, .pose.txt, _info.txt).
+and, instead of the python export, the SensReader c++ layout (frame-000000.color.jpg, .depth.pgm with
+swapped bytes, .pose.txt, _info.txt) or the downloaded ``sceneXXXX_YY.sens`` alone (``write_sens``, the same
+JPEG bytes and depth values, float32 poses, ``IMU_FRAMES`` IMU frames after the frames).
 """
 
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -39,6 +43,7 @@ from msgnav_replay.dataset.build._render import Camera
 SCAN_ID = "scene0042_00"
 FRAMES = 24
 LOST_FRAME = 5
+IMU_FRAMES = 3
 CAMERA_HEIGHT = 1.4
 COLOUR_SIZE = (324, 242)
 DEPTH_SIZE = (160, 120)
@@ -235,9 +240,10 @@ def write_scan(
     mesh = SceneMesh.build(
         world_vertices, faces, face_instance, VertexColourShading(colours, faces.astype(np.uint32))
     )
-    folder = scan if layout == "python" else scan / "frames"
+    folder = {"python": scan, "cpp": scan / "frames", "sens": scan}[layout]
     for name in ("color", "depth", "pose", "intrinsic", "instance-filt") if layout == "python" else ("",):
         (folder / name).mkdir(parents=True, exist_ok=True)
+    sens_frames = []
     for index, pose in enumerate(trajectory()):
         colour = render(mesh, Camera(pose, *COLOUR_K, *COLOUR_SIZE), 20.0)
         depth = render(mesh, Camera(pose, *DEPTH_K, *DEPTH_SIZE), 20.0).depth_mm
@@ -245,8 +251,11 @@ def write_scan(
         if index == LOST_FRAME:
             raw_pose = np.full((4, 4), -np.inf)
         bgr = cv2.cvtColor(colour.rgb, cv2.COLOR_RGB2BGR)
-        if layout == "python":
-            cv2.imwrite(str(folder / "color" / f"{index}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
+        if layout == "sens":
+            sens_frames.append((jpeg, depth, raw_pose))
+        elif layout == "python":
+            (folder / "color" / f"{index}.jpg").write_bytes(jpeg)
             cv2.imwrite(str(folder / "depth" / f"{index}.png"), depth)
             (folder / "pose" / f"{index}.txt").write_text(_matrix_text(raw_pose))
             if instance_filt:
@@ -254,7 +263,7 @@ def write_scan(
                 cv2.imwrite(str(folder / "instance-filt" / f"{index}.png"), filt)
         else:
             stem = folder / f"frame-{index:06d}"
-            cv2.imwrite(f"{stem}.color.jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            Path(f"{stem}.color.jpg").write_bytes(jpeg)
             # A binary PGM with the bytes of each value swapped (big-endian), as saveAsPGM writes it.
             pgm = "P5\n# data values are 16-bit each; depth shift is 1000\n" + "{} {}\n65535\n".format(
                 *DEPTH_SIZE
@@ -263,7 +272,9 @@ def write_scan(
             Path(f"{stem}.pose.txt").write_text(_matrix_text(raw_pose))
     if not instance_filt and layout == "python":
         (folder / "instance-filt").rmdir()
-    if layout == "python":
+    if layout == "sens":
+        write_sens(scan / f"{SCAN_ID}.sens", sens_frames)
+    elif layout == "python":
         (folder / "intrinsic" / "intrinsic_color.txt").write_text(_matrix_text(_intrinsic_matrix(COLOUR_K)))
         (folder / "intrinsic" / "intrinsic_depth.txt").write_text(_matrix_text(_intrinsic_matrix(DEPTH_K)))
         for name in ("extrinsic_color.txt", "extrinsic_depth.txt"):
@@ -287,3 +298,31 @@ def write_scan(
         }
         (folder / "_info.txt").write_text("".join(f"{k} = {v}\n" for k, v in info.items()))
     return scan
+
+
+def write_sens(path: Path, frames: list[tuple[bytes, np.ndarray, np.ndarray]]) -> None:
+    """A ``.sens`` (ScanNet's RGB-D stream) as /work/shared/formats/scannet.md lays it out, little-endian:
+    the header (uint32 version 4, uint64 name length + name, 4 float32[16] calibrations, int32 colour and
+    depth compression 2 = jpeg and 1 = zlib_ushort, uint32 colour w h and depth w h, float32 depth_shift
+    1000, uint64 frame count); per frame (``frames``: JPEG bytes, uint16 depth, camera-to-world) float32[16]
+    camera_to_world, uint64 colour and depth timestamps (us, 30 Hz), uint64 colour and depth byte sizes, the
+    JPEG, zlib of the raw uint16 depth; then a uint64 IMU frame count and ``IMU_FRAMES`` IMU frames (five
+    float64[3]: rotation rate, acceleration, magnetic field, attitude, gravity; uint64 timestamp)."""
+    name = b"StructureSensor"
+    header = struct.pack("<I", 4) + struct.pack("<Q", len(name)) + name
+    for matrix in (_intrinsic_matrix(COLOUR_K), np.eye(4), _intrinsic_matrix(DEPTH_K), np.eye(4)):
+        header += struct.pack("<16f", *matrix.ravel())
+    header += (
+        struct.pack("<ii", 2, 1) + struct.pack("<4I", *COLOUR_SIZE, *DEPTH_SIZE) + struct.pack("<f", 1000.0)
+    )
+    body = [header, struct.pack("<Q", len(frames))]
+    for index, (jpeg, depth, camera_to_world) in enumerate(frames):
+        packed_depth = zlib.compress(depth.astype("<u2").tobytes())
+        body.append(struct.pack("<16f", *np.asarray(camera_to_world).ravel()))
+        body.append(struct.pack("<QQ", 33333 * index, 33333 * index + 10))
+        body.append(struct.pack("<QQ", len(jpeg), len(packed_depth)))
+        body += [jpeg, packed_depth]
+    body.append(struct.pack("<Q", IMU_FRAMES))
+    for k in range(IMU_FRAMES):
+        body.append(struct.pack("<15dQ", *np.linspace(-1.0, 1.0, 15) * (k + 1), 10000 * k))
+    path.write_bytes(b"".join(body))

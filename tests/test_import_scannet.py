@@ -1,10 +1,12 @@
 """``datasets import scannet`` on tiny scans written in ScanNet's real layout (``_scannet_scan``): the result
-validates, its frames, poses, intrinsics and objects are the scan's, bad input fails in one line with
+validates, its frames, poses, intrinsics and objects are the scan's, a scan folder holding only its
+downloaded ``.sens`` gives the same dataset as its SensReader export, bad input fails in one line with
 nothing left behind, and ``local/oracle`` finds its targets in route and explore mode."""
 
 from __future__ import annotations
 
 import shutil
+import struct
 import zipfile
 from pathlib import Path
 
@@ -17,6 +19,7 @@ from _scannet_scan import (
     DEPTH_K,
     DEPTH_SIZE,
     FRAMES,
+    IMU_FRAMES,
     LABEL_MAP_ROWS,
     LOST_FRAME,
     OBJECTS,
@@ -40,6 +43,7 @@ from msgnav_replay.dataset.sources.scannet._frames import (
 from msgnav_replay.dataset.sources.scannet._meta import pose_problem, room_of_scene_type
 from msgnav_replay.dataset.sources.scannet._ply import read_ply
 from msgnav_replay.dataset.sources.scannet._scan import open_scan, seen_from_behind
+from msgnav_replay.dataset.sources.scannet._sens import read_sens
 
 SCANNET200 = set(
     (Path(__file__).parents[1] / "msgnav_replay/data/scannet200_classes.txt").read_text().splitlines()
@@ -245,7 +249,12 @@ def test_scan_without_exported_frames_names_both_layouts(scan_copy, tmp_path):
         shutil.rmtree(scan_copy / SCAN_ID / name)
     out = tmp_path / "out"
     assert_fails_cleanly(
-        import_scannet(scan_copy, out), out, "no exported frames", "_info.txt", "color/N.jpg"
+        import_scannet(scan_copy, out),
+        out,
+        "no recorded frames",
+        "<scan id>.sens",
+        "_info.txt",
+        "color/N.jpg",
     )
 
 
@@ -263,6 +272,173 @@ def test_unknown_scan_id_fails_naming_it(scans, tmp_path):
     assert_fails_cleanly(
         import_scannet(scans, out, "--scans", "scene9999_00"), out, "scene9999_00", "no such scan"
     )
+
+
+# ---------------------------------------------------------------- the downloaded .sens
+
+SENS_OPTIONS = ("--episodes-per-scene", "2", "--seed", "1")
+
+
+@pytest.fixture(scope="module")
+def sens_scans(tmp_path_factory) -> Path:
+    """A scan folder as downloaded: ``scene0042_00.sens`` beside the mesh, segs, aggregation and meta."""
+    root = tmp_path_factory.mktemp("scannet-sens") / "scans"
+    write_scan(root, layout="sens")
+    return root
+
+
+@pytest.fixture(scope="module")
+def sens_imported(sens_scans, tmp_path_factory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("sens-imported") / "dataset"
+    result = import_scannet(sens_scans, out, *SENS_OPTIONS)
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_scan_folder_with_only_its_sens_converts(sens_scans, sens_imported):
+    assert sorted(p.name for p in (sens_scans / SCAN_ID).iterdir()) == sorted(
+        f"{SCAN_ID}{suffix}"
+        for suffix in (
+            ".sens",
+            ".txt",
+            ".aggregation.json",
+            "_vh_clean_2.ply",
+            "_vh_clean_2.0.010000.segs.json",
+        )
+    )
+    out, output = sens_imported
+    assert run("datasets", "validate", out).exit_code == 0
+    # 24 frames in the stream (then 3 IMU frames), frame 5 with an all -inf camera_to_world: 23 written.
+    assert "frames    23 (skipped: 1 invalid pose (-inf/NaN, lost tracking))" in output
+    scene = Dataset(out).scene(SCAN_ID)
+    assert sorted(scene.frames) == [i for i in range(FRAMES) if i != LOST_FRAME]
+    # Intrinsics: the header's float32 intrinsic_depth at native size, fx = float32(577.870605 / 4).
+    record = scene.frames[0]
+    assert (record.width, record.height) == DEPTH_SIZE and record.depth_scale == 1000.0
+    assert (record.fx, record.fy, record.cx, record.cy) == (
+        float(np.float32(577.870605 / 4)), float(np.float32(577.870605 / 4)), 79.5, 59.5
+    )  # fmt: skip
+    # Poses: float32 camera_to_world in the raw z-up frame, back in the y-up world within float32 rounding.
+    for frame_id in (0, 10, FRAMES - 1):
+        assert np.abs(scene.frames[frame_id].pose - trajectory()[frame_id]).max() < 1e-4
+    # Depth at pixel (u, v) = (80, 60) of frame 0: the camera 1.4 m up at (0.6, 0.6) looks 20 degrees down
+    # at the room's middle; the ray d = ((u - cx) / fx, (v - cy) / fy, 1) = (0.5 / fx, 0.5 / fy, 1) drops
+    # sin 20 + cos 20 * 0.5 / fy = 0.342020 + 0.939693 * 0.003461 = 0.345272 per metre of z-depth (the
+    # camera's x axis is level), so it meets the table top (y = 0.75, x [1.5, 2.5], z [1.2, 1.8]) at z-depth
+    # 0.65 / 0.345272 = 1.8826 m.
+    pose = trajectory()[0]
+    ray = pose[:3, :3] @ np.array([(80 - 79.5) / record.fx, (60 - 59.5) / record.fy, 1.0])
+    z = (1.4 - 0.75) / -ray[1]
+    hit = pose[:3, 3] + z * ray
+    assert 1.5 < hit[0] < 2.5 and 1.2 < hit[2] < 1.8 and z == pytest.approx(1.8826, abs=1e-4)
+    assert scene.load_frame(0).depth[60, 80] == pytest.approx(z, abs=1e-3)
+
+
+def test_sens_gives_the_same_dataset_as_its_python_export(sens_imported, tmp_path):
+    write_scan(tmp_path / "scans", instance_filt=False)
+    out = tmp_path / "out"
+    result = import_scannet(tmp_path / "scans", out, *SENS_OPTIONS)
+    assert result.exit_code == 0, result.output
+    exported, streamed = Dataset(out).scene(SCAN_ID), Dataset(sens_imported[0]).scene(SCAN_ID)
+    assert sorted(streamed.frames) == sorted(exported.frames)
+    for frame_id, record in exported.frames.items():
+        other = streamed.frames[frame_id]
+        # The export prints poses and intrinsics '%f' (6 decimals); the .sens holds them as float32.
+        assert np.abs(other.pose - record.pose).max() < 1e-5
+        assert np.allclose(
+            [other.fx, other.fy, other.cx, other.cy], [record.fx, record.fy, record.cx, record.cy]
+        )
+        a, b = exported.load_frame(frame_id), streamed.load_frame(frame_id)
+        # The same JPEG bytes and depth values decoded: the same images.
+        assert np.array_equal(a.depth, b.depth) and np.array_equal(a.rgb, b.rgb)
+    # And the same objects, nav map, goal images and episodes.
+    for name in ("episodes.jsonl", f"scenes/{SCAN_ID}/objects.parquet", f"scenes/{SCAN_ID}/navmap.npz"):
+        assert (out / name).read_bytes() == (sens_imported[0] / name).read_bytes()
+    goals = sorted(p.relative_to(out) for p in (out / "goals").rglob("*") if p.is_file())
+    assert goals and all((out / g).read_bytes() == (sens_imported[0] / g).read_bytes() for g in goals)
+
+
+def test_sens_frames_decode_to_the_exported_images(sens_scans, tmp_path):
+    export = write_scan(tmp_path, instance_filt=False)
+    header, frames = read_sens(sens_scans / SCAN_ID / f"{SCAN_ID}.sens")
+    assert len(frames) == FRAMES and header.colour_size == (324, 242) and header.depth_shift == 1000.0
+    assert np.all(frames[LOST_FRAME].read_pose() == -np.inf)
+    for index in (0, LOST_FRAME, FRAMES - 1):
+        colour = cv2.cvtColor(cv2.imread(str(export / "color" / f"{index}.jpg")), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(export / "depth" / f"{index}.png"), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(frames[index].read_colour(), colour)
+        assert np.array_equal(frames[index].read_depth(), depth)
+    # --frame-step keeps every 4th frame (frame 5, lost, is left out by the step, not by its pose).
+    scan = open_scan(sens_scans / SCAN_ID, frame_step=4)
+    assert [f.index for f in scan.frames] == [0, 4, 8, 12, 16, 20]
+    assert scan.skipped == {"left out by the frame step": 18}
+
+
+def test_an_export_beside_the_sens_is_read_instead(sens_scans, tmp_path):
+    scan = write_scan(tmp_path, instance_filt=False)
+    shutil.copy(sens_scans / SCAN_ID / f"{SCAN_ID}.sens", scan)
+    opened = open_scan(scan)
+    assert opened.export.layout == "SensReader/python"
+    assert f"frames from the SensReader/python export, not from {SCAN_ID}.sens" in opened.notes
+
+
+def _sens_field_offset(data: bytes, field: str) -> int:
+    """Byte offset of a header field: version at 0, name length at 4, the name, 4 x 64 bytes of calibration,
+    then colour compression and depth compression (int32 each)."""
+    (name_length,) = struct.unpack_from("<Q", data, 4)
+    return {
+        "version": 0,
+        "colour compression": 12 + name_length + 256,
+        "depth compression": 16 + name_length + 256,
+    }[field]
+
+
+@pytest.mark.parametrize(
+    "field, value, words",
+    [
+        ("version", 3, ("field 'version'", "version 3, only version 4 is read")),
+        ("colour compression", 1, ("field 'colour compression'", "1 (png); only 2 (jpeg) is read")),
+        (
+            "depth compression",
+            0,
+            ("field 'depth compression'", "0 (raw_ushort); only 1 (zlib_ushort) is read"),
+        ),
+    ],
+)
+def test_sens_with_a_bad_header_fails_naming_the_field(sens_scans, tmp_path, field, value, words):
+    scans = Path(shutil.copytree(sens_scans, tmp_path / "scans"))
+    sens = scans / SCAN_ID / f"{SCAN_ID}.sens"
+    data = bytearray(sens.read_bytes())
+    struct.pack_into("<i", data, _sens_field_offset(bytes(data), field), value)
+    sens.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    assert_fails_cleanly(import_scannet(scans, out), out, f"{SCAN_ID}.sens", *words)
+
+
+@pytest.mark.parametrize(
+    "cut, words",
+    [
+        # 100 bytes into the last frame's depth: its byte sizes reach past the end of the file.
+        (8 + IMU_FRAMES * 128 + 100, ("truncated: frame 23 of 24 needs",)),
+        # 40 bytes into frame 1's header (96 bytes: float32[16] and 4 uint64).
+        (None, ("truncated: the file ends in frame 1 of 24",)),
+    ],
+)
+def test_truncated_sens_fails_and_writes_nothing(sens_scans, tmp_path, cut, words):
+    scans = Path(shutil.copytree(sens_scans, tmp_path / "scans"))
+    sens = scans / SCAN_ID / f"{SCAN_ID}.sens"
+    data = sens.read_bytes()
+    if cut is None:
+        # After the compressions: 4 uint32 sizes, depth_shift, the frame count; frame 0's byte sizes end
+        # its 96-byte header.
+        frame_0 = _sens_field_offset(data, "depth compression") + 4 + 16 + 4 + 8
+        colour_bytes, depth_bytes = struct.unpack_from("<QQ", data, frame_0 + 80)
+        end = frame_0 + 96 + colour_bytes + depth_bytes + 40
+    else:
+        end = len(data) - cut
+    sens.write_bytes(data[:end])
+    out = tmp_path / "out"
+    assert_fails_cleanly(import_scannet(scans, out), out, f"{SCAN_ID}.sens", *words)
 
 
 # ---------------------------------------------------------------- evaluation
@@ -289,7 +465,9 @@ def test_colour_is_registered_through_the_depth_camera_not_resized():
     # a colour edge between columns 44 and 45 (u_c = 44.5) falls at u' = 19.5. Colour is area-shrunk by 2
     # (x' = u' + 2.5 in the shrunk image, whose column 22 averages 44 and 45), so columns <= 18 stay black
     # and >= 21 white; a plain resize would put the edge at (44.5 + 0.5) / 2 - 0.5 = 22.
-    export = Export("SensReader/python", (), (40.0, 40.0, 44.5, 29.5), (20.0, 20.0, 19.5, 14.5), 1000.0)
+    export = Export(
+        "SensReader/python", (), (40.0, 40.0, 44.5, 29.5), (20.0, 20.0, 19.5, 14.5), 1000.0, Path("scan")
+    )
     converter = FrameConverter(export, (80, 60), (40, 30), (40, 30))
     colour = np.zeros((60, 80, 3), dtype=np.uint8)
     colour[:, 45:] = 255

@@ -113,8 +113,8 @@ def scannet(
     success_distance: float,
     overwrite: bool,
 ) -> None:
-    """Import ScanNet v2 scans: SCANS is a scan folder (sceneXXXX_YY/ with its SensReader export, mesh,
-    segs.json and aggregation.json) or a folder of them; OUT the dataset folder to write.
+    """Import ScanNet v2 scans: SCANS is a scan folder (sceneXXXX_YY/ with its .sens or its SensReader
+    export, mesh, segs.json and aggregation.json) or a folder of them; OUT the dataset folder to write.
 
     Frames with invalid poses are skipped and counted; stations are grouped from the recorded trajectory,
     which each subtask's route replays; the nav map comes from the mesh."""

@@ -1,9 +1,10 @@
-"""The ScanNet source: ScanNet v2 scan folders after their SensReader export, imported into format v1.
+"""The ScanNet source: ScanNet v2 scan folders as downloaded (the ``.sens`` stream) or with their
+SensReader export, imported into format v1.
 
 ``import_scannet(open_scans(find_scans(SCANS)), OUT, ScanNetConfig(...))`` converts each scan
-(``_scan``): its recorded frames (``_frames``: colour registered to the depth camera at the output size,
-depth in metres, poses in the y-up world, invalid poses skipped and counted), its annotated mesh (``_ply``,
-``_annotation``: instance id = objectId + 1, categories through the label map) and its meta
+(``_scan``): its recorded frames (``_frames``, ``_sens``: colour registered to the depth camera at the output
+size, depth in metres, poses in the y-up world, invalid poses skipped and counted), its annotated mesh
+(``_ply``, ``_annotation``: instance id = objectId + 1, categories through the label map) and its meta
 (``_meta``: axisAlignment, sceneType). The pipeline (``msgnav_replay.dataset.build``) groups the
 trajectory into stations, builds the nav map from the mesh, computes viewpoints and plans episodes whose
 routes replay the recording.

@@ -1,12 +1,16 @@
-"""A scan's exported frames: where they are (two exporter layouts) and their conversion to the output camera.
+"""A scan's recorded frames: where they are (the downloaded ``.sens`` or one of two exporter layouts) and
+their conversion to the output camera.
 
-Layouts (ScanNet's SensReader):
+Layouts: the ``<scan id>.sens`` stream as downloaded (``_sens``), or ScanNet's SensReader export of it:
 
 - python ``reader.py``: ``color/N.jpg``, ``depth/N.png`` (16-bit), ``pose/N.txt``, and
   ``intrinsic/intrinsic_color.txt`` / ``intrinsic_depth.txt``; N unpadded, sorted numerically;
 - c++ ``saveToImages``: ``frame-000000.color.jpg``, ``frame-000000.depth.pgm`` (16-bit PGM),
   ``frame-000000.pose.txt`` and ``_info.txt`` (``m_calibrationColorIntrinsic``,
   ``m_calibrationDepthIntrinsic``, ``m_depthShift``), in the scan folder or one folder below it.
+
+An export, when there is one, is read rather than the ``.sens`` (it is what the user made of it). Each
+frame (:class:`Frame`) gives its pose and images alike whatever its layout.
 
 Depth values are z-depth, ``metres = value / depth_shift`` (1000: millimetres), 0 = no measurement.
 Colour and depth are registered (same centre and field of view, different intrinsics; the extrinsic
@@ -23,12 +27,14 @@ import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
 
 from ...build import RecordedImages, SourceError
 from ._meta import intrinsics, parse_matrix, read_key_values, read_matrix
+from ._sens import read_sens
 
 Intrinsics = tuple[float, float, float, float]
 """(fx, fy, cx, cy) in pixels."""
@@ -36,31 +42,68 @@ Intrinsics = tuple[float, float, float, float]
 _PYTHON_NAME = re.compile(r"^(\d+)\.(jpg|jpeg|png)$", re.IGNORECASE)
 _CPP_NAME = re.compile(r"^frame-(\d+)\.color\.(jpg|jpeg|png)$", re.IGNORECASE)
 EXPECTED_LAYOUTS = (
-    "color/N.jpg, depth/N.png, pose/N.txt and intrinsic/ (SensReader/python reader.py --export_color_images "
+    "the downloaded <scan id>.sens, or its export: color/N.jpg, depth/N.png, pose/N.txt and intrinsic/ "
+    "(SensReader/python reader.py --export_color_images "
     "--export_depth_images --export_poses --export_intrinsics), or frame-NNNNNN.color.jpg, .depth.pgm, "
     ".pose.txt with _info.txt (SensReader/c++)"
 )
 
 
+class Frame(Protocol):
+    """One recorded frame, wherever it is stored."""
+
+    @property
+    def index(self) -> int:
+        """Its frame number (its position in the recording)."""
+
+    def where(self, part: str) -> Path:
+        """What an error about its ``part`` (colour, depth, pose) names."""
+
+    def read_pose(self) -> np.ndarray:
+        """float64 [4, 4] camera-to-world as stored (z-up raw frame; -inf when tracking was lost)."""
+
+    def read_colour(self) -> np.ndarray:
+        """uint8 RGB [H, W, 3]."""
+
+    def read_depth(self) -> np.ndarray:
+        """uint16 [H, W] as stored."""
+
+
 @dataclass(frozen=True)
 class FrameFiles:
+    """A frame of a SensReader export: three files."""
+
     index: int
     """The frame number of the export (its position in the recording)."""
     colour: Path
     depth: Path
     pose: Path
 
+    def where(self, part: str) -> Path:
+        return {"colour": self.colour, "depth": self.depth, "pose": self.pose}[part]
+
+    def read_pose(self) -> np.ndarray:
+        return read_matrix(self.pose)
+
+    def read_colour(self) -> np.ndarray:
+        return read_colour(self.colour)
+
+    def read_depth(self) -> np.ndarray:
+        return read_depth(self.depth)
+
 
 @dataclass(frozen=True)
 class Export:
-    """A scan's exported frames and their calibration."""
+    """A scan's recorded frames and their calibration."""
 
     layout: str
-    frames: tuple[FrameFiles, ...]
+    frames: tuple[Frame, ...]
     """Sorted by index."""
     colour: Intrinsics
     depth: Intrinsics
     depth_shift: float
+    source: Path
+    """What an error about the frames as a whole names (the export's folder, the .sens)."""
 
 
 def _require(path: Path) -> Path:
@@ -91,6 +134,7 @@ def _python_export(scan_dir: Path) -> Export:
         colour=intrinsics(read_matrix(colour_file), file=colour_file),
         depth=intrinsics(read_matrix(depth_file), file=depth_file),
         depth_shift=1000.0,
+        source=scan_dir,
     )
 
 
@@ -131,23 +175,36 @@ def _cpp_export(folder: Path) -> Export:
         colour=intrinsics(colour, file=info_file),
         depth=intrinsics(depth, file=info_file),
         depth_shift=depth_shift,
+        source=folder,
     )
 
 
-def find_export(scan_dir: Path) -> Export:
-    """The scan's exported frames, in whichever layout is there; an error naming both layouts if none."""
+def _sens_stream(path: Path) -> Export:
+    header, frames = read_sens(path)
+    return Export(
+        layout=".sens",
+        frames=frames,
+        colour=header.colour,
+        depth=header.depth,
+        depth_shift=header.depth_shift,
+        source=path,
+    )
+
+
+def find_export(scan_dir: Path, scan_id: str) -> Export:
+    """The scan's frames: its SensReader export in whichever layout is there, else ``<scan id>.sens``; an
+    error naming the layouts if none."""
+    infos = sorted(
+        [scan_dir / "_info.txt"] if (scan_dir / "_info.txt").is_file() else scan_dir.glob("*/_info.txt")
+    )
     if (scan_dir / "color").is_dir():
         export = _python_export(scan_dir)
-    else:
-        infos = sorted(
-            [scan_dir / "_info.txt"] if (scan_dir / "_info.txt").is_file() else scan_dir.glob("*/_info.txt")
-        )
-        if not infos:
-            sens = (
-                " (run ScanNet's SensReader on the .sens file first)" if any(scan_dir.glob("*.sens")) else ""
-            )
-            raise SourceError(scan_dir, f"no exported frames{sens}; expected {EXPECTED_LAYOUTS}")
+    elif infos:
         export = _cpp_export(infos[0].parent)
+    elif (scan_dir / f"{scan_id}.sens").is_file():
+        export = _sens_stream(scan_dir / f"{scan_id}.sens")
+    else:
+        raise SourceError(scan_dir, f"no recorded frames; expected {EXPECTED_LAYOUTS}")
     if not export.frames:
         raise SourceError(scan_dir, f"the {export.layout} export holds no colour frame")
     return export
@@ -302,16 +359,14 @@ class FrameConverter:
         )
         return image[rows[:, None], columns[None, :]].astype(np.uint16)
 
-    def convert(self, files: FrameFiles, instances: np.ndarray | None) -> RecordedImages:
+    def convert(self, frame: Frame, instances: np.ndarray | None) -> RecordedImages:
         """One frame's images at the output size; its colour and depth must have the first frame's sizes."""
-        rgb, depth = read_colour(files.colour), read_depth(files.depth)
-        for path, image, size in (
-            (files.colour, rgb, self.colour_size),
-            (files.depth, depth, self.depth_size),
-        ):
+        rgb, depth = frame.read_colour(), frame.read_depth()
+        for part, image, size in (("colour", rgb, self.colour_size), ("depth", depth, self.depth_size)):
             if (image.shape[1], image.shape[0]) != size:
                 raise SourceError(
-                    path, f"is {image.shape[1]}x{image.shape[0]}, the scan's first frame {size[0]}x{size[1]}"
+                    frame.where(part),
+                    f"is {image.shape[1]}x{image.shape[0]}, the scan's first frame {size[0]}x{size[1]}",
                 )
         return RecordedImages(
             rgb=self.colour(rgb),

@@ -43,22 +43,12 @@ from ._annotation import (
     triangle_instances,
     vertex_instances,
 )
-from ._frames import (
-    Export,
-    FrameConverter,
-    FrameFiles,
-    InstanceExport,
-    find_export,
-    output_intrinsics,
-    read_colour,
-    read_depth,
-)
+from ._frames import Export, Frame, FrameConverter, InstanceExport, find_export, output_intrinsics
 from ._meta import (
     axis_alignment,
     points_to_y_up,
     pose_problem,
     read_key_values,
-    read_matrix,
     room_of_scene_type,
     to_y_up,
 )
@@ -90,6 +80,10 @@ class ScanFiles:
     def aggregation(self) -> Path:
         return self.folder / f"{self.scan_id}.aggregation.json"
 
+    @property
+    def sens(self) -> Path:
+        return self.folder / f"{self.scan_id}.sens"
+
 
 def scan_id_of(folder: Path) -> str | None:
     """The scan id of a folder holding ``<id>_vh_clean_2.ply`` (the folder's name when it matches)."""
@@ -101,14 +95,14 @@ def scan_id_of(folder: Path) -> str | None:
 
 @dataclass(frozen=True)
 class ScanNetScan:
-    """A checked scan: its files, meta facts, frame export and the valid frames' poses (y-up world)."""
+    """A checked scan: its files, meta facts, recorded frames and the valid frames' poses (y-up world)."""
 
     files: ScanFiles
     alignment: np.ndarray
     """axisAlignment (identity when absent)."""
     room: str | None
     export: Export
-    frames: tuple[FrameFiles, ...]
+    frames: tuple[Frame, ...]
     """Frames to import, in recorded order."""
     poses: tuple[np.ndarray, ...]
     """Their camera-to-world poses in the y-up world."""
@@ -271,7 +265,9 @@ def open_scan(folder: Path, *, frame_step: int = 1) -> ScanNetScan:
     else:
         notes.append(f"no meta file {files.meta.name}: no axis alignment, no room")
         alignment, room = np.eye(4), None
-    export = find_export(folder)
+    export = find_export(folder, scan_id)
+    if export.layout != ".sens" and files.sens.is_file():
+        notes.append(f"frames from the {export.layout} export, not from {files.sens.name}")
     instance_export = InstanceExport(folder, scan_id)
     if not instance_export.available:
         notes.append(
@@ -283,7 +279,7 @@ def open_scan(folder: Path, *, frame_step: int = 1) -> ScanNetScan:
         if frame.index % frame_step:
             skipped[SKIPPED_BY_STEP] += 1
             continue
-        pose = read_matrix(frame.pose)
+        pose = frame.read_pose()
         problem = pose_problem(pose)
         if problem is not None:
             skipped[problem] += 1
@@ -291,9 +287,8 @@ def open_scan(folder: Path, *, frame_step: int = 1) -> ScanNetScan:
         frames.append(frame)
         poses.append(to_y_up(pose, alignment))
     if not frames:
-        raise SourceError(export.frames[0].pose.parent, "no frame has a valid pose")
-    first = frames[0]
-    colour, depth = read_colour(first.colour), read_depth(first.depth)
+        raise SourceError(export.source, "no frame has a valid pose")
+    colour, depth = frames[0].read_colour(), frames[0].read_depth()
     return ScanNetScan(
         files=files,
         alignment=alignment,
