@@ -382,6 +382,18 @@ def test_an_export_beside_the_sens_is_read_instead(sens_scans, tmp_path):
     assert f"frames from the SensReader/python export, not from {SCAN_ID}.sens" in opened.notes
 
 
+def test_a_renamed_sens_is_found_and_two_unnamed_ones_are_refused(sens_scans, tmp_path):
+    scan = tmp_path / SCAN_ID
+    shutil.copytree(sens_scans / SCAN_ID, scan)
+    (scan / f"{SCAN_ID}.sens").rename(scan / "recording.sens")
+    assert open_scan(scan).export.source == scan / "recording.sens"
+    shutil.copy(scan / "recording.sens", scan / "second.sens")
+    with pytest.raises(
+        SourceError, match=f"several .sens files \\(recording.sens, second.sens\\) and none is {SCAN_ID}.sens"
+    ):
+        open_scan(scan)
+
+
 def _sens_field_offset(data: bytes, field: str) -> int:
     """Byte offset of a header field: version at 0, name length at 4, the name, 4 x 64 bytes of calibration,
     then colour compression and depth compression (int32 each)."""

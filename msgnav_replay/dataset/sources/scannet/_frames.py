@@ -191,9 +191,22 @@ def _sens_stream(path: Path) -> Export:
     )
 
 
+def _sens_file(scan_dir: Path, scan_id: str) -> Path | None:
+    """``<scan id>.sens``, else the folder's only ``.sens`` (a renamed download); an error if it holds several
+    and none is named after the scan."""
+    named = scan_dir / f"{scan_id}.sens"
+    if named.is_file():
+        return named
+    streams = sorted(scan_dir.glob("*.sens"))
+    if len(streams) > 1:
+        names = ", ".join(path.name for path in streams)
+        raise SourceError(scan_dir, f"several .sens files ({names}) and none is {scan_id}.sens")
+    return streams[0] if streams else None
+
+
 def find_export(scan_dir: Path, scan_id: str) -> Export:
-    """The scan's frames: its SensReader export in whichever layout is there, else ``<scan id>.sens``; an
-    error naming the layouts if none."""
+    """The scan's frames: its SensReader export in whichever layout is there, else its ``.sens``
+    (:func:`_sens_file`); an error naming the layouts if none."""
     infos = sorted(
         [scan_dir / "_info.txt"] if (scan_dir / "_info.txt").is_file() else scan_dir.glob("*/_info.txt")
     )
@@ -201,8 +214,8 @@ def find_export(scan_dir: Path, scan_id: str) -> Export:
         export = _python_export(scan_dir)
     elif infos:
         export = _cpp_export(infos[0].parent)
-    elif (scan_dir / f"{scan_id}.sens").is_file():
-        export = _sens_stream(scan_dir / f"{scan_id}.sens")
+    elif sens := _sens_file(scan_dir, scan_id):
+        export = _sens_stream(sens)
     else:
         raise SourceError(scan_dir, f"no recorded frames; expected {EXPECTED_LAYOUTS}")
     if not export.frames:
