@@ -57,6 +57,8 @@ def _list_as_tuple(value: Any) -> Any:
 
 FloatTuple = Annotated[tuple[float, ...], BeforeValidator(_list_as_tuple)]
 """A tuple of floats, also set by a JSON or TOML list."""
+TextTuple = Annotated[tuple[str, ...], BeforeValidator(_list_as_tuple)]
+"""A tuple of strings, also set by a JSON or TOML list."""
 
 GraphVariant = Literal["m3dsg", "node-only", "text"]
 """Scene-graph variants (paper Table 4): image edges, no edges, text relations."""
@@ -76,6 +78,10 @@ CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
 CACHE_POLICIES: tuple[str, ...] = typing.get_args(CachePolicy)
 
 
+RoomSource = Literal["observed", "ground-truth", "none"]
+"""Where the rooms of the graph's objects (and of the prompts) come from (``PerceptionConfig.rooms``)."""
+ROOM_SOURCES: tuple[str, ...] = typing.get_args(RoomSource)
+
 DEFAULT_PERCEPTION_PLUGIN = "gt"
 
 
@@ -89,6 +95,33 @@ class PerceptionConfig:
     """Detections with fewer mask pixels are dropped."""
     seed: int = 0
     """Seed of the plugin's noise."""
+    rooms: RoomSource | None = None
+    """Where the objects' rooms come from (paper supplementary: rooms are recognised per frame):
+    ``observed``, each frame's room recognised from what the frame shows (the plugin's own
+    ``recognise_room``, else ``msgnav_replay.perception.recognise_room`` over the frame's detections);
+    ``ground-truth``, the dataset's rooms, as the ``gt`` plugin reads them (for analysis: ground truth);
+    ``none``, no rooms in the graph or the prompts. None: :func:`default_room_source` of the model, which
+    the run resolves and records (``ground-truth`` only for a model declaring ``sees_ground_truth``)."""
+    room_types: TextTuple = (
+        "bathroom",
+        "bedroom",
+        "dining room",
+        "hallway",
+        "kitchen",
+        "living room",
+        "office",
+    )
+    """Room types the ``observed`` recogniser chooses from (HM3D's common room types)."""
+    room_margin: float = 0.01
+    """The ``observed`` recogniser names a frame's room only when its score leads the runner-up's by at
+    least this much (else None: unsure); on the sample, 0.01 leaves about a fifth of the frames unnamed and
+    names 55% of the others right (51% of all at 0)."""
+
+
+def default_room_source(sees_ground_truth: bool) -> RoomSource:
+    """``PerceptionConfig.rooms`` when unset: ``ground-truth`` for a model given ground truth (an oracle,
+    ``local/oracle``), else ``observed``; no other model may see the dataset's rooms."""
+    return "ground-truth" if sees_ground_truth else "observed"
 
 
 def perception_config_class(plugin: str) -> type[PerceptionConfig]:
@@ -324,6 +357,15 @@ class MSGNavConfig:
     def to_dict(self) -> dict[str, Any]:
         """{section: {key: value}} and the top-level keys, as :func:`config_from_dict` reads them back."""
         return dataclasses.asdict(self)
+
+
+def with_room_source(config: MSGNavConfig, sees_ground_truth: bool) -> MSGNavConfig:
+    """``config`` with ``perception.rooms`` resolved: kept when set, else :func:`default_room_source` (a
+    copy; ``config`` is not changed)."""
+    if config.perception.rooms is not None:
+        return config
+    perception = dataclasses.replace(config.perception, rooms=default_room_source(sees_ground_truth))
+    return dataclasses.replace(config, perception=perception)
 
 
 class ConfigError(ValueError):

@@ -277,6 +277,9 @@ def eval_command(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
             f"subtasks {figures['subtasks']}"
         )
+    from ..eval import RunFolder, rooms_line
+
+    click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)

@@ -1,4 +1,5 @@
-"""``msgnav-replay graph``: build the M3DSG over a replay and print its statistics (paper 3.2)."""
+"""``msgnav-replay graph``: build the M3DSG over a replay and print its statistics (paper 3.2). The rooms are
+resolved for the config's model as ``eval`` resolves them (``perception.rooms``)."""
 
 from __future__ import annotations
 
@@ -59,19 +60,20 @@ def graph(
     """Build the scene graph of a scene of DATASET over a replay and print its statistics."""
     from ..dataset import Dataset
     from ..graph import (
-        GraphBuilder,
         association_quality,
         count_instance_views,
         graph_statistics,
         save_graph,
         save_top_down,
     )
-    from ..perception import PerceptionError, initial_vocabulary, load_perception, observe
+    from ..perception import PerceptionError, load_perception, observe
+    from ..replay import graph_builder, resolve_rooms
+    from ..vlm import LocalProviderError
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
         plugin_override = () if plugin is None else (f"perception.plugin={plugin}",)
-        config = load_config(config_file, (*overrides, *plugin_override))
+        config = resolve_rooms(load_config(config_file, (*overrides, *plugin_override)))
         if variant is not None:
             config.graph.variant = variant
         data = Dataset(dataset)
@@ -83,7 +85,7 @@ def graph(
                 raise click.ClickException(f"no episode '{episode_id}' in scene '{scene_id}'")
             episode = matches[0]
         perception = load_perception(config.perception.plugin, config.perception, scene)
-        builder = GraphBuilder(config.graph, perception, initial_vocabulary())
+        builder = graph_builder(config, perception)
         records = _replayed_records(scene, episode)
         instance_images = []
         for record in records:
@@ -91,7 +93,7 @@ def graph(
             if frame.instances is not None:
                 instance_images.append(frame.instances)
             builder.add_frame(frame)
-    except (ConfigError, DatasetError, PerceptionError) as error:
+    except (ConfigError, DatasetError, LocalProviderError, PerceptionError) as error:
         raise click.ClickException(str(error)) from None
 
     result: dict = {
@@ -99,6 +101,7 @@ def graph(
         "route": episode_id,
         "variant": config.graph.variant,
         "perception": perception.name,
+        "rooms": config.perception.rooms,
         **graph_statistics(builder.graph),
         "warnings": dict(sorted(builder.warnings.items())),
         "filtered": dict(sorted(builder.filtered.items())),

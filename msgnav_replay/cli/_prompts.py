@@ -75,15 +75,16 @@ def render(
 ) -> None:
     """Render TEMPLATE for EPISODE's subtask at STATION of DATASET: print the text, write the images."""
     from ..perception import PerceptionError
-    from ..vlm import PromptError
+    from ..replay import resolve_rooms
+    from ..vlm import LocalProviderError, PromptError
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
-        config = load_config(config_file, overrides)
+        config = resolve_rooms(load_config(config_file, overrides))
         related_ids = _parse_ids(related) if related is not None else None
         replay = _replay_to_station(dataset, episode_id, subtask_index, station_id, config)
         prompt = _render(replay, template, related_ids, candidate)
-    except (ConfigError, DatasetError, PerceptionError, PromptError) as error:
+    except (ConfigError, DatasetError, LocalProviderError, PerceptionError, PromptError) as error:
         raise click.ClickException(str(error)) from None
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
@@ -97,6 +98,7 @@ def render(
         "subtask": subtask_index,
         "station": station_id,
         "model_called": False,
+        "rooms": config.perception.rooms,
         "images": [
             {"file": f"image_{i:02d}.jpg", "label": image.label, "sha256": image.sha256}
             for i, image in enumerate(prompt.images, start=1)

@@ -17,6 +17,7 @@ from ..eval import (
     default_html_path,
     format_comparison,
     format_summary,
+    rooms_line,
     write_comparison_html,
     write_report,
 )
@@ -63,7 +64,8 @@ def score(run_dir: Path, success_distance: float | None, write: bool, as_json: b
     progress = _run_errors(lambda: folder.completeness(results))
     if write and progress.complete:
         _run_errors(lambda: folder.write_scores(results, decisions, summary))
-    click.echo(dumps_json(summary) if as_json else format_summary(summary))
+    rooms = rooms_line(folder.read_manifest())
+    click.echo(dumps_json(summary) if as_json else format_summary(summary) + (f"\n{rooms}" if rooms else ""))
     if not progress.complete:
         dataset = folder.read_manifest().get("dataset_path", "DATASET")
         raise click.ClickException(

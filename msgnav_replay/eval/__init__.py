@@ -44,7 +44,7 @@ from ._records import (
     from_json,
     to_json,
 )
-from ._report import format_summary, subtask_anchor, write_report
+from ._report import format_summary, rooms_line, subtask_anchor, write_report
 from ._runfolder import (
     NONDETERMINISTIC_DECISION_FIELDS,
     NONDETERMINISTIC_RESULT_COLUMNS,
@@ -101,6 +101,7 @@ __all__ = [
     "results_table",
     "spl",
     "sr_at_thresholds",
+    "rooms_line",
     "subtask_anchor",
     "success_rate",
     "summarize",

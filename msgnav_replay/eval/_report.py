@@ -154,6 +154,8 @@ def write_report(
         .render(
             title=f"msgnav-replay run {run.path.name}",
             manifest=manifest,
+            rooms=manifest.get("rooms") if isinstance(manifest.get("rooms"), dict) else None,
+            rooms_line=rooms_line(manifest),
             manifest_json=json.dumps(manifest, indent=2, sort_keys=True),
             summary=summary,
             goal_types=[
@@ -329,6 +331,25 @@ def html_environment() -> jinja2.Environment:
         frontier_title=frontier_title,
     )
     return environment
+
+
+ROOM_SOURCE_WORDS = {
+    "observed": "recognised per frame from its detections",
+    "ground-truth": "the dataset's",
+    "none": "none in the graph or prompts",
+}
+
+
+def rooms_line(manifest: dict[str, Any]) -> str | None:
+    """Where the run's rooms came from, from the manifest's ``rooms`` (None for a manifest without it):
+    ``rooms: SOURCE (what it means; set in the config | the default for MODEL)`` and its warning, if any."""
+    rooms = manifest.get("rooms")
+    if not isinstance(rooms, dict):
+        return None
+    source = rooms.get("source")
+    how = "set in the config" if rooms.get("explicit") else f"the default for {manifest.get('model', '?')}"
+    line = f"rooms: {source} ({ROOM_SOURCE_WORDS.get(source, '?')}; {how})"
+    return f"{line}. WARNING: {rooms['warning']}" if rooms.get("warning") else line
 
 
 def format_summary(summary: dict[str, Any]) -> str:

@@ -2,7 +2,9 @@
 
 A frame's path (it arrives as the sensor observed it: the replay applies the
 perception plugin's ``observe`` once, where a frame enters): the plugin
-detects objects of the current vocabulary, the detections are lifted to world
+detects objects of the current vocabulary, the detections get the frame's room
+(``perception._rooms``: recognised from the frame, the plugin's ground truth, or
+none, by ``PerceptionConfig.rooms``), the detections are lifted to world
 points (``_lifting``), matched to the global objects and merged into them or
 added as new ones (``_association``), and the frame's objects gain their
 edges (``_edges``). Every ``merge_interval`` frames, rarely seen objects are
@@ -18,9 +20,9 @@ import logging
 from collections import Counter
 from collections.abc import Sequence
 
-from ..config import GraphConfig
+from ..config import GraphConfig, PerceptionConfig, RoomSource
 from ..dataset import Frame
-from ..perception import Detection, Perception, extend_vocabulary
+from ..perception import Detection, Perception, RoomRecogniser, extend_vocabulary, frame_room, with_rooms
 from ._association import match_detections, merge_detection, merge_overlapping, stale_objects
 from ._edges import add_frame_edges
 from ._lifting import LiftedDetection, frame_problem, lift_detection
@@ -39,12 +41,17 @@ class GraphBuilder:
         perception: Perception,
         vocabulary: Sequence[str],
         *,
+        rooms: RoomSource = "observed",
+        room_recogniser: RoomRecogniser | None = None,
         reference_overlap: bool = False,
     ):
         """Args:
         config: graph hyperparameters (variant, theta, voxel size, thresholds).
         perception: a plugin with ``detect(frame, vocabulary)``.
         vocabulary: the initial detection vocabulary (copied; AVU grows ``graph.vocabulary``).
+        rooms: where the detections' rooms come from (``PerceptionConfig.rooms``, resolved).
+        room_recogniser: recognises a frame's room for ``observed`` when the plugin does not (default: the
+            embedded one with ``PerceptionConfig``'s room types).
         reference_overlap: match by the literal per-point nearest neighbour against every object (no
             bounding-box pre-check, no KD-tree); for benchmarks and tests only.
         """
@@ -52,6 +59,10 @@ class GraphBuilder:
         self.perception = perception
         self.graph = SceneGraph(vocabulary=list(vocabulary))
         self.reference_overlap = reference_overlap
+        self.rooms: RoomSource = rooms
+        self.room_recogniser = room_recogniser or RoomRecogniser(
+            PerceptionConfig.room_types, PerceptionConfig.room_margin
+        )
         self.warnings: Counter[str] = Counter()
         """Skipped bad inputs by reason."""
         self.filtered: Counter[str] = Counter()
@@ -71,7 +82,7 @@ class GraphBuilder:
         observed = self._observed(frame)
         if observed is None:
             return []
-        detections = self.perception.detect(observed, list(self.graph.vocabulary))
+        detections = self._detect(observed)
         object_ids = self._integrate(observed, detections, already_detected=set())
         self._mark_integrated(frame.frame_id)
         if self.config.merge_interval > 0 and self.steps % self.config.merge_interval == 0:
@@ -88,13 +99,23 @@ class GraphBuilder:
         observed = self._observed(frame)
         if observed is None:
             return []
-        detections = [
-            d for d in self.perception.detect(observed, list(self.graph.vocabulary)) if d.category in wanted
-        ]
+        detections = [d for d in self._detect(observed) if d.category in wanted]
         already = set(self.objects_in_frame(frame.frame_id))
         object_ids = self._integrate(observed, detections, already_detected=already)
         self._mark_integrated(frame.frame_id)
         return object_ids
+
+    def _detect(self, frame: Frame) -> list[Detection]:
+        """The plugin's detections of the current vocabulary, with their rooms by ``rooms``: the frame's
+        room (recognised over all of them) for ``observed``, the plugin's for ``ground-truth``, none for
+        ``none``."""
+        detections = self.perception.detect(frame, list(self.graph.vocabulary))
+        room = (
+            frame_room(self.perception, self.room_recogniser, frame, detections)
+            if self.rooms == "observed"
+            else None
+        )
+        return with_rooms(detections, self.rooms, room)
 
     def objects_in_frame(self, frame_id: int) -> list[int]:
         """Sorted ids of the objects detected in a frame."""

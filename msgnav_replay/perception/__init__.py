@@ -19,6 +19,7 @@ from ._registry import (
     observe,
     perception_source,
 )
+from ._rooms import RoomRecogniser, frame_room, recognise_room, room_affinity, with_rooms
 from ._types import Detection
 from ._vocabulary import extend_vocabulary, initial_vocabulary
 
@@ -27,9 +28,11 @@ __all__ = [
     "Detection",
     "Perception",
     "PerceptionError",
+    "RoomRecogniser",
     "available_perception",
     "backproject",
     "extend_vocabulary",
+    "frame_room",
     "initial_vocabulary",
     "largest_cluster",
     "lift_mask",
@@ -37,7 +40,10 @@ __all__ = [
     "mask_box",
     "observe",
     "perception_source",
+    "recognise_room",
+    "room_affinity",
     "voxel_centres",
     "voxel_downsample",
     "voxel_keys",
+    "with_rooms",
 ]

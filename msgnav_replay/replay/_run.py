@@ -55,6 +55,7 @@ from ._executors import (
     worker_slots,
 )
 from ._workers import RunSetup
+from ._world import resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -195,19 +196,42 @@ def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
+def room_settings(config: MSGNavConfig, *, explicit: bool) -> dict:
+    """The manifest's ``rooms``: where the resolved ``config`` takes rooms from, whether the config set it
+    (else the model's default), and a warning when the dataset's rooms reach a model not given ground
+    truth."""
+    sees_ground_truth = provider_info(config.vlm.model).sees_ground_truth
+    settings = {
+        "source": config.perception.rooms,
+        "explicit": explicit,
+        "model_sees_ground_truth": sees_ground_truth,
+    }
+    if config.perception.rooms == "ground-truth" and not sees_ground_truth:
+        settings["warning"] = (
+            f"perception.rooms=ground-truth: the dataset's rooms reach {config.vlm.model}, a model not given "
+            "ground truth (for analysis only: its figures are not MSGNav's)"
+        )
+    return settings
+
+
 def build_manifest(
     dataset: Dataset,
     config: MSGNavConfig,
     options: EvalOptions,
     episodes: Sequence[Episode],
     command_line: Sequence[str],
+    *,
+    rooms_explicit: bool = False,
 ) -> dict:
+    """The run's manifest; ``config`` is resolved (``resolve_rooms``), ``rooms_explicit`` says whether
+    ``perception.rooms`` was set before it was."""
     return {
         "tool": "msgnav-replay",
         "command_line": list(command_line),
         "mode": options.mode,
         "config": config.to_dict(),
         "perception_plugin": dataclasses.asdict(perception_source(config.perception.plugin)),
+        "rooms": room_settings(config, explicit=rooms_explicit),
         "dataset_name": dataset.info.name,
         "dataset_path": str(dataset.root.resolve()),
         "dataset_hash": dataset_content_hash(dataset.root),
@@ -281,7 +305,7 @@ def run_evaluation(
                 f"--resume: {dataset.root} is not the dataset this run was made on "
                 f"(content hash differs from {folder.manifest_path})"
             )
-        config = config_from_dict(manifest["config"])
+        config = resolve_rooms(config_from_dict(manifest["config"]))  # an older manifest records no rooms
         options = dataclasses.replace(
             options, mode=manifest.get("mode", "route"), limit=None, episode_ids=None, overwrite=False
         )
@@ -305,10 +329,14 @@ def run_evaluation(
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
         check_before_run(dataset, episodes, config)
+        rooms_explicit = config.perception.rooms is not None
+        config = resolve_rooms(config)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
-        folder.write_manifest(build_manifest(dataset, config, options, episodes, command_line))
+        folder.write_manifest(
+            build_manifest(dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit)
+        )
         paid_before = 0.0
 
     UNRECOVERABLE_STREAK.reset()  # a new run's failures count from 0 (worker processes start at 0)

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ..config import MSGNavConfig
+from ..config import MSGNavConfig, with_room_source
 from ..dataset import Frame, Scene
 from ..graph import GraphBuilder
 from ..navigation import ExploredMap
-from ..perception import initial_vocabulary, load_perception, observe
+from ..perception import RoomRecogniser, initial_vocabulary, load_perception, observe
+from ..vlm import provider_info
 from ._ground_truth import visible_instances
 
 
@@ -30,14 +31,36 @@ def views_of_last_stations(scene: Scene, path_stations: Sequence[int], count: in
     return [r.frame_id for s in reversed(stations) for r in scene.frames_by_station.get(s, [])]
 
 
+def resolve_rooms(config: MSGNavConfig) -> MSGNavConfig:
+    """``config`` with ``perception.rooms`` resolved for its model (``config.with_room_source``: what the
+    model declares, ``sees_ground_truth``, decides the default)."""
+    if config.perception.rooms is not None:
+        return config
+    return with_room_source(config, provider_info(config.vlm.model).sees_ground_truth)
+
+
+def graph_builder(config: MSGNavConfig, perception) -> GraphBuilder:
+    """The graph builder of a resolved ``config`` over ``perception``, from the initial vocabulary."""
+    rooms = config.perception
+    return GraphBuilder(
+        config.graph,
+        perception,
+        initial_vocabulary(),
+        rooms=rooms.rooms,
+        room_recogniser=RoomRecogniser(rooms.room_types, rooms.room_margin),
+    )
+
+
 class ReplayWorld:
     """The scene graph and explored map grown from the views of the stations observed so far."""
 
     def __init__(self, scene: Scene, config: MSGNavConfig, *, track_visibility: bool = False):
+        """``config``'s rooms are resolved here if they are not yet (:func:`resolve_rooms`)."""
+        config = resolve_rooms(config)
         self.scene = scene
         self.config = config
         self.perception = load_perception(config.perception.plugin, config.perception, scene)
-        self.builder = GraphBuilder(config.graph, self.perception, initial_vocabulary())
+        self.builder = graph_builder(config, self.perception)
         self.explored = ExploredMap(scene.navmap, config.navigation)
         self.observed_stations: set[int] = set()
         self.frames_seen: list[int] = []

@@ -7,7 +7,9 @@ outside the initial vocabulary (one AVU added, e.g. "fish tank") also names
 the instances whose category it means (:func:`label_meanings`), as a detector
 prompted with that text would find them; the detection carries the label. It hands
 over no instance ids (association is the graph's job), drops masks smaller
-than ``min_mask_pixels`` and can add seeded noise to measure robustness:
+than ``min_mask_pixels`` and hands over the dataset's room of an instance
+only when ``perception.rooms`` is ``ground-truth`` (analysis; the default for
+an oracle alone). It can add seeded noise to measure robustness:
 missed detections, label confusion between similar categories, mask
 erosion/dilation, multiplicative depth noise and a random-walk pose drift.
 Every random draw is seeded by (seed, frame id[, instance id]), so a frame
@@ -84,7 +86,12 @@ class GroundTruthPerception:
     def __init__(self, config: GroundTruthConfig, scene: Scene):
         self.config = config
         self.categories = {instance_id: record.category for instance_id, record in scene.objects.items()}
-        self.rooms = {instance_id: record.room for instance_id, record in scene.objects.items()}
+        self.rooms = (
+            {instance_id: record.room for instance_id, record in scene.objects.items()}
+            if config.rooms == "ground-truth"
+            else {}
+        )
+        """The dataset's room of each instance, only when ``config.rooms`` says ground-truth."""
         self.scene_categories = sorted(set(self.categories.values()))
         self.warnings: Counter[str] = Counter()
         """Skipped inputs by reason (frames without instance image, unknown instance ids)."""
@@ -153,7 +160,7 @@ class GroundTruthPerception:
             if config.confusion_rate > 0:
                 category = self._confuse(category, allowed, frame.frame_id, instance_id)
             detections.append(
-                Detection(mask=mask, category=category, confidence=1.0, room=self.rooms[instance_id])
+                Detection(mask=mask, category=category, confidence=1.0, room=self.rooms.get(instance_id))
             )
         return detections
 
