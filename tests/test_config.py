@@ -113,6 +113,9 @@ def test_gt_options_are_set_as_perception_keys_as_before(tmp_path):
         "plugin": "gt",
         "min_mask_pixels": 60,
         "seed": 0,
+        "rooms": None,
+        "room_types": ("bathroom", "bedroom", "dining room", "hallway", "kitchen", "living room", "office"),
+        "room_margin": 0.01,
         "miss_rate": 0.2,
         "confusion_rate": 0.0,
         "mask_morphology_px": -1,
@@ -133,7 +136,10 @@ def test_the_perception_keys_are_those_of_the_chosen_plugin_whatever_the_order(t
     assert message.startswith(
         f"{path}: unknown config key 'perception.miss_rate' (valid keys of [perception] "
     )
-    assert "with plugin 'yolo-world': plugin, min_mask_pixels, seed, weights_dir," in message
+    assert (
+        "with plugin 'yolo-world': plugin, min_mask_pixels, seed, rooms, room_types, room_margin, "
+        "weights_dir," in message
+    )
 
 
 def test_a_manifest_from_before_plugin_options_rebuilds_dropping_the_other_plugins_options():

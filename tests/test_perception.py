@@ -119,7 +119,8 @@ def _instance_frame(frame_id: int = 0) -> object:
 
 def test_gt_plugin_reports_only_vocabulary_categories_and_drops_tiny_masks():
     plugin = GroundTruthPerception(
-        GroundTruthConfig(min_mask_pixels=60), _scene({1: "chair", 2: "table", 3: "lamp"})
+        GroundTruthConfig(min_mask_pixels=60, rooms="ground-truth"),
+        _scene({1: "chair", 2: "table", 3: "lamp"}),
     )
     detections = plugin.detect(_instance_frame(), ["chair", "lamp"])
     assert [d.category for d in detections] == ["chair"]  # table out of vocabulary, lamp too small

@@ -80,6 +80,9 @@ def test_a_plugin_from_outside_is_found_configured_and_recorded(tmp_path, monkey
         "plugin": "one-category",
         "min_mask_pixels": 4,
         "seed": 0,
+        "rooms": "ground-truth",  # the oracle's default
+        "room_types": ["bathroom", "bedroom", "dining room", "hallway", "kitchen", "living room", "office"],
+        "room_margin": 0.01,
         "category": "table",
         "confidence": 0.5,
     }
@@ -103,7 +106,7 @@ def test_a_bad_plugin_option_exits_2_with_one_line_in_a_fresh_process(tmp_path):
         "expects a valid number, got str ('high')",
         "perception.miss_rate=0.2": "error: --set perception.miss_rate=0.2: unknown config key "
         "'perception.miss_rate' (valid keys of [perception] with plugin 'one-category': plugin, "
-        "min_mask_pixels, seed, category, confidence)",
+        "min_mask_pixels, seed, rooms, room_types, room_margin, category, confidence)",
     }
     for override, message in cases.items():
         command = [VENV_BIN / "msgnav-replay", "eval", dataset, "--out", tmp_path / "run"]
@@ -120,7 +123,7 @@ def test_a_third_party_gt_replaces_the_builtin(tmp_path, monkeypatch):
     with pytest.raises(
         ConfigError,
         match="valid keys of \\[perception\\] with plugin 'gt': plugin, min_mask_pixels, "
-        "seed, category, confidence\\)",
+        "seed, rooms, room_types, room_margin, category, confidence\\)",
     ):
         load_config(None, ["perception.miss_rate=0.2"])  # the built-in's option is gone with it
     dataset = write_tiny_dataset(tmp_path / "ds")

@@ -181,3 +181,17 @@ def test_the_manifest_and_report_record_the_rooms_and_flag_ground_truth_for_a_no
 
     manifest, _, _ = run("oracle", "vlm.model=local/oracle")
     assert manifest["rooms"] == {"source": "ground-truth", "explicit": False, "model_sees_ground_truth": True}
+
+
+def test_a_plugin_that_recognises_rooms_names_the_frames_room_instead(tiny):
+    scene = Dataset(tiny).scene("tiny0")
+    config = load_config(None, SMALL)
+
+    class RoomDetector(GroundTruthPerception):
+        def recognise_room(self, frame, found):
+            return f"room of frame {frame.frame_id} ({len(found)} detections)"
+
+    plugin = RoomDetector(GroundTruthConfig(min_mask_pixels=1, rooms="observed"), scene)
+    builder = GraphBuilder(config.graph, plugin, ["chair", "table"], rooms="observed")
+    builder.add_frame(scene.load_frame(2))
+    assert {o.room for o in builder.graph.objects.values()} == {"room of frame 2 (2 detections)"}

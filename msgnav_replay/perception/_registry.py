@@ -6,7 +6,10 @@ Object Update; the paper uses YOLO-World + SAM + CLIP). It is a class built as
 ``detect(frame, vocabulary) -> list[Detection]``. It may also define
 ``observe(frame) -> Frame``, the frame as its sensor model sees it (the ``gt``
 plugin adds depth noise and pose drift there), applied once where a frame enters the replay, so the graph
-and the explored map see the same observed frame.
+and the explored map see the same observed frame. A plugin that recognises rooms itself (a detector prompted
+with room types, as the paper's YOLO-World) may define ``recognise_room(frame, detections) -> str | None``:
+with ``perception.rooms=observed`` it names the frame's room instead of the embedded recogniser
+(``_rooms``). The rooms a plugin puts on its detections reach the graph only with ``ground-truth``.
 
 A plugin declares its options as its ``config_class``: a subclass of
 ``PerceptionConfig`` decorated with ``msgnav_replay.config.config_section``,
