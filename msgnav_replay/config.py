@@ -233,6 +233,10 @@ class ReasoningConfig:
     """Frontier images in the explore_frontier prompt (frontiers in the loop's order, nearest first)."""
     max_current_views: int = 7
     """Current views in the find_target prompt (MSGNav takes 7 views per step)."""
+    verify_names_category: bool = False
+    """The verify prompt names the candidate ("The agent went to Object N (category)"). Off, as Prompt 4 of
+    the paper: the prompt gives no identity and the model judges from the views alone whether they show the
+    target."""
 
 
 @config_section

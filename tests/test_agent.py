@@ -198,7 +198,8 @@ def test_avu_adds_the_category_and_the_redetected_object_becomes_the_candidate(s
     # Vocabulary without "table": the gt plugin reports only the chair. find_target's Images 1, 2 are the
     # views 2, 3 (no key images: the chair has no edge), so "Image 1, table" names frame 2, which shows
     # the table.
-    agent, provider = make_agent(scene, make_config(), {}, vocabulary=("chair",))
+    config = make_config(verify_names_category=True)  # the verify prompt names the candidate
+    agent, provider = make_agent(scene, config, {}, vocabulary=("chair",))
     assert {o.category for o in agent.graph.objects.values()} == {"chair"}
     provider.script = {"kss_select": ["0"], "find_target": ["Image 1, Table."], "verify": ["Yes"]}
     outcome = agent.step(inputs(scene, 0))
@@ -358,3 +359,30 @@ def test_verification_shows_the_views_of_the_candidate_not_where_the_agent_stand
     # "recent": the views of the last steps, wherever the agent stands.
     agent, _ = make_agent(scene, make_config(verify_views="recent"), {})
     assert agent.verification_views(step, chair_id(agent)) == [1, 3]
+
+
+def test_verify_prompt_names_no_candidate_unless_configured(scene):
+    # Prompt 4 of the paper gives no identity: the model judges from the views alone.
+    agent, _ = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    prompt, _ = agent.verify_prompt(chair, inputs(scene, 0))
+    assert prompt.context["candidate"] is None
+    assert "Object" not in prompt.text and "went to" not in prompt.text  # (the goal is a chair)
+    assert "These images are the agent's observations from the last steps" in prompt.text
+    named, _ = make_agent(scene, make_config(verify_names_category=True), {})
+    prompt, _ = named.verify_prompt(chair_id(named), inputs(scene, 0))
+    assert f"The agent went to Object {chair_id(named)} (chair)." in prompt.text
+
+
+def test_verify_question_does_not_tell_providers_which_object_is_the_candidate(scene):
+    # Over the same views the question is the same, whichever object the agent went to: neither the prompt
+    # nor the provider context (what local/semantic reads) singles out the candidate or its category.
+    agent, _ = make_agent(scene, make_config(verify_views="recent"), {})
+    chair = chair_id(agent)
+    table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+    step = dataclasses.replace(inputs(scene, 0), recent_frame_ids=[2])  # frame 2 shows both
+    chair_prompt, chair_context = agent.verify_prompt(chair, step)
+    table_prompt, table_context = agent.verify_prompt(table, step)
+    assert chair_prompt.text == table_prompt.text and chair_prompt.context == table_prompt.context
+    assert chair_context == table_context
+    assert chair_context.object_categories == {chair: "chair", table: "table"}

@@ -201,6 +201,25 @@ def test_semantic_verify_needs_the_candidate_in_a_view():
     assert ask(provider, "verify", variables, image_boxes={1: {7: (0, 0, 1, 1)}}) == "No"
 
 
+def test_semantic_verify_without_a_named_candidate_judges_the_detections_in_the_views():
+    # Prompt 4 does not say which object the agent went to: the baseline scores every detection the views
+    # show, by its label, and cannot single out the candidate.
+    variables = {"goal": {"type": "object", "text": "bed"}, "candidate": None, "views": [{"index": 1}]}
+    provider = SemanticBaselineProvider()
+    boxes = {1: {4: (0, 0, 0.5, 1), 7: (0.5, 0, 1, 1)}}
+    shown = {"image_boxes": boxes, "object_categories": {4: "lamp", 7: "bed"}}
+    assert ask(provider, "verify", variables, **shown) == "Yes"
+    no_bed = {"image_boxes": boxes, "object_categories": {4: "lamp", 7: "chair"}}
+    assert ask(provider, "verify", variables, **no_bed) == "No"
+
+
+def test_oracle_verify_without_a_named_candidate_says_yes_when_a_view_shows_a_target():
+    variables = {"goal": {"type": "object", "text": "bed"}, "candidate": None, "views": [{"index": 1}]}
+    boxes = {"image_boxes": {1: {4: (0, 0, 1, 1)}}}
+    assert oracle("verify", variables, context=boxes, target_object_ids=(4,)) == "Yes"
+    assert oracle("verify", variables, context=boxes, target_object_ids=(5,)) == "No"
+
+
 @pytest.mark.parametrize(("goal_colour", "expected"), [((255, 0, 0), "Object 3"), ((0, 0, 255), "Object 4")])
 def test_semantic_image_goal_through_the_client_matches_crops_by_colour(goal_colour, expected):
     # Image 2 holds object 3 (red, left half) and object 4 (blue, right half); the goal image is one colour.

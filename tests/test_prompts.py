@@ -125,6 +125,13 @@ def test_explore_frontier_and_verify_render_their_answer_forms():
     assert "The agent went to Object 4 (sofa)." in verify.text
     assert "Image 2: observation 2 of 2" in verify.text
     assert 'Answer "Yes" or "No"' in verify.text
+    unnamed = render_question(
+        "verify",
+        {"goal": OBJECT_GOAL, "candidate": None, "views": [{"index": 1}]},
+        [shot(1)],
+        PromptConfig(),
+    )
+    assert "Object" not in unnamed.text and "Image 1: observation 1 of 1" in unnamed.text
 
 
 def test_missing_variable_is_an_error_naming_it():

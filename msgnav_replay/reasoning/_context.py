@@ -45,8 +45,11 @@ class QuestionContext:
     """{object id: sorted categories of its graph neighbours}."""
     vocabulary: tuple[str, ...] = ()
     """The detector's vocabulary now."""
-    candidate_room: str | None = None
-    """Verification: the candidate object's room, when the graph knows one."""
+    object_categories: dict[int, str] = field(default_factory=dict)
+    """Verification: {object id: its category} of the objects boxed in the views (the labels of the
+    detections shown, not which of them the agent went to)."""
+    object_rooms: dict[int, str] = field(default_factory=dict)
+    """Verification: {object id: its room} of the objects boxed in the views whose room the graph knows."""
     frontier_categories: dict[int, tuple[str, ...]] = field(default_factory=dict)
     """{image position: sorted categories of the objects seen in that frontier image}."""
     frontier_ids: dict[int, int] = field(default_factory=dict)

@@ -326,7 +326,10 @@ class MSGNavAgent:
 
     # ------------------------------------------------------------------------------------------ verify
     def verify_prompt(self, candidate: int, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
-        """Prompt 4: the candidate and the views :meth:`verification_views` picks, oldest first."""
+        """Prompt 4: the views :meth:`verification_views` picks, oldest first; the candidate is named only
+        with ``reasoning.verify_names_category`` (the paper's prompt gives no identity). Providers get the
+        detections boxed in the views (ids, boxes, categories, rooms, neighbours), never which of them is
+        the candidate."""
         graph = self.graph
         images = self._goal_images(inputs)
         image_boxes: dict[int, dict[int, NormalisedBox]] = {}
@@ -341,17 +344,19 @@ class MSGNavAgent:
             images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
             image_boxes[len(images)] = _normalised_boxes(boxes, frame.rgb.shape)
             views.append({"index": len(images)})
-        candidate_object = graph.objects[candidate]
+        named = self.config.reasoning.verify_names_category
         variables = {
             "goal": self.goal_variables(inputs.goal),
-            "candidate": {"id": candidate, "category": candidate_object.category},
+            "candidate": {"id": candidate, "category": graph.objects[candidate].category} if named else None,
             "views": views,
         }
+        seen = {i for boxes in image_boxes.values() for i in boxes}
         context = self._provider_context(
             inputs,
             image_boxes=image_boxes,
-            object_neighbors=self._neighbour_categories({candidate}),
-            candidate_room=candidate_object.room,
+            object_neighbors=self._neighbour_categories(seen),
+            object_categories={i: graph.objects[i].category for i in sorted(seen)},
+            object_rooms={i: graph.objects[i].room for i in sorted(seen) if graph.objects[i].room},
         )
         return self._render("verify", variables, images), context
 

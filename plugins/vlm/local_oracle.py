@@ -9,7 +9,9 @@ Answers: ``kss_select`` names the fewest informative objects, as Prompt 1 asks (
 targets when they are in the graph), at most top-k; ``find_target`` names a shown target object (smallest
 id), else, when AVU applies (a shown image shows the target but its category is not in the vocabulary),
 ``Image <i>, <category>``, else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to
-the goal; ``verify`` says ``Yes`` iff the candidate is a target object.
+the goal; ``verify`` says ``Yes`` iff the candidate is a target object when the prompt names it, else (Prompt
+4 as the paper has it: no identity, the views alone) iff a view shows a target object (its box is in the
+view).
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class OracleProvider:
     """Perfect answers from ``QuestionContext.ground_truth``; an error when it is missing."""
 
     label = LABEL
-    version = "3"
+    version = "4"
     """Part of the reply cache key: bump when the answer rules change."""
     sees_ground_truth = True
     """The decision step gives this provider the subtask's ground truth."""
@@ -73,8 +75,16 @@ class OracleProvider:
         if template == "explore_frontier":
             return self._explore_frontier(variables, truth, context)
         if template == "verify":
-            return "Yes" if int(variables["candidate"]["id"]) in targets else "No"
+            return "Yes" if self._verified(variables, targets, context) else "No"
         raise ValueError(f"{LABEL}: no answer rule for template '{template}'")
+
+    @staticmethod
+    def _verified(variables: dict, targets: set[int], context: QuestionContext) -> bool:
+        """The named candidate is a target; unnamed: a target object is boxed in one of the views."""
+        candidate = variables.get("candidate")
+        if candidate:
+            return int(candidate["id"]) in targets
+        return any(targets & set(boxes) for boxes in context.image_boxes.values())
 
     @staticmethod
     def _find_target(variables: dict, targets: set[int], truth: OracleTruth, context: QuestionContext) -> str:

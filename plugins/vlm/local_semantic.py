@@ -12,8 +12,11 @@ answers in the same text format a VLM would, so it travels the same render, cach
   shows no crops); ``find_target``: ``Object <id>`` of the best shown object when its score passes the
   threshold, else ``Continue Exploration`` (it never proposes new categories: it cannot see them);
   ``explore_frontier``: the frontier whose visible categories (provider context) are most similar to the goal
-  (image goals: the frontier image most similar in colour); ``verify``: ``Yes`` when the candidate's score
-  passes the verification threshold and it is seen in one of the views.
+  (image goals: the frontier image most similar in colour); ``verify``: ``Yes`` when an object detected in
+  the views (the named candidate, when the prompt names it) passes the verification threshold. The verify
+  prompt does not say which object the agent went to (Prompt 4), so neither does the provider context: the
+  baseline, standing in for a model that sees the views, scores the detections boxed in them (their labels,
+  rooms and neighbours, what the scene graph knows of what the images show).
 """
 
 from __future__ import annotations
@@ -116,7 +119,7 @@ class SemanticBaselineProvider:
     """Image goals: histogram intersection needed to name an object (find_target) or to verify it."""
 
     label = LABEL
-    version = "2"
+    version = "3"
     """Part of the reply cache key: bump when the answer rules change."""
 
     def complete(self, messages: Sequence[dict], request: ProviderRequest) -> str:
@@ -215,17 +218,27 @@ class SemanticBaselineProvider:
 
     # verify ------------------------------------------------------------------------------------------
     def _verify(self, messages, variables, context) -> str:
-        candidate = variables["candidate"]
+        """Over the objects boxed in the views: the named candidate only (``verify_names_category``), else
+        every one, as a model that sees the views judges whatever they show; ``Yes`` when the best score
+        passes the bar."""
         view_boxes = context.image_boxes
-        seen_in = [i for i in sorted(view_boxes) if candidate["id"] in view_boxes[i]]
-        if not seen_in:
+        seen = sorted({object_id for boxes in view_boxes.values() for object_id in boxes})
+        categories = context.object_categories
+        candidate = variables.get("candidate")
+        if candidate:
+            seen = [i for i in seen if i == candidate["id"]]
+            categories = {candidate["id"]: candidate["category"]}
+        if not seen:
             return "No"
         if variables["goal"]["type"] == "image":
-            score = float(self._colour_scores(prompt_images(messages), [candidate["id"]], context)[0])
+            score = float(np.max(self._colour_scores(prompt_images(messages), seen, context)))
             return "Yes" if score >= self.colour_threshold else "No"
-        neighbours = context.object_neighbors.get(candidate["id"], ())
-        phrase = object_phrase(candidate["category"], context.candidate_room, neighbours)
-        score = float(text_scores(variables["goal"]["text"], [candidate["category"]], [phrase])[0])
+        labels = [categories.get(i, "") for i in seen]
+        phrases = [
+            object_phrase(label, context.object_rooms.get(i), context.object_neighbors.get(i, ()))
+            for i, label in zip(seen, labels, strict=True)
+        ]
+        score = float(np.max(text_scores(variables["goal"]["text"], labels, phrases)))
         return "Yes" if score >= self._text_threshold(variables, self.verify_threshold) else "No"
 
     def _text_threshold(self, variables: dict, category_threshold: float) -> float:
