@@ -232,6 +232,7 @@ def test_semantic_image_goal_through_the_client_matches_crops_by_colour(goal_col
         "goal": {"type": "image", "text": "the object shown in the goal image"},
         "objects": [{"id": 3, "category": "box", "room": None}, {"id": 4, "category": "box", "room": None}],
         "images": [{"index": 2, "objects": [{"id": 3, "category": "box"}, {"id": 4, "category": "box"}]}],
+        "relations": [],
         "views": [],
         "memory": [],
         "allow_new_category": True,

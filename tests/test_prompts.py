@@ -46,6 +46,7 @@ def find_target_variables(**overrides):
             {"id": 8, "category": "tv", "room": None},
         ],
         "images": [{"index": 1, "objects": [{"id": 5, "category": "sofa"}, {"id": 8, "category": "tv"}]}],
+        "relations": [],
         "views": [{"index": 2, "objects": []}],
         "memory": [],
         "allow_new_category": True,
@@ -64,6 +65,7 @@ def test_kss_select_lists_the_compressed_graph_and_top_k():
             {"id": 1, "category": "chair", "room": "kitchen", "neighbors": [2, 3]},
             {"id": 2, "category": "table", "room": None, "neighbors": []},
         ],
+        "relations": [],
         "top_k": 20,
     }
     prompt = render_question("kss_select", variables, [], PromptConfig())
@@ -135,7 +137,7 @@ def test_explore_frontier_and_verify_render_their_answer_forms():
 
 
 def test_missing_variable_is_an_error_naming_it():
-    variables = {"goal": OBJECT_GOAL, "objects": []}
+    variables = {"goal": OBJECT_GOAL, "objects": [], "relations": []}
     with pytest.raises(PromptError, match=r"kss_select.*'top_k' is undefined"):
         render_question("kss_select", variables, [], PromptConfig())
 

@@ -32,7 +32,7 @@ from ._context import NormalisedBox, OracleTruth, QuestionContext
 from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
 from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update, box_area
 from .clr import DecisionMemory
-from .kss import KeySubgraph, compress_graph, covered_graph, full_graph, key_subgraph
+from .kss import KeySubgraph, Relation, all_relations, compress_graph, covered_graph, full_graph, key_subgraph
 
 if TYPE_CHECKING:
     from ..config import MSGNavConfig, PromptConfig
@@ -230,10 +230,11 @@ class MSGNavAgent:
         return key_subgraph(self.graph, related, kss.max_images)
 
     def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
-        """Prompt 1: the compressed graph and top-k."""
+        """Prompt 1: the compressed graph (with its text relations in the ``text`` variant) and top-k."""
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": compress_graph(self.graph),
+            "relations": self._relation_entries(all_relations(self.graph)),
             "top_k": self.config.kss.top_k,
         }
         images = self._goal_images(inputs)
@@ -276,6 +277,7 @@ class MSGNavAgent:
             "goal": self.goal_variables(inputs.goal),
             "objects": [self._object_entry(i) for i in subgraph.object_ids],
             "images": key_images,
+            "relations": self._relation_entries(subgraph.relations),
             "views": views,
             "memory": self.memory.for_prompt(),
             "allow_new_category": self.config.reasoning.avu,
@@ -478,6 +480,20 @@ class MSGNavAgent:
     def _object_entry(self, object_id: int) -> dict:
         obj = self.graph.objects[object_id]
         return {"id": object_id, "category": obj.category, "room": obj.room}
+
+    def _relation_entries(self, relations: Sequence[Relation]) -> list[dict]:
+        """The templates' ``relations``: ``{"subject": {id, category}, "relation", "object": {id, category}}``
+        per text relation (``text`` variant)."""
+        objects = self.graph.objects
+
+        def named(object_id: int) -> dict:
+            return {"id": object_id, "category": objects[object_id].category}
+
+        return [
+            {"subject": named(subject), "relation": word, "object": named(target)}
+            for subject, word, target in relations
+            if subject in objects and target in objects
+        ]
 
     def _neighbour_categories(self, object_ids: set[int]) -> dict[int, tuple[str, ...]]:
         graph = self.graph

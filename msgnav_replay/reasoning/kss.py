@@ -10,6 +10,10 @@
 :func:`full_graph` is the counterpart without KSS (``--no-kss``, and the baseline of the token comparison):
 the whole graph, every object and every image; :func:`covered_graph` keeps every object but shows each edge
 once, through the same greedy cover without a cap.
+
+In the ``text`` variant of the graph (paper Table 4, the traditional graph) the edges are text relations
+(``SceneGraph.relations``) and there are no images: neighbours come from the relations, and the key
+subgraph carries the relations touching ``O_rel`` as words instead of images.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ if TYPE_CHECKING:
     from ..graph import SceneGraph
 
 Edge = tuple[int, int]
+Relation = tuple[int, str, int]
+"""(subject id, relation word, object id), e.g. (3, "on", 7): a text edge of the ``text`` variant."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,8 @@ class KeySubgraph:
     """The cap in force (None = no cap)."""
     dropped_related_ids: tuple[int, ...] = field(default=())
     """Ids of ``O_rel`` that are not objects of the graph."""
+    relations: tuple[Relation, ...] = ()
+    """Text relations of the key edges (``text`` variant; empty otherwise), by object pair."""
 
     @property
     def frame_ids(self) -> tuple[int, ...]:
@@ -65,8 +73,9 @@ class KeySubgraph:
 
 def compress_graph(graph: SceneGraph) -> list[dict]:
     """Compress: ``o_i -> {id, category, room, neighbours}`` with neighbours
-    ``{ID_j | (ID_i, ID_j) in dom(E)}``, sorted by id (the ``kss_select`` template's ``objects``)."""
-    neighbours = _adjacency(graph.edges)
+    ``{ID_j | (ID_i, ID_j) in dom(E)}`` (or a text relation), sorted by id (the ``kss_select`` template's
+    ``objects``)."""
+    neighbours = _adjacency([*graph.edges, *graph.relations])
     return [
         {
             "id": object_id,
@@ -94,7 +103,8 @@ def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int 
         (related if object_id in graph.objects else dropped).append(object_id)
     related_set = set(related)
     uncovered = {edge for edge in graph.edges if edge[0] in related_set or edge[1] in related_set}
-    neighbours = {a if b in related_set else b for a, b in uncovered} - related_set
+    related_pairs = sorted(pair for pair in graph.relations if related_set.intersection(pair))
+    neighbours = {a if b in related_set else b for a, b in uncovered.union(related_pairs)} - related_set
     candidate_frames = sorted({frame_id for edge in uncovered for frame_id in graph.edges[edge]})
     images, left = greedy_image_cover(graph.frame_pairs, uncovered, candidate_frames, max_images)
     return KeySubgraph(
@@ -105,6 +115,7 @@ def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int 
         candidate_images=len(candidate_frames),
         max_images=max_images,
         dropped_related_ids=tuple(dropped),
+        relations=tuple(graph.relations[pair] for pair in related_pairs),
     )
 
 
@@ -118,7 +129,13 @@ def full_graph(graph: SceneGraph) -> KeySubgraph:
         for frame_id in sorted(graph.frame_pairs)
         if graph.frame_pairs[frame_id]
     )
-    return KeySubgraph(related_ids=all_ids, object_ids=all_ids, images=images, candidate_images=len(images))
+    return KeySubgraph(
+        related_ids=all_ids,
+        object_ids=all_ids,
+        images=images,
+        candidate_images=len(images),
+        relations=all_relations(graph),
+    )
 
 
 def covered_graph(graph: SceneGraph, max_images: int | None = None) -> KeySubgraph:
@@ -135,7 +152,13 @@ def covered_graph(graph: SceneGraph, max_images: int | None = None) -> KeySubgra
         uncovered_edges=tuple(sorted(left)),
         candidate_images=len(candidate_frames),
         max_images=max_images,
+        relations=all_relations(graph),
     )
+
+
+def all_relations(graph: SceneGraph) -> tuple[Relation, ...]:
+    """Every text relation of the graph, by object pair (empty unless the variant is ``text``)."""
+    return tuple(graph.relations[pair] for pair in sorted(graph.relations))
 
 
 def greedy_image_cover(
