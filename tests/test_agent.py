@@ -179,6 +179,9 @@ def test_verified_target_ends_the_step_and_key_images_come_from_the_cover(scene)
     assert sorted(outcome.key_object_ids) == sorted(agent.graph.objects)
     # Image 1 = key frame 2, Images 2-3 = current views 2, 3; verification shows the step's views 2, 3.
     assert outcome.calls[1].answer.images_sent == 3 and outcome.calls[2].answer.images_sent == 2
+    # The paper's images per query counts the key image only (not the views): 1 of the 3 images.
+    assert [call.key_images for call in outcome.calls] == [None, 1, None]
+    assert not outcome.calls[1].capped
 
 
 def test_switches_turn_calls_off(scene):

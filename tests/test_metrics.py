@@ -15,8 +15,9 @@ from msgnav_replay.eval import (
     check_recorded_scores,
     check_spl_not_above_sr,
     deterministic_summary,
-    images_per_query,
+    images_per_prompt,
     is_success,
+    key_images_per_query,
     rescore,
     spl,
     summarize,
@@ -120,12 +121,38 @@ def test_empty_goal_type_has_no_rates():
     }
 
 
-def test_vlm_totals_and_images_per_query():
+def test_vlm_totals_and_images_per_prompt():
     vlm = summarize(hand_made_results(), 0.25)["vlm"]
     # 3 + 5 images over 2 + 2 calls
-    assert vlm["images_per_query"] == 2.0
+    assert vlm["images_per_prompt"] == 2.0
     assert (vlm["calls"], vlm["tokens_in"], vlm["cost_usd"]) == (4, 30, 0.75)
-    assert images_per_query(0, 0) is None
+    assert images_per_prompt(0, 0) is None
+
+
+def test_key_images_per_query_counts_only_the_scene_graph_images_of_find_target_prompts():
+    # Subtask A: 2 find_target prompts with 3 + 4 key images (goal images, views and the other prompts'
+    # images are in images_sent, not here), one cut by the cap; B: 1 prompt with 2 key images.
+    # Paper figure: (3 + 4 + 2) / (2 + 1) = 3.0 key images per query.
+    a_calls = {"kss_select": 2, "find_target": 2, "verify": 1}
+    b_calls = {"kss_select": 1, "find_target": 1}
+    results = [
+        make_result("e0", 0, "object", 0.1, 2.0, 4.0, images_sent=20, vlm_calls=5,
+                    vlm_calls_by_template=a_calls, key_images=7, capped_queries=1),
+        make_result("e0", 1, "object", 0.3, 1.0, 1.0, images_sent=9, vlm_calls=2,
+                    vlm_calls_by_template=b_calls, key_images=2, capped_queries=0),
+    ]  # fmt: skip
+    summary = summarize(results, 0.25)
+    assert summary["kss"] == {
+        "find_target_queries": 3,
+        "key_images": 9,
+        "key_images_per_query": 3.0,
+        "capped_queries": 1,
+    }
+    assert summary["vlm"]["images_per_prompt"] == 29 / 7  # every image of every prompt
+    # A run recorded before the key images were counted has no such figure (not a 0).
+    old = summarize(hand_made_results(), 0.25)["kss"]
+    assert old["key_images"] is None and old["key_images_per_query"] is None and old["capped_queries"] is None
+    assert key_images_per_query(5, 0) is None
 
 
 def test_frontier_regret_is_weighted_by_choices():

@@ -18,6 +18,18 @@ from msgnav_replay.eval._runfolder import dumps_json
 from msgnav_replay.replay._run import dataset_content_hash
 
 OLD_RUN = Path(__file__).parent / "data" / "run-a0189cf"
+UNCOUNTED = {"key_images": None, "capped_queries": None}
+"""Result fields the old run did not record: None, not 0 (the key images were not counted then)."""
+
+
+def upgraded_summary(old: dict) -> dict:
+    """The old summary.json as today's layout holds the same figures (summary format 2): the all-prompts
+    images per query renamed ``images_per_prompt``, and the KSS figures the old records cannot give."""
+    vlm = dict(old["vlm"])
+    vlm["images_per_prompt"] = vlm.pop("images_per_query")
+    queries = vlm["calls_by_template"].get("find_target", 0)
+    kss = {"find_target_queries": queries, "key_images": None, "key_images_per_query": None}
+    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
 
 
 @pytest.fixture
@@ -26,9 +38,10 @@ def old_run(tmp_path) -> Path:
     return Path(shutil.copytree(OLD_RUN, tmp_path / "run"))
 
 
-def test_old_episode_files_rewrite_byte_for_byte_but_for_the_frontier_image_numbers(old_run):
+def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(old_run):
     # Written again, an old episode file is the same bytes with one key more per trace step:
-    # frontier_images, empty (those runs did not keep the numbers).
+    # frontier_images, empty (those runs did not keep the numbers), and two per result: key_images and
+    # capped_queries, null (not counted then).
     folder = RunFolder(old_run)
     for path in sorted(folder.episodes_dir.glob("*.json")):
         old = json.loads(path.read_text())
@@ -36,24 +49,29 @@ def test_old_episode_files_rewrite_byte_for_byte_but_for_the_frontier_image_numb
         for trace in old["traces"]:
             for step in trace["steps"]:
                 step["frontier_images"] = []
+        for result in old["results"]:
+            result.update(UNCOUNTED)
         rewritten = dumps_json(to_json(folder.read_episode_file(path)), indent=None) + "\n"
         assert rewritten == dumps_json(old, indent=None) + "\n", path.name
 
 
-def test_finalize_of_an_old_run_rewrites_its_files_unchanged(old_run):
+def test_finalize_of_an_old_run_rewrites_its_figures_unchanged(old_run):
     RunFolder(old_run).finalize()
-    for name in ("decisions.jsonl", "summary.json"):
-        assert (old_run / name).read_bytes() == (OLD_RUN / name).read_bytes(), name
+    assert (old_run / "decisions.jsonl").read_bytes() == (OLD_RUN / "decisions.jsonl").read_bytes()
+    summary = (old_run / "summary.json").read_text()
+    assert summary == dumps_json(upgraded_summary(json.loads((OLD_RUN / "summary.json").read_text()))) + "\n"
     old, new = pq.read_table(OLD_RUN / "results.parquet"), pq.read_table(old_run / "results.parquet")
-    assert new.schema.equals(old.schema) and new.equals(old)
-    assert RESULTS_SCHEMA.equals(old.schema)  # same column names, order, arrow types and nullability
+    # Today's columns (names, order, arrow types, nullability): the old ones and two null counts.
+    assert RESULTS_SCHEMA.equals(new.schema)
+    assert new.drop_columns(list(UNCOUNTED)).equals(old)
+    assert all(new.column(name).null_count == new.num_rows for name in UNCOUNTED)
 
 
 def test_score_report_and_compare_read_an_old_run(old_run):
     runner = CliRunner()
     scored = runner.invoke(main, ["score", str(old_run), "--json"])
     assert scored.exit_code == 0, scored.output
-    assert json.loads(scored.output) == json.loads((OLD_RUN / "summary.json").read_text())
+    assert json.loads(scored.output) == upgraded_summary(json.loads((OLD_RUN / "summary.json").read_text()))
     reported = runner.invoke(main, ["report", str(old_run)])
     assert reported.exit_code == 0, reported.output
     assert (old_run / "report.html").read_text().count('<section class="subtask"') == 3
@@ -105,4 +123,4 @@ def test_resume_of_an_old_run_keeps_its_finished_episodes_and_replays_the_missin
     assert [{k: v for k, v in r.items() if k not in counters} for r in rows(old_run, "tiny0-e1")] == [
         {k: v for k, v in r.items() if k not in counters} for r in rows(fresh, "tiny0-e1")
     ]
-    assert rows(old_run, "tiny0-e0") == rows(OLD_RUN, "tiny0-e0")
+    assert rows(old_run, "tiny0-e0") == [{**row, **UNCOUNTED} for row in rows(OLD_RUN, "tiny0-e0")]

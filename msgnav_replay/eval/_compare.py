@@ -61,7 +61,8 @@ LOWER_IS_BETTER = frozenset(
         "vlm.requests",
         "vlm.tokens_in",
         "vlm.tokens_out",
-        "vlm.images_per_query",
+        "vlm.images_per_prompt",
+        "kss.key_images_per_query",
         "vlm.invalid_answers",
         "vlm.fallbacks",
         "vlm.cost_usd",
@@ -247,12 +248,13 @@ def metric_deltas(summary_a: dict[str, Any], summary_b: dict[str, Any]) -> list[
             "cache_hits",
             "tokens_in",
             "tokens_out",
-            "images_per_query",
+            "images_per_prompt",
             "invalid_answers",
             "fallbacks",
             "cost_usd",
         )
     ]
+    names += ["kss.key_images_per_query", "kss.capped_queries"]
     names += ["frontier_regret_m.mean"]
     return [MetricDelta(name, _lookup(summary_a, name), _lookup(summary_b, name)) for name in names]
 

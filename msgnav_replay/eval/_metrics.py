@@ -24,8 +24,9 @@ from ._records import DecisionRecord, SubtaskResult
 SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
 """Success distances (m) of the threshold sweep, as the paper's Table 5."""
 
-SUMMARY_FORMAT = 1
-"""Version of the ``summary.json`` layout."""
+SUMMARY_FORMAT = 2
+"""Version of the ``summary.json`` layout (2: ``vlm.images_per_query`` became ``vlm.images_per_prompt``,
+and the ``kss`` figures came)."""
 
 _TOLERANCE = 1e-9
 _LENGTH_TOLERANCE = 1e-6
@@ -146,9 +147,17 @@ def check_geodesic_bound(label: str, geodesic_m: float, straight_line_m: float) 
         )
 
 
-def images_per_query(images_sent: int, vlm_calls: int) -> float | None:
-    """Images per query = images sent / VLM calls; None without calls (paper: about 4 with KSS)."""
+def images_per_prompt(images_sent: int, vlm_calls: int) -> float | None:
+    """Images per prompt = images sent / VLM calls, over every question (goal images, key images, views,
+    frontier images); None without calls. Not the paper's figure: see :func:`key_images_per_query`."""
     return images_sent / vlm_calls if vlm_calls else None
+
+
+def key_images_per_query(key_images: int | None, find_target_queries: int) -> float | None:
+    """The paper's images per query (3.3.1, "about 4 images per query" with KSS) = scene-graph images in
+    the find_target prompts / find_target prompts (goal image and current views left out); None without
+    such a prompt or when the images were not counted."""
+    return key_images / find_target_queries if find_target_queries and key_images is not None else None
 
 
 def weighted_frontier_regret(results: Sequence[SubtaskResult]) -> float | None:
@@ -194,7 +203,7 @@ def navigation_metrics(
 
 
 def vlm_totals(results: Sequence[SubtaskResult]) -> dict[str, Any]:
-    """Sums of the VLM counters over the subtasks, calls per template, and images per query."""
+    """Sums of the VLM counters over the subtasks, calls per template, and images per prompt."""
     by_template: Counter[str] = Counter()
     for result in results:
         by_template.update(result.vlm_calls_by_template)
@@ -207,12 +216,27 @@ def vlm_totals(results: Sequence[SubtaskResult]) -> dict[str, Any]:
         "tokens_in": sum(r.tokens_in for r in results),
         "tokens_out": sum(r.tokens_out for r in results),
         "images_sent": images,
-        "images_per_query": images_per_query(images, calls),
+        "images_per_prompt": images_per_prompt(images, calls),
         "invalid_answers": sum(r.invalid_answers for r in results),
         "repairs": sum(r.repairs for r in results),
         "fallbacks": sum(r.fallbacks for r in results),
         "cost_usd": math.fsum(r.cost_usd for r in results),
         "calls_by_template": dict(sorted(by_template.items())),
+    }
+
+
+def kss_totals(results: Sequence[SubtaskResult]) -> dict[str, Any]:
+    """The key-subgraph figures of the find_target prompts: their number, the key images they carried and
+    :func:`key_images_per_query`, and how many the ``kss.max_images`` cap cut; the counts are None when a
+    subtask did not record them (a run written before they were counted)."""
+    queries = sum(r.vlm_calls_by_template.get("find_target", 0) for r in results)
+    counted = all(r.key_images is not None and r.capped_queries is not None for r in results)
+    key_images = sum(r.key_images or 0 for r in results) if counted else None
+    return {
+        "find_target_queries": queries,
+        "key_images": key_images,
+        "key_images_per_query": key_images_per_query(key_images, queries),
+        "capped_queries": sum(r.capped_queries or 0 for r in results) if counted else None,
     }
 
 
@@ -275,6 +299,7 @@ def summarize(
             "choices": sum(r.frontier_choices for r in results),
         },
         "vlm": vlm_totals(results),
+        "kss": kss_totals(results),
         "failed_episodes": list(failed_episodes),
         "errors": sum(r.error is not None for r in results),
         "timing": timing(results, decisions),

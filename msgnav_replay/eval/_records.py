@@ -121,6 +121,13 @@ class SubtaskResult(Record):
     """Completion tokens over the subtask's calls."""
     images_sent: Count = 0
     """Images attached to the subtask's prompts."""
+    key_images: Count | None = None
+    """Scene-graph images in the subtask's find_target prompts: the key images of KSS (the whole graph's
+    with KSS off), not the goal image nor the current views; None in runs recorded before they were
+    counted."""
+    capped_queries: Count | None = None
+    """find_target prompts whose key images the ``kss.max_images`` cap cut (key edges left without an
+    image); None in runs recorded before they were counted."""
     cache_hits: Count = 0
     """Calls answered by the reply cache."""
     invalid_answers: Count = 0

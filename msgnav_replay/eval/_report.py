@@ -40,6 +40,7 @@ from ._drawing import (
     svg_number,
     threshold_curve,
 )
+from ._metrics import SUMMARY_FORMAT
 from ._records import DecisionRecord, SubtaskResult, SubtaskTrace, TraceStep
 from ._runfolder import REPORT_HTML, SUMMARY_JSON, RunFolder, episode_slug, write_atomic
 
@@ -186,10 +187,14 @@ def write_report(
 
 
 def _summary(run: RunFolder) -> dict:
-    """summary.json when present, else computed from the records at the run's success distance."""
-    if (run.path / SUMMARY_JSON).is_file():
-        return run.read_summary()
-    return run.score()[2]
+    """summary.json when present in today's layout, else computed from the records (at the success distance
+    of an older summary.json, else the run's)."""
+    if not (run.path / SUMMARY_JSON).is_file():
+        return run.score()[2]
+    summary = run.read_summary()
+    if summary.get("format") == SUMMARY_FORMAT:
+        return summary
+    return run.score(success_distance=summary.get("success_distance"))[2]
 
 
 def _load_navmaps(
@@ -348,12 +353,18 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines.append(
         "SR at threshold: " + "  ".join(f"{k} m {fraction(v)}" for k, v in summary["sr_at_threshold"].items())
     )
-    vlm = summary["vlm"]
-    per_query = "-" if vlm["images_per_query"] is None else f"{vlm['images_per_query']:.2f}"
+    vlm, kss = summary["vlm"], summary["kss"]
+    per_prompt = "-" if vlm["images_per_prompt"] is None else f"{vlm['images_per_prompt']:.2f}"
     lines.append(
         f"VLM: {vlm['calls']} calls, {vlm['requests']} requests, {vlm['cache_hits']} cache hits, "
-        f"{vlm['tokens_in']} tokens in, {vlm['tokens_out']} out, {per_query} images/query, "
+        f"{vlm['tokens_in']} tokens in, {vlm['tokens_out']} out, {per_prompt} images/prompt, "
         f"{vlm['invalid_answers']} invalid answers, {vlm['fallbacks']} fallbacks, ${vlm['cost_usd']:.4f}"
+    )
+    per_query = "-" if kss["key_images_per_query"] is None else f"{kss['key_images_per_query']:.2f}"
+    capped = "-" if kss["capped_queries"] is None else kss["capped_queries"]
+    lines.append(
+        f"KSS: {per_query} key images per find_target query over {kss['find_target_queries']} queries, "
+        f"{capped} cut by the image cap"
     )
     regret = summary["frontier_regret_m"]
     if regret["mean"] is not None:

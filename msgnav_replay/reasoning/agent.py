@@ -103,6 +103,11 @@ class CallRecord:
     answer: VLMAnswer
     context: QuestionContext
     """What the question told providers besides the prompt (e.g. which frontier each image shows)."""
+    key_images: int | None = None
+    """find_target: how many of its images are scene-graph images (the key subgraph's), not the goal image
+    nor the current views; None for the other questions."""
+    capped: bool = False
+    """find_target: the ``kss.max_images`` cap left key edges without an image."""
 
 
 @dataclass
@@ -198,7 +203,8 @@ class MSGNavAgent:
         outcome.key_subgraph = subgraph
 
         prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
-        decision = self._ask(prompt, parse_find_target, context, calls).decision
+        key_images = {"key_images": len(prompt.context["images"]), "capped": bool(subgraph.uncovered_edges)}
+        decision = self._ask(prompt, parse_find_target, context, calls, **key_images).decision
         candidate, reason = self._candidate(decision, image_frames, inputs, outcome)
         if candidate is not None and reasoning.verify:
             accepted = self._verify(candidate, inputs, calls)
@@ -517,13 +523,20 @@ class MSGNavAgent:
             raise
 
     def _ask(
-        self, prompt: RenderedPrompt, parser, context: QuestionContext, calls: list[CallRecord]
+        self,
+        prompt: RenderedPrompt,
+        parser,
+        context: QuestionContext,
+        calls: list[CallRecord],
+        *,
+        key_images: int | None = None,
+        capped: bool = False,
     ) -> VLMAnswer:
         try:
             answer = self.client.ask(prompt, parser, provider_context=context)
         except Exception as error:  # transport, cache policy, provider: one typed error for the loop
             raise _CallFailed(prompt.template, error) from error
-        calls.append(CallRecord(prompt.template, prompt, answer, context))
+        calls.append(CallRecord(prompt.template, prompt, answer, context, key_images, capped))
         return answer
 
 

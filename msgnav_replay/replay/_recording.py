@@ -38,7 +38,8 @@ def record_calls(
     store_image: ImageStore | None,
 ) -> tuple[list[str], list[str]]:
     """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``) and count their
-    invalid answers, repairs and fallbacks; return the step's distinct image hashes and its replies."""
+    key images, capped queries, invalid answers, repairs and fallbacks; return the step's distinct image
+    hashes and its replies."""
     image_hashes: list[str] = []
     answers: list[str] = []
     for call in calls:
@@ -50,6 +51,8 @@ def record_calls(
         answer = call.answer
         raw = "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None
         answers.append(raw or "")
+        state.key_images += call.key_images or 0
+        state.capped_queries += int(call.capped)
         state.invalid_answers += answer.invalid_count
         state.repairs += answer.repair_count
         state.fallbacks += int(answer.fallback_used)
@@ -167,6 +170,8 @@ def subtask_outcome(
         tokens_in=sum(d.tokens_in for d in calls),
         tokens_out=sum(d.tokens_out for d in calls),
         images_sent=sum(len(d.image_hashes) for d in calls),
+        key_images=state.key_images,
+        capped_queries=state.capped_queries,
         cache_hits=sum(d.cache_hit for d in calls),
         invalid_answers=state.invalid_answers,
         repairs=state.repairs,

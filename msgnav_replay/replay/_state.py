@@ -51,6 +51,10 @@ class SubtaskState:
     fallbacks: int = 0
     revisits: int = 0
     unreachable_frontiers: int = 0
+    key_images: int = 0
+    """Scene-graph images of the subtask's find_target prompts (:attr:`CallRecord.key_images`)."""
+    capped_queries: int = 0
+    """find_target prompts whose key images the ``kss.max_images`` cap cut."""
 
     @property
     def station(self) -> int:
