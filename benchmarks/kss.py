@@ -323,7 +323,7 @@ def print_breakdown(queries: list[Query], max_images: int | None) -> None:
         f"all queries: mean frames in H {sum(q.graph_frames for q in queries) / n:.1f}, mean |U| "
         f"{sum(q.relevant_edges for q in queries) / n:.1f} of {sum(q.graph_edges for q in queries) / n:.1f} "
         f"edges, uncapped cover {sum(q.uncapped_images for q in queries) / n:.2f} images, cap "
-        f"{max_images} bound on {bound_all:.3f} of queries"
+        f"{'none' if max_images is None else max_images} bound on {bound_all:.3f} of queries"
     )
     key_images = sum(q.key_images for q in queries)
     image_tokens = sum(q.key_tokens - q.key_text_tokens for q in queries)

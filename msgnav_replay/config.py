@@ -161,8 +161,11 @@ class KSSConfig:
     """Key Subgraph Selection; off sends the full graph (``--no-kss``)."""
     top_k: int = 20
     """|O_rel|: related objects the focus step selects."""
-    max_images: int = 8
-    """Cap on key images per query (Algorithm 1 stops after this many; the rest of U stays uncovered)."""
+    max_images: int | None = None
+    """Cap on key images per query; None (the paper: Algorithm 1 runs until every key edge is covered) sets
+    none. With a cap Algorithm 1 stops after this many images and the rest of U keeps no image, though
+    Prompt 1 says every neighbour is shown with its images: the summary counts the queries it cut
+    (``kss.capped_queries``)."""
     no_kss_images: Literal["all", "cover"] = "all"
     """With KSS off: every image of the graph (the unpruned M3DSG, as the paper's ablation) or a greedy
     cover of every edge (each relation shown once)."""

@@ -184,6 +184,17 @@ def test_verified_target_ends_the_step_and_key_images_come_from_the_cover(scene)
     assert not outcome.calls[1].capped
 
 
+def test_a_binding_image_cap_marks_the_find_target_call_capped(scene):
+    config = make_config()
+    config.kss.max_images = 0  # the (chair, table) edge keeps no image
+    agent, provider = make_agent(scene, config, {})
+    chair = chair_id(agent)
+    provider.script = {"kss_select": [f"{chair}"], "find_target": ["Continue Exploration"]}
+    outcome = agent.step(inputs(scene, 0))
+    find_target = outcome.calls[1]
+    assert find_target.template == "find_target" and find_target.key_images == 0 and find_target.capped
+
+
 def test_switches_turn_calls_off(scene):
     agent, provider = make_agent(scene, make_config(verify=False), {})
     agent.config.kss.enabled = False

@@ -10,6 +10,7 @@ import pytest
 from _kss_graphs import make_graph
 from msgnav_plugins.vlm.local_oracle import OracleProvider, focus_answer
 
+from msgnav_replay.config import KSSConfig
 from msgnav_replay.reasoning import OracleTruth, QuestionContext
 from msgnav_replay.reasoning.kss import (
     compress_graph,
@@ -54,6 +55,17 @@ def test_key_subgraph_matches_hand_worked_cover(graph):
     assert selected.edges == {(1, 2): 10, (1, 3): 10, (1, 4): 12, (1, 5): 12}
     assert selected.uncovered_edges == ()
     assert selected.candidate_images == 4
+
+
+def test_default_config_sets_no_image_cap():
+    # Ten edges of object 0, each seen in its own frame: Algorithm 1 needs ten images to cover them, and the
+    # paper caps nothing (the former default of 8 left two edges without an image).
+    star = make_graph(
+        {0: "sofa", **{i: "lamp" for i in range(1, 11)}}, {(0, i): {100 + i} for i in range(1, 11)}
+    )
+    selected = key_subgraph(star, [0], KSSConfig().max_images)
+    assert KSSConfig().max_images is None
+    assert len(selected.frame_ids) == 10 and selected.uncovered_edges == ()
 
 
 def test_key_subgraph_respects_image_cap(graph):
