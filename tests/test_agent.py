@@ -64,7 +64,14 @@ def make_config(**reasoning) -> MSGNavConfig:
 
 
 def make_agent(
-    scene, config, script, *, vocabulary=("chair", "table"), stations=(0, 1), sees_ground_truth=False
+    scene,
+    config,
+    script,
+    *,
+    vocabulary=("chair", "table"),
+    stations=(0, 1),
+    sees_ground_truth=False,
+    follows_frontiers=True,
 ):
     scene, _ = scene
     provider = ScriptedProvider(script)
@@ -78,7 +85,13 @@ def make_agent(
     for station in stations:
         for record in scene.frames_by_station[station]:
             builder.add_frame(scene.load_frame(record))
-    agent = MSGNavAgent(config, VLMClient(config.vlm, cache=None), builder, load_frame=scene.load_frame)
+    agent = MSGNavAgent(
+        config,
+        VLMClient(config.vlm, cache=None),
+        builder,
+        load_frame=scene.load_frame,
+        follows_frontiers=follows_frontiers,
+    )
     return agent, provider
 
 
@@ -153,6 +166,27 @@ def test_rejected_target_goes_back_to_exploration_and_into_memory(scene):
         "find_target",
     ]  # one frontier: no question
     assert second.kind == "frontier" and second.frontier_index == 0
+
+
+def test_route_mode_remembers_a_chosen_frontier_without_claiming_it_was_explored(scene):
+    # Route mode never goes toward the chosen frontier (the recorded route goes on): the memory keeps the
+    # choice, with no outcome it did not have.
+    agent, provider = make_agent(scene, make_config(), {}, follows_frontiers=False)
+    provider.script = {
+        "kss_select": ["0", "0"],
+        "find_target": ["Continue Exploration", "Continue Exploration"],
+        "explore_frontier": ["Frontier 2"],
+    }
+    frontiers = [frontier(0, 0, 1.0), frontier(1, 4, 2.0)]
+    agent.step(inputs(scene, 0, frontiers=frontiers))
+    second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
+    assert [(e.kind, e.outcome) for e in agent.memory.entries] == [
+        ("frontier", "chosen"),
+        ("frontier", "chosen"),
+    ]
+    find_text = second.calls[1].prompt.text
+    assert "Frontier at (x=2.0, z=0.0) -> chosen\n" in find_text
+    assert "explored" not in find_text
 
 
 def test_continue_exploration_skips_verification(scene):

@@ -84,3 +84,12 @@ def test_vvd_candidates_stand_at_the_datasets_camera_height(tmp_path):
     _, record = replay(dataset, "route")
     heights = {round(c[1] - floor_y, 9) for c in record.traces[0].vvd.candidates}
     assert heights == {1.2}
+
+
+@pytest.mark.parametrize(("mode", "follows"), [("route", False), ("explore", True)])
+def test_only_explore_mode_tells_the_agent_it_goes_toward_its_frontiers(tiny, mode, follows):
+    """Route mode keeps to the recorded route: a chosen frontier is not remembered as explored."""
+    config = MSGNavConfig()
+    config.vlm.model = "local/oracle"
+    runner = EpisodeReplay(tiny, tiny.episodes[0], config, mode=mode, cache=None)
+    assert runner.agent.follows_frontiers is follows

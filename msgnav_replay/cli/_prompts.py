@@ -134,7 +134,11 @@ class _Replay:
         self.scene = dataset.scene(episode.scene)
         self.world = ReplayWorld(self.scene, config)
         self.agent = MSGNavAgent(
-            config, VLMClient(config.vlm, cache=None), self.world.builder, load_frame=self.world.load_frame
+            config,
+            VLMClient(config.vlm, cache=None),
+            self.world.builder,
+            load_frame=self.world.load_frame,
+            follows_frontiers=False,  # the recorded route, as route mode
         )
         self.station_id = station_id
         routes = episode_routes(episode)

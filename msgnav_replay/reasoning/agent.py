@@ -147,8 +147,14 @@ class MSGNavAgent:
         client: VLMClient,
         builder: GraphBuilder,
         load_frame: Callable[[int], Frame],
+        *,
+        follows_frontiers: bool = True,
     ):
         self.config = config
+        self.follows_frontiers = follows_frontiers
+        """The loop moves toward the chosen frontier (explore mode), so the next step's views are what came
+        of it; False in route mode, where the recorded route goes on whatever is chosen and the memory keeps
+        a chosen frontier as ``chosen``, never as ``explored``."""
         self.client = client
         self.builder = builder
         self._load_frame = load_frame
@@ -445,7 +451,10 @@ class MSGNavAgent:
             prompt, context, by_index = rendered
             frontier = by_index[self._ask(prompt, parse_frontier, context, calls).decision]
             outcome.reason = f"{reason}; explore_frontier: Frontier {frontier.index}".lstrip("; ")
-        self.memory.record_frontier(inputs.step_index, tuple(float(v) for v in frontier.position))
+        position = tuple(float(v) for v in frontier.position)
+        self.memory.record_frontier(
+            inputs.step_index, position, "pending" if self.follows_frontiers else "chosen"
+        )
         outcome.kind, outcome.frontier_index = "frontier", frontier.index
         return outcome
 

@@ -6,8 +6,10 @@ is remembered together with what came of it, and the memory goes into the later 
 With CLR off the memory renders empty. The memory lives for one subtask.
 
 Outcomes: ``pending`` (just chosen), ``explored`` (a frontier the agent went toward; the views taken there
-did not end the subtask), ``rejected`` (a target the verification step rejected), ``reached`` (the agent
-stopped at it), ``abandoned`` (the agent gave it up, e.g. the subtask ran out of steps). The templates
+did not end the subtask), ``chosen`` (a frontier chosen in route mode, where the agent keeps to its recorded
+route and never goes toward it: the memory claims no outcome, as the public code's "Choosing a Frontier to
+explore"), ``rejected`` (a target the verification step rejected), ``reached`` (the agent stopped at it),
+``abandoned`` (the agent gave it up, e.g. the subtask ran out of steps). The templates
 turn entries whose outcome starts with "rejected" into the "do not choose these again" list.
 """
 
@@ -16,11 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
-Outcome = Literal["pending", "explored", "rejected", "reached", "abandoned"]
+Outcome = Literal["pending", "explored", "chosen", "rejected", "reached", "abandoned"]
 
 OUTCOME_TEXT: dict[str, str] = {
     "pending": "pending",
     "explored": "explored, target not found there",
+    "chosen": "chosen",
     "rejected": "rejected by verification",
     "reached": "reached",
     "abandoned": "abandoned",
@@ -60,10 +63,12 @@ class DecisionMemory:
         decision = f"Object {object_id} ({category})"
         self._entries.append(MemoryEntry(step, "target", decision, outcome, object_id))
 
-    def record_frontier(self, step: int, position: tuple[float, float, float]) -> None:
+    def record_frontier(
+        self, step: int, position: tuple[float, float, float], outcome: Outcome = "pending"
+    ) -> None:
         x, _, z = position
         self._entries.append(
-            MemoryEntry(step, "frontier", f"Frontier at (x={x:.1f}, z={z:.1f})", "pending", position=position)
+            MemoryEntry(step, "frontier", f"Frontier at (x={x:.1f}, z={z:.1f})", outcome, position=position)
         )
 
     def resolve_pending(self, outcome: Outcome, *, kind: Literal["target", "frontier"] | None = None) -> int:

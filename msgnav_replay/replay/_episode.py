@@ -80,7 +80,13 @@ class EpisodeReplay:
         self.scene = dataset.scene(episode.scene)
         self.client = VLMClient(config.vlm, cache=cache, ledger=ledger)
         self.world = ReplayWorld(self.scene, config, track_visibility=self.client.sees_ground_truth)
-        self.agent = MSGNavAgent(config, self.client, self.world.builder, load_frame=self.world.load_frame)
+        self.agent = MSGNavAgent(
+            config,
+            self.client,
+            self.world.builder,
+            load_frame=self.world.load_frame,
+            follows_frontiers=mode == "explore",  # route mode keeps to the recorded route
+        )
         self.store_image = store_image
         """Where prompt images go (the run folder's store); None keeps none."""
 
