@@ -44,15 +44,20 @@ def prompts(count: int) -> list[RenderedPrompt]:
         variables = {
             "goal": {"type": "description", "text": f"the chair number {call} next to the table"},
             "objects": [
-                {"id": 5, "category": "chair", "room": "kitchen"},
-                {"id": 8, "category": "table", "room": None},
+                {"id": 5, "category": "chair", "room": "kitchen", "position": [1.0, 0.5, 2.0]},
+                {"id": 8, "category": "table", "room": None, "position": [1.5, 0.7, 2.0]},
+            ],
+            "edges": [
+                {"objects": [{"id": 5, "category": "chair"}, {"id": 8, "category": "table"}], "images": [1]}
             ],
             "images": [
                 {"index": 1, "objects": [{"id": 5, "category": "chair"}, {"id": 8, "category": "table"}]}
             ],
+            "relations": [],
             "views": [{"index": 2, "objects": [{"id": 8, "category": "table"}]}],
             "memory": [],
             "allow_new_category": True,
+            "step": {"number": 1, "max": 50},
         }
         rendered.append(render_prompt("find_target", variables, images, PromptConfig()))
     return rendered

@@ -158,9 +158,9 @@ def test_rejected_target_goes_back_to_exploration_and_into_memory(scene):
 
     second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
     find_text = second.calls[1].prompt.text
-    assert f"Step 0: Object {chair} (chair) -> rejected by verification" in find_text
+    assert f"Step 1: Object {chair} (chair) -> rejected by verification" in find_text
     assert "do not choose them again" in find_text
-    assert "Step 0: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
+    assert "Step 1: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
     assert [call.template for call in second.calls] == [
         "kss_select",
         "find_target",
@@ -310,10 +310,10 @@ def test_memory_renders_choices_and_outcomes():
     memory.record_target(2, 9, "sofa")
     assert memory.resolve_pending("explored", kind="frontier") == 1
     memory.resolve_pending("reached", kind="target")
-    assert memory.for_prompt() == [
-        {"step": 0, "decision": "Frontier at (x=1.2, z=-2.0)", "outcome": "explored, target not found there"},
-        {"step": 1, "decision": "Object 7 (sofa)", "outcome": "rejected by verification"},
-        {"step": 2, "decision": "Object 9 (sofa)", "outcome": "reached"},
+    assert memory.for_prompt() == [  # steps counted from 1, as the prompts count the current step
+        {"step": 1, "decision": "Frontier at (x=1.2, z=-2.0)", "outcome": "explored, target not found there"},
+        {"step": 2, "decision": "Object 7 (sofa)", "outcome": "rejected by verification"},
+        {"step": 3, "decision": "Object 9 (sofa)", "outcome": "reached"},
     ]
     assert memory.avoided_object_ids() == {7}
     off = DecisionMemory(enabled=False)
@@ -434,3 +434,20 @@ def test_verify_question_does_not_tell_providers_which_object_is_the_candidate(s
     assert chair_prompt.text == table_prompt.text and chair_prompt.context == table_prompt.context
     assert chair_context == table_context
     assert chair_context.object_categories == {chair: "chair", table: "table"}
+
+
+def test_find_target_gives_positions_edge_images_and_the_step_budget(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+    provider.script = {"kss_select": [f"{chair}"], "find_target": ["Continue Exploration"]}
+    step = dataclasses.replace(inputs(scene, 2), max_steps=5)
+    text = agent.step(step).calls[1].prompt.text
+    x, y, z = agent.graph.objects[chair].center
+    assert f"Object {chair}: chair at ({x:.2f}, {y:.2f}, {z:.2f})" in text  # world frame, metres
+    # The (chair, table) edge is seen in frame 2 alone, the one key image (Image 1).
+    low, high = sorted((chair, table))
+    names = {chair: "chair", table: "table"}
+    assert f"Object {low} ({names[low]}) - Object {high} ({names[high]}): Image 1\n" in text
+    assert "This is step 3 of at most 5 to find it." in text
+    assert "may be wrong" in text

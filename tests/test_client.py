@@ -74,11 +74,17 @@ def config_for(server: OpenAIServer, **overrides) -> VLMConfig:
 def find_target_prompt(goal_text: str = "sofa", pixel: int = 40):
     variables = {
         "goal": {"type": "object", "text": goal_text},
-        "objects": [{"id": 5, "category": "sofa", "room": None}, {"id": 8, "category": "tv", "room": None}],
+        "objects": [
+            {"id": 5, "category": "sofa", "room": None, "position": [1.0, 0.4, 2.0]},
+            {"id": 8, "category": "tv", "room": None, "position": [3.0, 1.0, 2.0]},
+        ],
+        "edges": [],
         "images": [{"index": 1, "objects": [{"id": 5, "category": "sofa"}]}],
+        "relations": [],
         "views": [],
         "memory": [],
         "allow_new_category": True,
+        "step": {"number": 1, "max": 50},
     }
     image = PromptImageInput(np.full((32, 32, 3), pixel, np.uint8), "key image")
     return render_prompt("find_target", variables, [image], PromptConfig(image_size=64))

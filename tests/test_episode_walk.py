@@ -11,7 +11,9 @@ from msgnav_replay.config import MSGNavConfig
 from msgnav_replay.dataset import Dataset
 from msgnav_replay.navigation import geodesic_distance, polyline_length
 from msgnav_replay.replay import EpisodeReplay
+from msgnav_replay.replay._explore import explore_step_budget
 from msgnav_replay.replay._last_mile import leg_steps
+from msgnav_replay.replay._route import subtask_route
 
 
 @pytest.fixture(scope="module")
@@ -93,3 +95,35 @@ def test_only_explore_mode_tells_the_agent_it_goes_toward_its_frontiers(tiny, mo
     config.vlm.model = "local/oracle"
     runner = EpisodeReplay(tiny, tiny.episodes[0], config, mode=mode, cache=None)
     assert runner.agent.follows_frontiers is follows
+
+
+@pytest.mark.parametrize("mode", ["route", "explore"])
+def test_find_target_is_told_the_loops_step_budget(tiny, mode):
+    """Prompt 2's "step c of max": the route's stations in route mode, the explore loop's budget."""
+    runner, record = replay(tiny, mode)
+    subtask = runner.episode.subtasks[0]
+    if mode == "route":
+        budget = len(subtask_route(subtask, runner.episode.start_station))
+    else:
+        area = float(runner.scene.navmap.navigable.sum()) * runner.scene.navmap.resolution**2
+        budget = explore_step_budget(area, None)
+    first = next(d for d in record.decisions if d.template == "find_target" and d.subtask_index == 0)
+    assert f"This is step 1 of at most {budget} to find it." in first.text
+
+
+def test_results_count_the_key_images_of_the_find_target_prompts(tiny):
+    """kss.key_images_per_query is fed by the key images each find_target prompt listed, not by its views."""
+    _, record = replay(tiny, "route")
+    for result in record.results:
+        prompts = [
+            d.text
+            for d in record.decisions
+            if d.template == "find_target" and d.subtask_index == result.subtask_index
+        ]
+        listed = sum(
+            len(text.split("Images of the scene graph")[1].split("\n\n")[0].splitlines()) - 1
+            for text in prompts
+            if "Images of the scene graph" in text
+        )
+        assert result.key_images == listed and result.capped_queries == 0
+    assert sum(r.key_images for r in record.results) > 0

@@ -230,12 +230,17 @@ def test_semantic_image_goal_through_the_client_matches_crops_by_colour(goal_col
     scene_image[:, 64:] = (0, 0, 255)
     variables = {
         "goal": {"type": "image", "text": "the object shown in the goal image"},
-        "objects": [{"id": 3, "category": "box", "room": None}, {"id": 4, "category": "box", "room": None}],
+        "objects": [
+            {"id": 3, "category": "box", "room": None, "position": [0.0, 0.5, 1.0]},
+            {"id": 4, "category": "box", "room": None, "position": [0.5, 0.5, 1.0]},
+        ],
+        "edges": [{"objects": [{"id": 3, "category": "box"}, {"id": 4, "category": "box"}], "images": [2]}],
         "images": [{"index": 2, "objects": [{"id": 3, "category": "box"}, {"id": 4, "category": "box"}]}],
         "relations": [],
         "views": [],
         "memory": [],
         "allow_new_category": True,
+        "step": {"number": 1, "max": 50},
     }
     images = [PromptImageInput(goal, "goal"), PromptImageInput(scene_image, "scene")]
     prompt = render_question("find_target", variables, images, PromptConfig())

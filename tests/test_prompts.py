@@ -42,14 +42,16 @@ def find_target_variables(**overrides):
     variables = {
         "goal": OBJECT_GOAL,
         "objects": [
-            {"id": 5, "category": "sofa", "room": "living room"},
-            {"id": 8, "category": "tv", "room": None},
+            {"id": 5, "category": "sofa", "room": "living room", "position": [1.2, 0.45, -2.0]},
+            {"id": 8, "category": "tv", "room": None, "position": [-0.5, 1.0, 3.25]},
         ],
+        "edges": [{"objects": [{"id": 5, "category": "sofa"}, {"id": 8, "category": "tv"}], "images": [1]}],
         "images": [{"index": 1, "objects": [{"id": 5, "category": "sofa"}, {"id": 8, "category": "tv"}]}],
         "relations": [],
         "views": [{"index": 2, "objects": []}],
         "memory": [],
         "allow_new_category": True,
+        "step": {"number": 3, "max": 50},
     }
     return {**variables, **overrides}
 
@@ -79,12 +81,29 @@ def test_kss_select_lists_the_compressed_graph_and_top_k():
 
 def test_find_target_labels_each_image_with_its_objects():
     prompt = render_question("find_target", find_target_variables(), [shot(10), shot(20)], PromptConfig())
-    assert "Object 5: sofa [living room]\nObject 8: tv\n" in prompt.text
+    assert (
+        "Object 5: sofa at (1.20, 0.45, -2.00) [living room]\nObject 8: tv at (-0.50, 1.00, 3.25)\n"
+        in prompt.text
+    )
     assert "Image 1: Object 5 (sofa), Object 8 (tv)" in prompt.text
     assert "Image 2: no listed object" in prompt.text
     for form in ('"Object <id>"', '"Image <i>, <category>"', '"Continue Exploration"'):
         assert form in prompt.text
     assert "do not choose" not in prompt.text  # no memory, no CLR rule
+
+
+def test_find_target_has_what_the_papers_prompt_2_has():
+    # Positions (above), the relationship attribution (which image shows which pair), the warning that
+    # labels and rooms may be wrong, and the step budget.
+    prompt = render_question("find_target", find_target_variables(), [shot(10), shot(20)], PromptConfig())
+    assert "Object 5 (sofa) - Object 8 (tv): Image 1\n" in prompt.text
+    assert "may be wrong: check them against the\nimages" in prompt.text
+    assert "This is step 3 of at most 50 to find it." in prompt.text
+    pair = [{"id": 5, "category": "sofa"}, {"id": 8, "category": "tv"}]
+    cut = find_target_variables(edges=[{"objects": pair, "images": []}], step={"number": 1, "max": None})
+    prompt = render_question("find_target", cut, [shot(10), shot(20)], PromptConfig())
+    assert "Object 5 (sofa) - Object 8 (tv): no image\n" in prompt.text
+    assert "This is step" not in prompt.text
 
 
 def test_find_target_without_avu_does_not_offer_new_categories():
@@ -182,9 +201,13 @@ def test_override_folder_replaces_one_template_and_its_hash_is_recorded(tmp_path
 
 
 def test_context_is_a_json_copy_of_the_variables():
-    variables = find_target_variables(objects=[{"id": np.int64(5), "category": "sofa", "room": None}])
-    prompt = render_question("find_target", variables, [shot(1), shot(2)], PromptConfig())
-    assert prompt.context["objects"] == [{"id": 5, "category": "sofa", "room": None}]
+    objects = [{"id": np.int64(5), "category": "sofa", "room": None, "position": (np.float64(1.0), 0.0, 2.5)}]
+    prompt = render_question(
+        "find_target", find_target_variables(objects=objects), [shot(1), shot(2)], PromptConfig()
+    )
+    assert prompt.context["objects"] == [
+        {"id": 5, "category": "sofa", "room": None, "position": [1.0, 0.0, 2.5]}
+    ]
     assert json.loads(json.dumps(prompt.context)) == prompt.context
 
 

@@ -148,6 +148,7 @@ class _Replay:
                 f"station {station_id} is not on the route of subtask {subtask_index} "
                 f"of '{episode.episode_id}' ({' '.join(map(str, route))})"
             )
+        self.route = route
         self.route_so_far = route[: route.index(station_id) + 1]
         self.current_frame_ids: list[int] = []
         for station in [s for r in routes[:subtask_index] for s in r] + self.route_so_far:
@@ -198,7 +199,8 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         current_frame_ids=replay.current_frame_ids,
         recent_frame_ids=[],
         frontiers=replay.world.explored.frontiers(position, replay.world.frames_seen),
-        step_index=0,
+        step_index=len(replay.route_so_far) - 1,
+        max_steps=len(replay.route),
     )
     if template == "kss_select":
         return agent.kss_prompt(inputs)[0]
@@ -238,6 +240,7 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         current_frame_ids=replay.current_frame_ids,
         recent_frame_ids=replay.recent_frame_ids(),
         frontiers=[],
-        step_index=0,
+        step_index=len(replay.route_so_far) - 1,
+        max_steps=len(replay.route),
     )
     return agent.verify_prompt(candidate, inputs)[0]

@@ -86,6 +86,10 @@ class StepInputs:
     """Views of the last ``verify_steps`` steps, oldest first, to verify with (empty: the agent's record)."""
     frontiers: list[Frontier]
     step_index: int
+    """Steps of the subtask taken so far (0-based; in prompts the current step is ``step_index + 1``)."""
+    max_steps: int | None = None
+    """The subtask's step budget: the explore loop's (``navigation.explore_step_budget``, else max(50,
+    2 * sqrt(scene area))), in route mode the stations of the route; None when not known."""
     ground_truth: Callable[[], OracleTruth] | None = None
     """Given only when the client's model declares ``sees_ground_truth`` (``local/oracle``); never passed
     to another provider. Called afresh for every question of the step, since AVU can add the target to
@@ -256,7 +260,10 @@ class MSGNavAgent:
     def find_target_prompt(
         self, inputs: StepInputs, subgraph: KeySubgraph
     ) -> tuple[RenderedPrompt, dict, dict[int, int]]:
-        """Prompt 2 over ``subgraph``: the prompt, the provider context and {image index: frame id}."""
+        """Prompt 2 over ``subgraph``: the key objects with their positions, the key images, the key edges
+        with the key images that show each pair (the relationship attribution of the public code), the
+        current views, the memory and the step budget. Returns the prompt, the provider context and
+        {image index: frame id}."""
         graph = self.graph
         key_ids = set(subgraph.object_ids)
         images = self._goal_images(inputs)
@@ -283,16 +290,19 @@ class MSGNavAgent:
             }
 
         key_images = [entry for image in subgraph.images if (entry := add_image(image.frame_id, key_ids))]
+        edges = self._edge_entries(subgraph, {e["index"]: image_frames[e["index"]] for e in key_images})
         view_ids = list(dict.fromkeys(inputs.current_frame_ids))[: self.config.reasoning.max_current_views]
         views = [entry for frame_id in view_ids if (entry := add_image(frame_id, None))]
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": [self._object_entry(i) for i in subgraph.object_ids],
             "images": key_images,
+            "edges": edges,
             "relations": self._relation_entries(subgraph.relations),
             "views": views,
             "memory": self.memory.for_prompt(),
             "allow_new_category": self.config.reasoning.avu,
+            "step": {"number": inputs.step_index + 1, "max": inputs.max_steps},
         }
         shown = {o["id"] for entry in key_images + views for o in entry["objects"]} | key_ids
         context = self._provider_context(
@@ -493,8 +503,26 @@ class MSGNavAgent:
         return [PromptImageInput(inputs.goal_image, "goal image")]
 
     def _object_entry(self, object_id: int) -> dict:
+        """``{id, category, room, position}``; position: the centre [x, y, z] rounded to the centimetre, in
+        metres in the world frame of the agent's poses (y up)."""
         obj = self.graph.objects[object_id]
-        return {"id": object_id, "category": obj.category, "room": obj.room}
+        position = [round(float(v), 2) for v in obj.center]
+        return {"id": object_id, "category": obj.category, "room": obj.room, "position": position}
+
+    def _edge_entries(self, subgraph: KeySubgraph, key_frames: dict[int, int]) -> list[dict]:
+        """The templates' ``edges``: per image edge of the key subgraph (covered, then any the image cap
+        left), its two objects and the numbers of the shown key images (``key_frames``: {image index:
+        frame id}) in which the pair was seen together; empty for a cut edge."""
+        objects, frames_of = self.graph.objects, self.graph.edges
+        pairs = sorted(set(subgraph.edges) | set(subgraph.uncovered_edges))
+        return [
+            {
+                "objects": [{"id": i, "category": objects[i].category} for i in pair],
+                "images": [index for index, frame in sorted(key_frames.items()) if frame in frames_of[pair]],
+            }
+            for pair in pairs
+            if pair in frames_of and all(i in objects for i in pair)
+        ]
 
     def _relation_entries(self, relations: Sequence[Relation]) -> list[dict]:
         """The templates' ``relations``: ``{"subject": {id, category}, "relation", "object": {id, category}}``

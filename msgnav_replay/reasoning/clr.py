@@ -89,11 +89,12 @@ class DecisionMemory:
         }
 
     def for_prompt(self) -> list[dict]:
-        """The templates' ``memory``: ``[{"step", "decision", "outcome"}]`` in step order; ``[]`` when off."""
+        """The templates' ``memory``: ``[{"step", "decision", "outcome"}]`` in step order, steps counted from
+        1 as the prompts count the current step; ``[]`` when off."""
         if not self.enabled:
             return []
         return [
-            {"step": entry.step, "decision": entry.decision, "outcome": OUTCOME_TEXT[entry.outcome]}
+            {"step": entry.step + 1, "decision": entry.decision, "outcome": OUTCOME_TEXT[entry.outcome]}
             for entry in self._entries
         ]
 

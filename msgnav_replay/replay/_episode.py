@@ -154,6 +154,7 @@ class EpisodeReplay:
                     ),
                     frontiers=frontiers,
                     step_index=state.steps,
+                    max_steps=state.step_budget,
                     ground_truth=truth,
                 )
             )
@@ -282,7 +283,9 @@ class EpisodeReplay:
             self.run_explore(state, goal_image)
 
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        for position_in_route, station in enumerate(subtask_route(state.subtask, state.start_station)):
+        route = subtask_route(state.subtask, state.start_station)
+        state.step_budget = len(route)
+        for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
             frames = self.world.observe(station)
@@ -296,6 +299,7 @@ class EpisodeReplay:
         navmap = self.scene.navmap
         area = float(navmap.navigable.sum()) * navmap.resolution**2
         budget = explore_step_budget(area, self.config.navigation.explore_step_budget)
+        state.step_budget = budget
         observed = self.world.observed_stations
         goal_station: int | None = None
         while state.steps < budget:

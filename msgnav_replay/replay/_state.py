@@ -28,6 +28,9 @@ class SubtaskState:
     path_stations: list[int]
     """Stations the agent stood at, in order (each move a nav-graph edge)."""
     steps: int = 0
+    step_budget: int | None = None
+    """Steps the subtask may take: the explore loop's budget, in route mode the stations of its route (what
+    the find_target prompt gives as "step c of at most max")."""
     decisions: list[DecisionRecord] = field(default_factory=list)
     trace_steps: list[TraceStep] = field(default_factory=list)
     snapshots: list[ExploredSnapshot] = field(default_factory=list)
