@@ -64,7 +64,14 @@ def make_config(**reasoning) -> MSGNavConfig:
 
 
 def make_agent(
-    scene, config, script, *, vocabulary=("chair", "table"), stations=(0, 1), sees_ground_truth=False
+    scene,
+    config,
+    script,
+    *,
+    vocabulary=("chair", "table"),
+    stations=(0, 1),
+    sees_ground_truth=False,
+    follows_frontiers=True,
 ):
     scene, _ = scene
     provider = ScriptedProvider(script)
@@ -78,7 +85,13 @@ def make_agent(
     for station in stations:
         for record in scene.frames_by_station[station]:
             builder.add_frame(scene.load_frame(record))
-    agent = MSGNavAgent(config, VLMClient(config.vlm, cache=None), builder, load_frame=scene.load_frame)
+    agent = MSGNavAgent(
+        config,
+        VLMClient(config.vlm, cache=None),
+        builder,
+        load_frame=scene.load_frame,
+        follows_frontiers=follows_frontiers,
+    )
     return agent, provider
 
 
@@ -145,14 +158,35 @@ def test_rejected_target_goes_back_to_exploration_and_into_memory(scene):
 
     second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
     find_text = second.calls[1].prompt.text
-    assert f"Step 0: Object {chair} (chair) -> rejected by verification" in find_text
+    assert f"Step 1: Object {chair} (chair) -> rejected by verification" in find_text
     assert "do not choose them again" in find_text
-    assert "Step 0: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
+    assert "Step 1: Frontier at (x=2.0, z=0.0) -> explored, target not found there" in find_text
     assert [call.template for call in second.calls] == [
         "kss_select",
         "find_target",
     ]  # one frontier: no question
     assert second.kind == "frontier" and second.frontier_index == 0
+
+
+def test_route_mode_remembers_a_chosen_frontier_without_claiming_it_was_explored(scene):
+    # Route mode never goes toward the chosen frontier (the recorded route goes on): the memory keeps the
+    # choice, with no outcome it did not have.
+    agent, provider = make_agent(scene, make_config(), {}, follows_frontiers=False)
+    provider.script = {
+        "kss_select": ["0", "0"],
+        "find_target": ["Continue Exploration", "Continue Exploration"],
+        "explore_frontier": ["Frontier 2"],
+    }
+    frontiers = [frontier(0, 0, 1.0), frontier(1, 4, 2.0)]
+    agent.step(inputs(scene, 0, frontiers=frontiers))
+    second = agent.step(inputs(scene, 1, frontiers=frontiers[:1]))
+    assert [(e.kind, e.outcome) for e in agent.memory.entries] == [
+        ("frontier", "chosen"),
+        ("frontier", "chosen"),
+    ]
+    find_text = second.calls[1].prompt.text
+    assert "Frontier at (x=2.0, z=0.0) -> chosen\n" in find_text
+    assert "explored" not in find_text
 
 
 def test_continue_exploration_skips_verification(scene):
@@ -179,6 +213,20 @@ def test_verified_target_ends_the_step_and_key_images_come_from_the_cover(scene)
     assert sorted(outcome.key_object_ids) == sorted(agent.graph.objects)
     # Image 1 = key frame 2, Images 2-3 = current views 2, 3; verification shows the step's views 2, 3.
     assert outcome.calls[1].answer.images_sent == 3 and outcome.calls[2].answer.images_sent == 2
+    # The paper's images per query counts the key image only (not the views): 1 of the 3 images.
+    assert [call.key_images for call in outcome.calls] == [None, 1, None]
+    assert not outcome.calls[1].capped
+
+
+def test_a_binding_image_cap_marks_the_find_target_call_capped(scene):
+    config = make_config()
+    config.kss.max_images = 0  # the (chair, table) edge keeps no image
+    agent, provider = make_agent(scene, config, {})
+    chair = chair_id(agent)
+    provider.script = {"kss_select": [f"{chair}"], "find_target": ["Continue Exploration"]}
+    outcome = agent.step(inputs(scene, 0))
+    find_target = outcome.calls[1]
+    assert find_target.template == "find_target" and find_target.key_images == 0 and find_target.capped
 
 
 def test_switches_turn_calls_off(scene):
@@ -198,7 +246,8 @@ def test_avu_adds_the_category_and_the_redetected_object_becomes_the_candidate(s
     # Vocabulary without "table": the gt plugin reports only the chair. find_target's Images 1, 2 are the
     # views 2, 3 (no key images: the chair has no edge), so "Image 1, table" names frame 2, which shows
     # the table.
-    agent, provider = make_agent(scene, make_config(), {}, vocabulary=("chair",))
+    config = make_config(verify_names_category=True)  # the verify prompt names the candidate
+    agent, provider = make_agent(scene, config, {}, vocabulary=("chair",))
     assert {o.category for o in agent.graph.objects.values()} == {"chair"}
     provider.script = {"kss_select": ["0"], "find_target": ["Image 1, Table."], "verify": ["Yes"]}
     outcome = agent.step(inputs(scene, 0))
@@ -261,10 +310,10 @@ def test_memory_renders_choices_and_outcomes():
     memory.record_target(2, 9, "sofa")
     assert memory.resolve_pending("explored", kind="frontier") == 1
     memory.resolve_pending("reached", kind="target")
-    assert memory.for_prompt() == [
-        {"step": 0, "decision": "Frontier at (x=1.2, z=-2.0)", "outcome": "explored, target not found there"},
-        {"step": 1, "decision": "Object 7 (sofa)", "outcome": "rejected by verification"},
-        {"step": 2, "decision": "Object 9 (sofa)", "outcome": "reached"},
+    assert memory.for_prompt() == [  # steps counted from 1, as the prompts count the current step
+        {"step": 1, "decision": "Frontier at (x=1.2, z=-2.0)", "outcome": "explored, target not found there"},
+        {"step": 2, "decision": "Object 7 (sofa)", "outcome": "rejected by verification"},
+        {"step": 3, "decision": "Object 9 (sofa)", "outcome": "reached"},
     ]
     assert memory.avoided_object_ids() == {7}
     off = DecisionMemory(enabled=False)
@@ -358,3 +407,47 @@ def test_verification_shows_the_views_of_the_candidate_not_where_the_agent_stand
     # "recent": the views of the last steps, wherever the agent stands.
     agent, _ = make_agent(scene, make_config(verify_views="recent"), {})
     assert agent.verification_views(step, chair_id(agent)) == [1, 3]
+
+
+def test_verify_prompt_names_no_candidate_unless_configured(scene):
+    # Prompt 4 of the paper gives no identity: the model judges from the views alone.
+    agent, _ = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    prompt, _ = agent.verify_prompt(chair, inputs(scene, 0))
+    assert prompt.context["candidate"] is None
+    assert "Object" not in prompt.text and "went to" not in prompt.text  # (the goal is a chair)
+    assert "These images are the agent's observations from the last steps" in prompt.text
+    named, _ = make_agent(scene, make_config(verify_names_category=True), {})
+    prompt, _ = named.verify_prompt(chair_id(named), inputs(scene, 0))
+    assert f"The agent went to Object {chair_id(named)} (chair)." in prompt.text
+
+
+def test_verify_question_does_not_tell_providers_which_object_is_the_candidate(scene):
+    # Over the same views the question is the same, whichever object the agent went to: neither the prompt
+    # nor the provider context (what local/semantic reads) singles out the candidate or its category.
+    agent, _ = make_agent(scene, make_config(verify_views="recent"), {})
+    chair = chair_id(agent)
+    table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+    step = dataclasses.replace(inputs(scene, 0), recent_frame_ids=[2])  # frame 2 shows both
+    chair_prompt, chair_context = agent.verify_prompt(chair, step)
+    table_prompt, table_context = agent.verify_prompt(table, step)
+    assert chair_prompt.text == table_prompt.text and chair_prompt.context == table_prompt.context
+    assert chair_context == table_context
+    assert chair_context.object_categories == {chair: "chair", table: "table"}
+
+
+def test_find_target_gives_positions_edge_images_and_the_step_budget(scene):
+    agent, provider = make_agent(scene, make_config(), {})
+    chair = chair_id(agent)
+    table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+    provider.script = {"kss_select": [f"{chair}"], "find_target": ["Continue Exploration"]}
+    step = dataclasses.replace(inputs(scene, 2), max_steps=5)
+    text = agent.step(step).calls[1].prompt.text
+    x, y, z = agent.graph.objects[chair].center
+    assert f"Object {chair}: chair at ({x:.2f}, {y:.2f}, {z:.2f})" in text  # world frame, metres
+    # The (chair, table) edge is seen in frame 2 alone, the one key image (Image 1).
+    low, high = sorted((chair, table))
+    names = {chair: "chair", table: "table"}
+    assert f"Object {low} ({names[low]}) - Object {high} ({names[high]}): Image 1\n" in text
+    assert "This is step 3 of at most 5 to find it." in text
+    assert "may be wrong" in text

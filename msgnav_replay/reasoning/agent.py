@@ -32,7 +32,7 @@ from ._context import NormalisedBox, OracleTruth, QuestionContext
 from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
 from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update, box_area
 from .clr import DecisionMemory
-from .kss import KeySubgraph, compress_graph, covered_graph, full_graph, key_subgraph
+from .kss import KeySubgraph, Relation, all_relations, compress_graph, covered_graph, full_graph, key_subgraph
 
 if TYPE_CHECKING:
     from ..config import MSGNavConfig, PromptConfig
@@ -86,6 +86,10 @@ class StepInputs:
     """Views of the last ``verify_steps`` steps, oldest first, to verify with (empty: the agent's record)."""
     frontiers: list[Frontier]
     step_index: int
+    """Steps of the subtask taken so far (0-based; in prompts the current step is ``step_index + 1``)."""
+    max_steps: int | None = None
+    """The subtask's step budget: the explore loop's (``navigation.explore_step_budget``, else max(50,
+    2 * sqrt(scene area))), in route mode the stations of the route; None when not known."""
     ground_truth: Callable[[], OracleTruth] | None = None
     """Given only when the client's model declares ``sees_ground_truth`` (``local/oracle``); never passed
     to another provider. Called afresh for every question of the step, since AVU can add the target to
@@ -103,6 +107,11 @@ class CallRecord:
     answer: VLMAnswer
     context: QuestionContext
     """What the question told providers besides the prompt (e.g. which frontier each image shows)."""
+    key_images: int | None = None
+    """find_target: how many of its images are scene-graph images (the key subgraph's), not the goal image
+    nor the current views; None for the other questions."""
+    capped: bool = False
+    """find_target: the ``kss.max_images`` cap left key edges without an image."""
 
 
 @dataclass
@@ -142,8 +151,14 @@ class MSGNavAgent:
         client: VLMClient,
         builder: GraphBuilder,
         load_frame: Callable[[int], Frame],
+        *,
+        follows_frontiers: bool = True,
     ):
         self.config = config
+        self.follows_frontiers = follows_frontiers
+        """The loop moves toward the chosen frontier (explore mode), so the next step's views are what came
+        of it; False in route mode, where the recorded route goes on whatever is chosen and the memory keeps
+        a chosen frontier as ``chosen``, never as ``explored``."""
         self.client = client
         self.builder = builder
         self._load_frame = load_frame
@@ -198,7 +213,8 @@ class MSGNavAgent:
         outcome.key_subgraph = subgraph
 
         prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
-        decision = self._ask(prompt, parse_find_target, context, calls).decision
+        key_images = {"key_images": len(prompt.context["images"]), "capped": bool(subgraph.uncovered_edges)}
+        decision = self._ask(prompt, parse_find_target, context, calls, **key_images).decision
         candidate, reason = self._candidate(decision, image_frames, inputs, outcome)
         if candidate is not None and reasoning.verify:
             accepted = self._verify(candidate, inputs, calls)
@@ -230,10 +246,11 @@ class MSGNavAgent:
         return key_subgraph(self.graph, related, kss.max_images)
 
     def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
-        """Prompt 1: the compressed graph and top-k."""
+        """Prompt 1: the compressed graph (with its text relations in the ``text`` variant) and top-k."""
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": compress_graph(self.graph),
+            "relations": self._relation_entries(all_relations(self.graph)),
             "top_k": self.config.kss.top_k,
         }
         images = self._goal_images(inputs)
@@ -243,7 +260,10 @@ class MSGNavAgent:
     def find_target_prompt(
         self, inputs: StepInputs, subgraph: KeySubgraph
     ) -> tuple[RenderedPrompt, dict, dict[int, int]]:
-        """Prompt 2 over ``subgraph``: the prompt, the provider context and {image index: frame id}."""
+        """Prompt 2 over ``subgraph``: the key objects with their positions, the key images, the key edges
+        with the key images that show each pair (the relationship attribution of the public code), the
+        current views, the memory and the step budget. Returns the prompt, the provider context and
+        {image index: frame id}."""
         graph = self.graph
         key_ids = set(subgraph.object_ids)
         images = self._goal_images(inputs)
@@ -270,15 +290,19 @@ class MSGNavAgent:
             }
 
         key_images = [entry for image in subgraph.images if (entry := add_image(image.frame_id, key_ids))]
+        edges = self._edge_entries(subgraph, {e["index"]: image_frames[e["index"]] for e in key_images})
         view_ids = list(dict.fromkeys(inputs.current_frame_ids))[: self.config.reasoning.max_current_views]
         views = [entry for frame_id in view_ids if (entry := add_image(frame_id, None))]
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": [self._object_entry(i) for i in subgraph.object_ids],
             "images": key_images,
+            "edges": edges,
+            "relations": self._relation_entries(subgraph.relations),
             "views": views,
             "memory": self.memory.for_prompt(),
             "allow_new_category": self.config.reasoning.avu,
+            "step": {"number": inputs.step_index + 1, "max": inputs.max_steps},
         }
         shown = {o["id"] for entry in key_images + views for o in entry["objects"]} | key_ids
         context = self._provider_context(
@@ -326,7 +350,10 @@ class MSGNavAgent:
 
     # ------------------------------------------------------------------------------------------ verify
     def verify_prompt(self, candidate: int, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
-        """Prompt 4: the candidate and the views :meth:`verification_views` picks, oldest first."""
+        """Prompt 4: the views :meth:`verification_views` picks, oldest first; the candidate is named only
+        with ``reasoning.verify_names_category`` (the paper's prompt gives no identity). Providers get the
+        detections boxed in the views (ids, boxes, categories, rooms, neighbours), never which of them is
+        the candidate."""
         graph = self.graph
         images = self._goal_images(inputs)
         image_boxes: dict[int, dict[int, NormalisedBox]] = {}
@@ -341,17 +368,19 @@ class MSGNavAgent:
             images.append(PromptImageInput(frame.rgb, f"frame {frame_id}", boxes))
             image_boxes[len(images)] = _normalised_boxes(boxes, frame.rgb.shape)
             views.append({"index": len(images)})
-        candidate_object = graph.objects[candidate]
+        named = self.config.reasoning.verify_names_category
         variables = {
             "goal": self.goal_variables(inputs.goal),
-            "candidate": {"id": candidate, "category": candidate_object.category},
+            "candidate": {"id": candidate, "category": graph.objects[candidate].category} if named else None,
             "views": views,
         }
+        seen = {i for boxes in image_boxes.values() for i in boxes}
         context = self._provider_context(
             inputs,
             image_boxes=image_boxes,
-            object_neighbors=self._neighbour_categories({candidate}),
-            candidate_room=candidate_object.room,
+            object_neighbors=self._neighbour_categories(seen),
+            object_categories={i: graph.objects[i].category for i in sorted(seen)},
+            object_rooms={i: graph.objects[i].room for i in sorted(seen) if graph.objects[i].room},
         )
         return self._render("verify", variables, images), context
 
@@ -432,7 +461,10 @@ class MSGNavAgent:
             prompt, context, by_index = rendered
             frontier = by_index[self._ask(prompt, parse_frontier, context, calls).decision]
             outcome.reason = f"{reason}; explore_frontier: Frontier {frontier.index}".lstrip("; ")
-        self.memory.record_frontier(inputs.step_index, tuple(float(v) for v in frontier.position))
+        position = tuple(float(v) for v in frontier.position)
+        self.memory.record_frontier(
+            inputs.step_index, position, "pending" if self.follows_frontiers else "chosen"
+        )
         outcome.kind, outcome.frontier_index = "frontier", frontier.index
         return outcome
 
@@ -471,8 +503,40 @@ class MSGNavAgent:
         return [PromptImageInput(inputs.goal_image, "goal image")]
 
     def _object_entry(self, object_id: int) -> dict:
+        """``{id, category, room, position}``; position: the centre [x, y, z] rounded to the centimetre, in
+        metres in the world frame of the agent's poses (y up)."""
         obj = self.graph.objects[object_id]
-        return {"id": object_id, "category": obj.category, "room": obj.room}
+        position = [round(float(v), 2) for v in obj.center]
+        return {"id": object_id, "category": obj.category, "room": obj.room, "position": position}
+
+    def _edge_entries(self, subgraph: KeySubgraph, key_frames: dict[int, int]) -> list[dict]:
+        """The templates' ``edges``: per image edge of the key subgraph (covered, then any the image cap
+        left), its two objects and the numbers of the shown key images (``key_frames``: {image index:
+        frame id}) in which the pair was seen together; empty for a cut edge."""
+        objects, frames_of = self.graph.objects, self.graph.edges
+        pairs = sorted(set(subgraph.edges) | set(subgraph.uncovered_edges))
+        return [
+            {
+                "objects": [{"id": i, "category": objects[i].category} for i in pair],
+                "images": [index for index, frame in sorted(key_frames.items()) if frame in frames_of[pair]],
+            }
+            for pair in pairs
+            if pair in frames_of and all(i in objects for i in pair)
+        ]
+
+    def _relation_entries(self, relations: Sequence[Relation]) -> list[dict]:
+        """The templates' ``relations``: ``{"subject": {id, category}, "relation", "object": {id, category}}``
+        per text relation (``text`` variant)."""
+        objects = self.graph.objects
+
+        def named(object_id: int) -> dict:
+            return {"id": object_id, "category": objects[object_id].category}
+
+        return [
+            {"subject": named(subject), "relation": word, "object": named(target)}
+            for subject, word, target in relations
+            if subject in objects and target in objects
+        ]
 
     def _neighbour_categories(self, object_ids: set[int]) -> dict[int, tuple[str, ...]]:
         graph = self.graph
@@ -496,13 +560,20 @@ class MSGNavAgent:
             raise
 
     def _ask(
-        self, prompt: RenderedPrompt, parser, context: QuestionContext, calls: list[CallRecord]
+        self,
+        prompt: RenderedPrompt,
+        parser,
+        context: QuestionContext,
+        calls: list[CallRecord],
+        *,
+        key_images: int | None = None,
+        capped: bool = False,
     ) -> VLMAnswer:
         try:
             answer = self.client.ask(prompt, parser, provider_context=context)
         except Exception as error:  # transport, cache policy, provider: one typed error for the loop
             raise _CallFailed(prompt.template, error) from error
-        calls.append(CallRecord(prompt.template, prompt, answer, context))
+        calls.append(CallRecord(prompt.template, prompt, answer, context, key_images, capped))
         return answer
 
 

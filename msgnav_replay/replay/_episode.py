@@ -80,7 +80,13 @@ class EpisodeReplay:
         self.scene = dataset.scene(episode.scene)
         self.client = VLMClient(config.vlm, cache=cache, ledger=ledger)
         self.world = ReplayWorld(self.scene, config, track_visibility=self.client.sees_ground_truth)
-        self.agent = MSGNavAgent(config, self.client, self.world.builder, load_frame=self.world.load_frame)
+        self.agent = MSGNavAgent(
+            config,
+            self.client,
+            self.world.builder,
+            load_frame=self.world.load_frame,
+            follows_frontiers=mode == "explore",  # route mode keeps to the recorded route
+        )
         self.store_image = store_image
         """Where prompt images go (the run folder's store); None keeps none."""
 
@@ -148,6 +154,7 @@ class EpisodeReplay:
                     ),
                     frontiers=frontiers,
                     step_index=state.steps,
+                    max_steps=state.step_budget,
                     ground_truth=truth,
                 )
             )
@@ -276,7 +283,9 @@ class EpisodeReplay:
             self.run_explore(state, goal_image)
 
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        for position_in_route, station in enumerate(subtask_route(state.subtask, state.start_station)):
+        route = subtask_route(state.subtask, state.start_station)
+        state.step_budget = len(route)
+        for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
             frames = self.world.observe(station)
@@ -290,6 +299,7 @@ class EpisodeReplay:
         navmap = self.scene.navmap
         area = float(navmap.navigable.sum()) * navmap.resolution**2
         budget = explore_step_budget(area, self.config.navigation.explore_step_budget)
+        state.step_budget = budget
         observed = self.world.observed_stations
         goal_station: int | None = None
         while state.steps < budget:
