@@ -53,7 +53,7 @@ def fixed_policy_answer(text: str) -> str:
         return listed[0] if listed else "none"
     if "has the target been found" in text:
         target = re.search(r"^Target: (.*)$", text, re.M)
-        for object_id, category in re.findall(r"^Object (\d+): ([^\[\n]+)", text, re.M):
+        for object_id, category in re.findall(r"^Object (\d+): (.+?)(?: at \(| \[|$)", text, re.M):
             if target and category.strip() in target.group(1):
                 return f"Object {object_id}"
         return "Continue Exploration"
