@@ -50,8 +50,9 @@ def recognise_room(
 
 
 class RoomRecogniser:
-    """:func:`recognise_room` over sentence embeddings (``msgnav_plugins._text_embedding``, offline), the
-    room bias b taken over the initial vocabulary (ScanNet-200)."""
+    """:func:`recognise_room` over sentence embeddings (``msgnav_plugins._text_embedding``: the shipped
+    table for the initial vocabulary and the default room types, the model only for other texts), the room
+    bias b taken over the initial vocabulary (ScanNet-200)."""
 
     def __init__(self, room_types: Sequence[str], margin: float):
         self.room_types = tuple(room_types)
