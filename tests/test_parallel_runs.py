@@ -5,6 +5,7 @@ limit that resumes to the same results without paying for any reply twice."""
 from __future__ import annotations
 
 import json
+import multiprocessing
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +23,11 @@ from test_eval_e2e import (
     summary,
 )
 
+from msgnav_replay.cli import _eval
 from msgnav_replay.dataset import Episode, Goal, Subtask
 from msgnav_replay.eval import deterministic_summary
-from msgnav_replay.replay._executors import longest_first, resolve_parallelism, worker_slots
+from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
+from msgnav_replay.replay._executors import longest_first, worker_slots
 from msgnav_replay.replay._run import _Tally
 from msgnav_replay.vlm import LedgerStatus
 
@@ -54,6 +57,36 @@ def test_episodes_in_flight_are_split_evenly_over_the_workers():
     assert worker_slots(8, 3) == [3, 3, 2]  # 8 = 3 + 3 + 2
     assert worker_slots(32, 2) == [16, 16]
     assert worker_slots(1, 1) == [1]
+
+
+@pytest.mark.skipif(
+    "forkserver" not in multiprocessing.get_all_start_methods(), reason="workers are spawned here"
+)
+def test_worker_processes_start_with_the_worker_modules_already_imported():
+    start_worker_server()
+    context = worker_context()
+    answers = context.Queue()
+    probe = "import sys; answers.put([name in sys.modules for name in names])"
+    names = (WORKER_MODULE, "litellm", "msgnav_replay.vlm")
+    process = context.Process(target=exec, args=(probe, {"answers": answers, "names": names}))
+    process.start()
+    assert answers.get(timeout=60) == [True, True, True]
+    process.join(timeout=60)
+    assert context.get_start_method() == "forkserver" and process.exitcode == 0
+
+
+@pytest.mark.parametrize(
+    ("concurrency", "workers", "cores", "started"),
+    [(8, None, 2, True), (8, None, 1, False), (None, None, 2, False), (None, 3, 1, True), (2, 4, 8, False)],
+)
+def test_eval_starts_the_worker_server_only_for_a_run_with_worker_processes(
+    monkeypatch, concurrency, workers, cores, started
+):
+    calls = []
+    monkeypatch.setattr(_eval, "available_cores", lambda: cores)
+    monkeypatch.setattr(_eval, "start_worker_server", lambda: calls.append(1))
+    _eval._start_worker_server(concurrency, workers)
+    assert calls == ([1] if started else [])
 
 
 def subtask(route: tuple[int, ...] | None) -> Subtask:

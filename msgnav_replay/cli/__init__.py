@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import click
 
 from .. import __version__
@@ -24,5 +26,10 @@ for command in (eval_command, score, report, compare, datasets, graph, prompts, 
 
 
 def entrypoint() -> None:
-    """Console-script entry point."""
-    main()
+    """Console-script entry point. Whatever is alive at exit is frozen out of the garbage collector's sight
+    first (``gc.freeze``): with litellm and its pydantic models loaded, the collections of interpreter
+    shutdown would otherwise walk half a million objects, about 2.5 s a process on a 2-core machine."""
+    try:
+        main()
+    finally:
+        gc.freeze()

@@ -14,16 +14,15 @@ processes reach it through a :class:`LedgerServer`.
 
 from __future__ import annotations
 
-import os
 import queue
 from collections import deque
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
-from multiprocessing import get_context
 from typing import Protocol
 
 from ..config import ReplayMode
 from ..dataset import Episode
+from ..processes import worker_context
 from ..vlm import LedgerServer, LedgerStatus, RequestLedger, RequestLimits, VLMUnrecoverableError
 from ._logs import forwarded_worker_logs
 from ._workers import (
@@ -38,30 +37,6 @@ from ._workers import (
 
 COLLECT_TIMEOUT_S = 0.5
 """How often the driver looks up from waiting (progress bar, live cost)."""
-
-
-def available_cores() -> int:
-    """CPU cores this process may use (its affinity mask, else the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def resolve_parallelism(concurrency: int | None, workers: int | None, cores: int) -> tuple[int, int]:
-    """(N, P): N = ``concurrency``, else ``workers``, else 1; P = ``workers``, else min(N, ``cores``).
-
-    Raises:
-        ValueError: P > N (a worker would have no episode).
-    """
-    episodes_in_flight = concurrency or workers or 1
-    processes = workers or min(episodes_in_flight, max(1, cores))
-    if processes > episodes_in_flight:
-        raise ValueError(
-            f"--workers {processes} is more than --concurrency {episodes_in_flight}: "
-            "a worker would have no episode"
-        )
-    return episodes_in_flight, processes
 
 
 def worker_slots(concurrency: int, workers: int) -> list[int]:
@@ -150,16 +125,17 @@ def run_episodes(
 
 class LocalExecutor:
     """P workers on this machine, worker i keeping ``slots[i]`` episodes in progress in threads. Worker 0 is
-    the driver's own process (ready at once, its imports done: the longest episode starts while the others
-    load); workers 1..P-1 are spawned processes, which reach the driver's ledger through a LedgerServer and
-    whose log records are re-emitted here (``forwarded_worker_logs``)."""
+    the driver's own process (ready at once, its imports done: the longest episode starts first); workers
+    1..P-1 are processes of ``processes.worker_context`` (forked from a forkserver that has imported their
+    modules), which reach the driver's ledger through a LedgerServer and whose log records are re-emitted
+    here (``forwarded_worker_logs``)."""
 
     def __init__(self, setup: RunSetup, slots: list[int], limits: RequestLimits, *, paid_usd: float = 0.0):
         self.slots = list(slots)
         self.ledger = RequestLedger(limits, paid_usd=paid_usd)
         self._setup = setup
         self._worker = EpisodeWorker(setup, ledger=self.ledger)
-        self._context = get_context("spawn")
+        self._context = worker_context()
         spawned = len(slots) > 1
         self._outbox = self._context.Queue() if spawned else queue.Queue()
         self._inboxes = [queue.Queue(), *(self._context.Queue() for _ in slots[1:])]
@@ -197,9 +173,9 @@ class LocalExecutor:
                 for index, count in enumerate(self.slots)
                 if index > 0
             ]
-        for process in self._processes:
-            process.start()
         serve_slots(self._worker.run, self._inboxes[0], self._outbox, worker_index=0, slots=self.slots[0])
+        for process in self._processes:  # after worker 0's threads: a start waits for the forkserver
+            process.start()
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, *exc_info: object) -> None:

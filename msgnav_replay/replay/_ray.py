@@ -22,8 +22,9 @@ import ray
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from ..eval import RunFolder
+from ..processes import resolve_parallelism
 from ..vlm import LedgerStatus, Permit, RequestLedger, RequestLimits, open_reply_store
-from ._executors import resolve_parallelism, worker_slots
+from ._executors import worker_slots
 from ._workers import EpisodeOutcome, EpisodeWorker, RunSetup
 
 

@@ -31,6 +31,7 @@ from ..config import MSGNavConfig, ReplayMode, config_from_dict
 from ..dataset import Dataset, Episode
 from ..eval import EpisodeRecord, RunFolder, write_report
 from ..perception import perception_source
+from ..processes import available_cores, resolve_parallelism
 from ..vlm import (
     DEFAULT_STOP_AFTER,
     UNRECOVERABLE_STREAK,
@@ -48,13 +49,11 @@ from ..vlm import (
 from ._executors import (
     Executor,
     LocalExecutor,
-    available_cores,
     longest_first,
-    resolve_parallelism,
     run_episodes,
     worker_slots,
 )
-from ._workers import RunSetup
+from ._workers import RunSetup, freeze_long_lived_objects
 from ._world import resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
@@ -375,6 +374,7 @@ def run_evaluation(
         progress.set_postfix_str(tally.describe(status), refresh=True)
 
     interrupted, stopped = False, None
+    freeze_long_lived_objects()
     try:
         with open_executor(options, setup, paid_usd=paid_before) as executor:
             folder.update_manifest(

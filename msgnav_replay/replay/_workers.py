@@ -15,6 +15,7 @@ replays it, its paid replies in the cache), :class:`EpisodeFailure` (``--fail-fa
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import threading
@@ -70,6 +71,14 @@ class RunSetup:
     fail_fast: bool
     stop_after_errors: int
     """Unrecoverable VLM failures in a row (in one worker) that stop the run."""
+
+
+def freeze_long_lived_objects() -> None:
+    """Move every object alive now out of the garbage collector's sight (``gc.freeze``). Called once the
+    imports are done (litellm, scipy, pyarrow and their pydantic models: about 430,000 objects), since every
+    full collection would walk them again (0.5 s on a 2-core machine, the process's threads paused), and
+    once more before a worker process exits (its shutdown would walk them too)."""
+    gc.freeze()
 
 
 def failed_episode_record(episode: Episode, message: str) -> EpisodeRecord:
@@ -215,5 +224,7 @@ def process_main(
     initializer, arguments = log_setup
     initializer(*arguments)
     worker = EpisodeWorker(setup, ledger=ledger)
+    freeze_long_lived_objects()
     for thread in serve_slots(worker.run, inbox, outbox, worker_index=worker_index, slots=slots):
         thread.join()
+    freeze_long_lived_objects()

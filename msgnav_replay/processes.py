@@ -1,0 +1,63 @@
+"""A run's local worker processes: how many (:func:`resolve_parallelism`) and how they start.
+
+Worker processes are forked from a forkserver that imported the worker's modules once (litellm above all:
+about 8 s on a 2-core machine): ``eval`` starts that server (:func:`start_worker_server`) before it
+imports them itself, so the two imports run at once on two cores and every worker starts ready. The
+forkserver is a single-threaded process, so forking it is safe where forking the driver (its threads, its
+thread pools) is not. Where there is no forkserver (Windows), workers are spawned and import on their own.
+
+This module imports nothing of the replay, so that starting the server costs ``eval`` nothing.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from multiprocessing.context import BaseContext
+
+WORKER_MODULE = "msgnav_replay.replay._workers"
+"""What a worker process runs (``process_main``), preloaded by the forkserver with all it imports."""
+
+
+def available_cores() -> int:
+    """CPU cores this process may use (its affinity mask, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def resolve_parallelism(concurrency: int | None, workers: int | None, cores: int) -> tuple[int, int]:
+    """(N, P): N = ``concurrency``, else ``workers``, else 1; P = ``workers``, else min(N, ``cores``).
+
+    Raises:
+        ValueError: P > N (a worker would have no episode).
+    """
+    episodes_in_flight = concurrency or workers or 1
+    processes = workers or min(episodes_in_flight, max(1, cores))
+    if processes > episodes_in_flight:
+        raise ValueError(
+            f"--workers {processes} is more than --concurrency {episodes_in_flight}: "
+            "a worker would have no episode"
+        )
+    return episodes_in_flight, processes
+
+
+def worker_context() -> BaseContext:
+    """The multiprocessing context worker processes start in: the forkserver, preloading WORKER_MODULE,
+    where the platform has one, else spawn."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([WORKER_MODULE])
+    return context
+
+
+def start_worker_server() -> None:
+    """Start the forkserver now (it imports WORKER_MODULE while the caller goes on); nothing where workers
+    are spawned. Idempotent."""
+    context = worker_context()
+    if context.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
