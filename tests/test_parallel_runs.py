@@ -6,12 +6,18 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _openai_server import OpenAIServer
 from test_eval_e2e import (
+    FAKE_KEY,
+    MODEL,
     assert_clean_exit,
     build_dataset,
     eval_args,
@@ -20,6 +26,7 @@ from test_eval_e2e import (
     results,
     run_cli,
     scripted_vlm,
+    start_eval,
     summary,
 )
 
@@ -218,3 +225,27 @@ def test_max_cost_needs_a_priced_model_and_workers_need_episodes(tmp_path):
     assert_clean_exit(too_many, 2)
     assert "--workers 3 is more than --concurrency 2" in one_line_error(too_many)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_killed_driver_takes_its_worker_processes_with_it(tmp_path):
+    # 6 episodes, 4 in flight on 2 processes, every reply after 0.5 s: an episode takes seconds. Killed
+    # (SIGKILL: no cleanup runs) while all 4 are in progress, the driver leaves no process behind: its
+    # output reaches end of file, which it does only once every process holding it (the forkserver, the
+    # worker) has ended.
+    dataset = build_dataset(tmp_path / "ds", copies=3)
+    env = {**os.environ, "OPENAI_API_KEY": FAKE_KEY}
+    with OpenAIServer(default=lambda body: scripted_vlm(body, 0.5)) as server:
+        options = ("--model", MODEL, "--api-base", server.base_url, "--cache", "off")
+        parallel = ("--concurrency", "4", "--workers", "2")
+        process = start_eval(
+            *eval_args(dataset, tmp_path / "run", tmp_path / "cache", *options, *parallel), env=env
+        )
+        deadline = time.monotonic() + 60
+        while server.request_count < 12:
+            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
+            time.sleep(0.05)
+        process.send_signal(signal.SIGKILL)
+        try:
+            process.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            pytest.fail("a worker process outlived its killed driver")

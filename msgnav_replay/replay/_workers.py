@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import gc
 import logging
+import multiprocessing
 import os
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from multiprocessing.connection import wait
 from typing import Any
 
 from ..config import ReplayMode, config_from_dict
@@ -206,6 +208,21 @@ def serve_slots(
     return threads
 
 
+def end_with_driver() -> None:
+    """End this worker process the moment the process that started it ends, however it ended. A driver
+    killed with SIGKILL runs no cleanup; its workers would otherwise live on, their episodes failing at the
+    ledger they can no longer reach, then waiting for work forever with their memory held."""
+    driver = multiprocessing.parent_process()
+    if driver is None:
+        return
+
+    def watch() -> None:
+        wait([driver.sentinel])
+        os._exit(1)
+
+    threading.Thread(target=watch, name="driver-watch", daemon=True).start()
+
+
 def process_main(
     setup: RunSetup,
     ledger: LedgerHandle | None,
@@ -215,12 +232,14 @@ def process_main(
     outbox: Any,
     log_setup: tuple[Callable[..., None], tuple],
 ) -> None:
-    """A spawned worker process: ``slots`` episode threads until the driver sends a None per thread.
+    """A worker process: ``slots`` episode threads until the driver sends a None per thread.
     ``log_setup`` (an initializer and its arguments) sends its log records to the driver; Ctrl-C is the
-    driver's to handle (it ends the worker processes)."""
+    driver's to handle (it ends the worker processes); a driver gone without that (killed) ends it at once
+    (:func:`end_with_driver`)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    end_with_driver()
     initializer, arguments = log_setup
     initializer(*arguments)
     worker = EpisodeWorker(setup, ledger=ledger)
