@@ -4,6 +4,7 @@ limit that resumes to the same results without paying for any reply twice."""
 
 from __future__ import annotations
 
+import gc
 import json
 import multiprocessing
 import os
@@ -36,6 +37,7 @@ from msgnav_replay.eval import deterministic_summary
 from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
 from msgnav_replay.replay._executors import longest_first, worker_slots
 from msgnav_replay.replay._run import _Tally
+from msgnav_replay.replay._workers import long_lived_objects_frozen
 from msgnav_replay.vlm import LedgerStatus
 
 PRICED_MODEL = "openai/gpt-4o-2024-08-06"
@@ -94,6 +96,13 @@ def test_eval_starts_the_worker_server_only_for_a_run_with_worker_processes(
     monkeypatch.setattr(_eval, "start_worker_server", lambda: calls.append(1))
     _eval._start_worker_server(concurrency, workers)
     assert calls == ([1] if started else [])
+
+
+def test_a_run_freezes_what_is_alive_at_its_start_and_unfreezes_it_after():
+    assert gc.get_freeze_count() == 0
+    with long_lived_objects_frozen():
+        assert gc.get_freeze_count() > 0  # out of the collector's sight during the run
+    assert gc.get_freeze_count() == 0  # a driver that lives on collects them again
 
 
 def subtask(route: tuple[int, ...] | None) -> Subtask:

@@ -53,7 +53,7 @@ from ._executors import (
     run_episodes,
     worker_slots,
 )
-from ._workers import RunSetup, freeze_long_lived_objects
+from ._workers import RunSetup, long_lived_objects_frozen
 from ._world import resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
@@ -374,9 +374,8 @@ def run_evaluation(
         progress.set_postfix_str(tally.describe(status), refresh=True)
 
     interrupted, stopped = False, None
-    freeze_long_lived_objects()
     try:
-        with open_executor(options, setup, paid_usd=paid_before) as executor:
+        with long_lived_objects_frozen(), open_executor(options, setup, paid_usd=paid_before) as executor:
             folder.update_manifest(
                 {
                     "executor": options.executor,

@@ -20,7 +20,8 @@ import logging
 import multiprocessing
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import wait
 from typing import Any
@@ -81,6 +82,18 @@ def freeze_long_lived_objects() -> None:
     full collection would walk them again (0.5 s on a 2-core machine, the process's threads paused), and
     once more before a worker process exits (its shutdown would walk them too)."""
     gc.freeze()
+
+
+@contextmanager
+def long_lived_objects_frozen() -> Iterator[None]:
+    """:func:`freeze_long_lived_objects` for the block only (``gc.unfreeze`` after it), for a driver that
+    may live on, as a notebook running one evaluation after another does: what was alive at the start and
+    dies later is still collected."""
+    freeze_long_lived_objects()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def failed_episode_record(episode: Episode, message: str) -> EpisodeRecord:
