@@ -60,13 +60,18 @@ def encode_each(texts: Sequence[str]) -> np.ndarray:
     return np.asarray(vectors, dtype=np.float32).reshape(len(texts), EMBEDDING_SIZE)
 
 
+def read_table() -> tuple[list[str], np.ndarray]:
+    """The shipped table: its texts and their embeddings float32 [N, 384], row i for text i."""
+    with resources.files("msgnav_plugins").joinpath("data", TABLE_FILE).open("rb") as file:
+        table = np.load(file)
+        return table["texts"].tolist(), table["vectors"]
+
+
 def _load_table() -> None:
     """The shipped table into the process's embeddings, once (call with ``_model_lock`` held)."""
     global _table_loaded
     if not _table_loaded:
-        with resources.files("msgnav_plugins").joinpath("data", TABLE_FILE).open("rb") as file:
-            table = np.load(file)
-            _embeddings.update(zip(table["texts"].tolist(), table["vectors"], strict=True))
+        _embeddings.update(zip(*read_table(), strict=True))
         _table_loaded = True
 
 

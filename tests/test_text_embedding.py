@@ -6,24 +6,17 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from importlib import resources
 
 import numpy as np
 from msgnav_plugins import _text_embedding
-from msgnav_plugins._text_embedding import TABLE_FILE, bundled_texts, embed, encode_each
+from msgnav_plugins._text_embedding import bundled_texts, embed, encode_each, read_table
 
 from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.perception import initial_vocabulary
 
 
-def shipped_table() -> tuple[list[str], np.ndarray]:
-    with resources.files("msgnav_plugins").joinpath("data", TABLE_FILE).open("rb") as file:
-        table = np.load(file)
-        return table["texts"].tolist(), table["vectors"]
-
-
 def test_the_shipped_table_is_the_models_encoding_of_the_vocabulary_and_the_room_types():
-    texts, vectors = shipped_table()
+    texts, vectors = read_table()
     assert texts == sorted({*initial_vocabulary(), *PerceptionConfig().room_types})
     assert texts == bundled_texts() and vectors.shape == (len(texts), 384) and vectors.dtype == np.float32
     np.testing.assert_allclose(vectors, encode_each(texts), rtol=0, atol=1e-6)
@@ -46,7 +39,7 @@ print(room, _text_embedding._model is None, "sentence_transformers" in sys.modul
 
 
 def test_a_text_outside_the_table_is_encoded_alone_and_kept_for_the_process():
-    texts, vectors = shipped_table()
+    texts, vectors = read_table()
     new_texts = ["a small red enamel mug", "the long low bookshelf beside the window in the study"]
     new_vectors = embed(new_texts)
     assert set(new_texts) <= set(_text_embedding._embeddings)
