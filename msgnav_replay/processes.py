@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+from multiprocessing import forkserver
 from multiprocessing.context import BaseContext
 
 WORKER_MODULE = "msgnav_replay.replay._workers"
@@ -53,11 +54,14 @@ def worker_context() -> BaseContext:
     return context
 
 
-def start_worker_server() -> None:
-    """Start the forkserver now (it imports WORKER_MODULE while the caller goes on); nothing where workers
-    are spawned. Idempotent."""
+def start_worker_server(concurrency: int | None, workers: int | None) -> None:
+    """Start the forkserver now (it imports WORKER_MODULE while the caller goes on) when a local run of
+    these options will have worker processes (P > 1, :func:`resolve_parallelism` on this machine's cores);
+    nothing where workers are spawned, or for options the run will refuse. Idempotent."""
+    try:
+        _, processes = resolve_parallelism(concurrency, workers, available_cores())
+    except ValueError:
+        return
     context = worker_context()
-    if context.get_start_method() == "forkserver":
-        from multiprocessing import forkserver
-
+    if processes > 1 and context.get_start_method() == "forkserver":
         forkserver.ensure_running()

@@ -31,7 +31,7 @@ from test_eval_e2e import (
     summary,
 )
 
-from msgnav_replay.cli import _eval
+from msgnav_replay import processes
 from msgnav_replay.dataset import Episode, Goal, Subtask
 from msgnav_replay.eval import deterministic_summary
 from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
@@ -68,11 +68,14 @@ def test_episodes_in_flight_are_split_evenly_over_the_workers():
     assert worker_slots(1, 1) == [1]
 
 
-@pytest.mark.skipif(
+NEEDS_FORKSERVER = pytest.mark.skipif(
     "forkserver" not in multiprocessing.get_all_start_methods(), reason="workers are spawned here"
 )
+
+
+@NEEDS_FORKSERVER
 def test_worker_processes_start_with_the_worker_modules_already_imported():
-    start_worker_server()
+    start_worker_server(2, 2)
     context = worker_context()
     answers = context.Queue()
     probe = "import sys; answers.put([name in sys.modules for name in names])"
@@ -84,17 +87,18 @@ def test_worker_processes_start_with_the_worker_modules_already_imported():
     assert context.get_start_method() == "forkserver" and process.exitcode == 0
 
 
+@NEEDS_FORKSERVER
 @pytest.mark.parametrize(
     ("concurrency", "workers", "cores", "started"),
     [(8, None, 2, True), (8, None, 1, False), (None, None, 2, False), (None, 3, 1, True), (2, 4, 8, False)],
 )
-def test_eval_starts_the_worker_server_only_for_a_run_with_worker_processes(
+def test_the_worker_server_starts_only_for_a_run_with_worker_processes(
     monkeypatch, concurrency, workers, cores, started
 ):
     calls = []
-    monkeypatch.setattr(_eval, "available_cores", lambda: cores)
-    monkeypatch.setattr(_eval, "start_worker_server", lambda: calls.append(1))
-    _eval._start_worker_server(concurrency, workers)
+    monkeypatch.setattr(processes, "available_cores", lambda: cores)
+    monkeypatch.setattr(processes.forkserver, "ensure_running", lambda: calls.append(1))
+    processes.start_worker_server(concurrency, workers)
     assert calls == ([1] if started else [])
 
 

@@ -17,7 +17,7 @@ from ..config import (
     load_config,
 )
 from ..dataset import Dataset, DatasetError
-from ..processes import available_cores, resolve_parallelism, start_worker_server
+from ..processes import start_worker_server
 from ._options import config_options
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
@@ -26,17 +26,6 @@ EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
 def _default_run_dir(dataset: str, model: str) -> Path:
     stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{Path(dataset).resolve().name}-{model.replace('/', '_')}-{stamp}"
-
-
-def _start_worker_server(concurrency: int | None, workers: int | None) -> None:
-    """Start the worker processes' forkserver, when the run will have worker processes, before this process
-    imports the replay: both imports then run at once (``msgnav_replay.processes``)."""
-    try:
-        _, processes = resolve_parallelism(concurrency, workers, available_cores())
-    except ValueError:
-        return  # the run refuses these options before it starts
-    if processes > 1:
-        start_worker_server()
 
 
 @click.command("eval")
@@ -224,8 +213,8 @@ def eval_command(
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
 
-    if executor == "local":
-        _start_worker_server(concurrency, workers)
+    if executor == "local":  # before the replay's imports: the workers' imports run beside them
+        start_worker_server(concurrency, workers)
     from ..eval import RecordError
     from ..replay import EpisodeFailure, EvalInputError, EvalOptions, logs_above_progress_bar, run_evaluation
     from ..vlm import RequestLimits, VLMUnrecoverableError
