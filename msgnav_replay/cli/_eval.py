@@ -21,6 +21,8 @@ from ..processes import start_worker_server
 from ._options import config_options
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
+EXIT_INTERRUPTED = 130
+"""Ctrl-C: the episodes in flight were abandoned, their threads still running (see ``cli.entrypoint``)."""
 
 
 def _default_run_dir(dataset: str, model: str) -> Path:
@@ -266,7 +268,7 @@ def eval_command(
             f"continue with: msgnav-replay eval {dataset} --resume {outcome.run_dir}",
             err=True,
         )
-        sys.exit(130)
+        sys.exit(EXIT_INTERRUPTED)
     if outcome.stopped:
         click.echo(
             f"stopped: {outcome.stopped}; finished episodes are in {outcome.run_dir}; continue with: "
