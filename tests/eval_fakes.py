@@ -17,6 +17,7 @@ from msgnav_replay.eval import (
     TraceObject,
     TraceStep,
     VVDTrace,
+    failure_kind,
     is_success,
     spl,
 )
@@ -33,11 +34,11 @@ def make_result(
     length: float,
     **fields,
 ) -> SubtaskResult:
-    """A result whose S and SPL follow the formulas at SUCCESS_DISTANCE (the formula tests use literals);
-    the agent stopped unless ``stopped=False`` is given."""
+    """A result whose S, SPL and failure kind follow the rules at SUCCESS_DISTANCE (the formula tests use
+    literals), as a run records it; the agent stopped unless ``stopped=False`` is given."""
     stopped = fields.pop("stopped", True)
     success = stopped and is_success(distance, SUCCESS_DISTANCE)
-    return SubtaskResult(
+    result = SubtaskResult(
         episode_id=episode_id,
         subtask_index=subtask_index,
         goal_type=goal_type,
@@ -50,6 +51,7 @@ def make_result(
         shortest_path_length=shortest,
         **fields,
     )
+    return result.model_copy(update={"failure": failure_kind(result)})
 
 
 def make_decision(

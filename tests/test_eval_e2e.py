@@ -396,6 +396,8 @@ def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path
         for row in rows:
             assert row["end_reason"] == "error"
             assert "kss_select" in row["error"] and "500" in row["error"], row["error"]
+            assert row["failure"] == "vlm_error" and row["error_source"] == "vlm"
+        assert summary(tmp_path / "run")["failures"]["vlm_error"] == 3
         assert summary(tmp_path / "run")["failed_episodes"] == ["tiny0-e0", "tiny0-e1"]
         assert manifest(tmp_path / "run")["status"] == "failed"
         for path in (tmp_path / "run").rglob("*"):

@@ -13,13 +13,18 @@ from _tiny_dataset import write_tiny_dataset
 from click.testing import CliRunner
 
 from msgnav_replay.cli import main
-from msgnav_replay.eval import RESULTS_SCHEMA, RunFolder, deterministic_table, to_json
+from msgnav_replay.eval import FAILURE_KINDS, RESULTS_SCHEMA, RunFolder, deterministic_table, to_json
 from msgnav_replay.eval._runfolder import dumps_json
 from msgnav_replay.replay._run import dataset_content_hash
 
 OLD_RUN = Path(__file__).parent / "data" / "run-a0189cf"
-UNCOUNTED = {"key_images": None, "capped_queries": None}
+UNCOUNTED = {"key_images": None, "capped_queries": None, "error_source": None, "rejected_targets": None}
 """Result fields the old run did not record: None, not 0 (the key images were not counted then)."""
+UNRECORDED_CALL = {"invalid_answers": None, "repairs": None, "truth": None}
+"""Decision fields the old run did not record (per-call counts, the ground truth at the call)."""
+OLD_FAILURES = {("tiny0-e0", 0): "last_mile", ("tiny0-e0", 1): "wrong_choice", ("tiny0-e1", 0): "not_chosen"}
+"""The old run's failures, by hand from its rows: e0#0 stopped at a target chosen 0.53 m from the goal
+(> 0.25 m); e0#1 stopped at a non-target; e1#0 saw the target, never chose it, and explored everything."""
 
 
 def upgraded_summary(old: dict) -> dict:
@@ -29,7 +34,35 @@ def upgraded_summary(old: dict) -> dict:
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)
     kss = {"find_target_queries": queries, "key_images": None, "key_images_per_query": None}
-    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
+    failures = dict.fromkeys(FAILURE_KINDS, 0) | {"last_mile": 1, "wrong_choice": 1, "not_chosen": 1}
+    calls = vlm["calls_by_template"]
+    unrecorded = {"invalid_answers": None, "repairs": None}  # no truth either: every figure undefined
+    templates = {
+        "explore_frontier": {"calls": 0, "invalid_answers": 0, "repairs": 0, "regret_m": None, "choices": 0},
+        "find_target": {
+            "calls": calls["find_target"],
+            **unrecorded,
+            "precision": None,
+            "recall": None,
+            "named_object": 0,
+            "target_shown": 0,
+        },
+        "kss_select": {
+            "calls": calls["kss_select"],
+            **unrecorded,
+            "target_kept": None,
+            "calls_with_target": 0,
+        },
+        "verify": {"calls": calls["verify"], **unrecorded, "confusion": {"tp": 0, "fp": 0, "tn": 0, "fn": 0}},
+    }
+    return {
+        **old,
+        "format": 2,
+        "vlm": vlm,
+        "kss": {**kss, "capped_queries": None},
+        "failures": failures,
+        "templates": templates,
+    }
 
 
 @pytest.fixture
@@ -50,21 +83,27 @@ def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(ol
             for step in trace["steps"]:
                 step["frontier_images"] = []
         for result in old["results"]:
-            result.update(UNCOUNTED)
+            result.update(UNCOUNTED, failure=None)  # an episode file is not rescored: no kind until scored
+        for decision in old["decisions"]:
+            decision.update(UNRECORDED_CALL)
         rewritten = dumps_json(to_json(folder.read_episode_file(path)), indent=None) + "\n"
         assert rewritten == dumps_json(old, indent=None) + "\n", path.name
 
 
 def test_finalize_of_an_old_run_rewrites_its_figures_unchanged(old_run):
     RunFolder(old_run).finalize()
-    assert (old_run / "decisions.jsonl").read_bytes() == (OLD_RUN / "decisions.jsonl").read_bytes()
+    old_calls = (OLD_RUN / "decisions.jsonl").read_text().splitlines()
+    expected_calls = [dumps_json({**json.loads(line), **UNRECORDED_CALL}, indent=None) for line in old_calls]
+    assert (old_run / "decisions.jsonl").read_text().splitlines() == expected_calls
     summary = (old_run / "summary.json").read_text()
     assert summary == dumps_json(upgraded_summary(json.loads((OLD_RUN / "summary.json").read_text()))) + "\n"
     old, new = pq.read_table(OLD_RUN / "results.parquet"), pq.read_table(old_run / "results.parquet")
-    # Today's columns (names, order, arrow types, nullability): the old ones and two null counts.
+    # Today's columns (names, order, arrow types, nullability): the old ones, null counts and the failures.
     assert RESULTS_SCHEMA.equals(new.schema)
-    assert new.drop_columns(list(UNCOUNTED)).equals(old)
+    assert new.drop_columns([*UNCOUNTED, "failure"]).equals(old)
     assert all(new.column(name).null_count == new.num_rows for name in UNCOUNTED)
+    kinds = {(r["episode_id"], r["subtask_index"]): r["failure"] for r in new.to_pylist()}
+    assert kinds == OLD_FAILURES
 
 
 def test_score_report_and_compare_read_an_old_run(old_run):
@@ -123,4 +162,7 @@ def test_resume_of_an_old_run_keeps_its_finished_episodes_and_replays_the_missin
     assert [{k: v for k, v in r.items() if k not in counters} for r in rows(old_run, "tiny0-e1")] == [
         {k: v for k, v in r.items() if k not in counters} for r in rows(fresh, "tiny0-e1")
     ]
-    assert rows(old_run, "tiny0-e0") == [{**row, **UNCOUNTED} for row in rows(OLD_RUN, "tiny0-e0")]
+    assert rows(old_run, "tiny0-e0") == [
+        {**row, **UNCOUNTED, "failure": OLD_FAILURES[("tiny0-e0", row["subtask_index"])]}
+        for row in rows(OLD_RUN, "tiny0-e0")
+    ]

@@ -12,6 +12,21 @@ from ._compare import (
     metric_direction,
     write_comparison_html,
 )
+from ._diagnostics import (
+    TEMPLATE_DIAGNOSTICS,
+    call_counts,
+    find_target_candidate,
+    find_target_diagnostics,
+    find_target_shows_target,
+    frontier_choice_regret,
+    frontier_diagnostics,
+    kss_diagnostics,
+    kss_keeps_target,
+    template_diagnostics,
+    verify_cell,
+    verify_diagnostics,
+)
+from ._failures import FAILURE_KINDS, failure_counts, failure_kind
 from ._metrics import (
     SR_THRESHOLDS,
     MetricError,
@@ -34,6 +49,7 @@ from ._metrics import (
     weighted_frontier_regret,
 )
 from ._records import (
+    CallTruth,
     DecisionRecord,
     EpisodeRecord,
     ExploredSnapshot,
@@ -62,6 +78,22 @@ from ._runfolder import (
 )
 
 __all__ = [
+    "TEMPLATE_DIAGNOSTICS",
+    "call_counts",
+    "find_target_candidate",
+    "find_target_diagnostics",
+    "find_target_shows_target",
+    "frontier_choice_regret",
+    "frontier_diagnostics",
+    "kss_diagnostics",
+    "kss_keeps_target",
+    "template_diagnostics",
+    "verify_cell",
+    "verify_diagnostics",
+    "FAILURE_KINDS",
+    "failure_counts",
+    "failure_kind",
+    "CallTruth",
     "NONDETERMINISTIC_DECISION_FIELDS",
     "NONDETERMINISTIC_RESULT_COLUMNS",
     "RESULTS_SCHEMA",

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 
 from ..dataset import GOAL_TYPES
+from ._diagnostics import template_diagnostics
+from ._failures import failure_counts, failure_kind
 from ._records import DecisionRecord, SubtaskResult
 
 SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
@@ -89,11 +91,14 @@ def threshold_key(threshold: float) -> str:
 
 
 def rescore(result: SubtaskResult, success_distance: float) -> SubtaskResult:
-    """The result with S and SPL recomputed at ``success_distance`` (from stop, distance, path lengths)."""
+    """The result with S and SPL recomputed at ``success_distance`` (from stop, distance, path lengths),
+    and its ``failure`` kind with them (:func:`failure_kind`: a stop too far is ``last_mile`` at one
+    distance and a success at a larger one)."""
     success = is_success(stop_distance(result), success_distance)
-    return result.model_copy(
+    scored = result.model_copy(
         update={"success": success, "spl": spl(success, result.shortest_path_length, result.path_length)}
     )
+    return scored.model_copy(update={"failure": failure_kind(scored)})
 
 
 def check_recorded_scores(results: Iterable[SubtaskResult], success_distance: float) -> None:
@@ -266,7 +271,8 @@ def summarize(
         results: every subtask of the run, in run order.
         success_distance: S_i = stopped_i and distance_to_goal_i < success_distance (m).
         failed_episodes: ids of episodes that failed (listed as given).
-        decisions: the run's VLM calls, for the latency figures under ``timing``.
+        decisions: the run's VLM calls, for the per-prompt ``templates`` figures
+            (:func:`template_diagnostics`) and the latency figures under ``timing``.
         thresholds: success distances of the ``sr_at_threshold`` sweep.
 
     Raises:
@@ -294,12 +300,14 @@ def summarize(
         "by_goal_type": by_goal_type,
         "sr_at_threshold": overall["sr_at_threshold"],
         "end_reasons": dict(sorted(Counter(r.end_reason for r in results).items())),
+        "failures": failure_counts([rescore(r, success_distance) for r in results]),
         "frontier_regret_m": {
             "mean": regret,
             "choices": sum(r.frontier_choices for r in results),
         },
         "vlm": vlm_totals(results),
         "kss": kss_totals(results),
+        "templates": template_diagnostics(decisions or ()),
         "failed_episodes": list(failed_episodes),
         "errors": sum(r.error is not None for r in results),
         "timing": timing(results, decisions),

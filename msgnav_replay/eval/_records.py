@@ -151,6 +151,16 @@ class SubtaskResult(Record):
     """Why the subtask ended: ``verified-target``, ``route-exhausted``, ``step-budget``, ``error``, ..."""
     error: str | None = None
     """What went wrong when the subtask failed by an error; None otherwise."""
+    error_source: str | None = None
+    """Where the error came from: ``vlm`` (a VLM call failed after its retries) or ``replay`` (anything
+    else: the dataset, a template, the program); None without an error and in runs recorded before it was
+    kept."""
+    rejected_targets: Count | None = None
+    """Verification calls that answered no for a candidate matched to a target instance; None in runs
+    recorded before it was counted."""
+    failure: str | None = None
+    """Why the subtask failed, one of :data:`msgnav_replay.eval.FAILURE_KINDS` (decided by
+    :func:`msgnav_replay.eval.failure_kind` when the subtask is scored); None on success."""
     wall_time_s: float = 0.0
     """Wall-clock time of the subtask (s). Nondeterministic: excluded from reproducibility checks."""
 
@@ -168,6 +178,27 @@ class SubtaskResult(Record):
     def key(self) -> tuple[str, int]:
         """(episode_id, subtask_index): identifies the subtask within a run."""
         return self.episode_id, self.subtask_index
+
+
+class CallTruth(Record):
+    """What the replay knew of the ground truth when a VLM call was made: recorded for the per-prompt
+    diagnostics (:mod:`msgnav_replay.eval` ``template_diagnostics``), never shown to the model. Each field
+    other than ``target_object_ids`` belongs to the templates its docstring names, None for the others."""
+
+    target_object_ids: list[int] = []
+    """Graph objects matched to a target instance of the subtask's goal when the call was made (for
+    find_target and verify: after the step's AVU, which can add the target)."""
+    key_object_ids: list[int] | None = None
+    """kss_select: the objects of the key subgraph that its answer selected (Algorithm 1)."""
+    shown_object_ids: list[int] | None = None
+    """find_target: the objects the prompt showed (the key subgraph's and those boxed in its images)."""
+    candidate_id: int | None = None
+    """find_target: the object its answer named (for an image answer, the object AVU detected; None for
+    Continue Exploration or nothing detected); verify: the candidate it was asked about."""
+    frontier_regret_m: dict[str, float] | None = None
+    """explore_frontier: per image number N shown (the answer "Frontier N"), the regret of choosing that
+    frontier: its geodesic distance to the goal minus the smallest over the frontiers offered (m);
+    frontiers with no finite distance are left out."""
 
 
 class DecisionRecord(Record):
@@ -209,6 +240,13 @@ class DecisionRecord(Record):
     cache_keys: list[str] = []
     """Reply-cache keys of the call's replies (the answer, then any repairs): what ``cache prune
     --keep-run`` keeps."""
+    invalid_answers: Count | None = None
+    """Replies of the call that could not be parsed; None in runs recorded before it was kept."""
+    repairs: Count | None = None
+    """Re-asks after an invalid reply; None in runs recorded before it was kept."""
+    truth: CallTruth | None = None
+    """The ground truth the replay knew at the call (evaluation only, never sent); None when the call's
+    step failed and in runs recorded before it was kept."""
 
 
 class ExploredSnapshot(Record):

@@ -232,11 +232,16 @@ def read_results_parquet(path: Path) -> list[SubtaskResult]:
         table = pq.read_table(path)
     except (OSError, pa.ArrowInvalid) as error:
         raise RecordError(path, f"cannot read ({error})") from None
-    missing = [name for name in RESULTS_SCHEMA.names if name not in table.column_names]
+    fields = SubtaskResult.model_fields
+    absent = [name for name in RESULTS_SCHEMA.names if name not in table.column_names]
+    missing = [name for name in absent if fields[name].is_required()]
     if missing:
         raise RecordError(path, "column missing", field=missing[0])
+    defaults = {name: fields[name].get_default(call_default_factory=True) for name in absent}
+    present = [name for name in RESULTS_SCHEMA.names if name not in defaults]
     results = []
-    for row_number, row in enumerate(table.select(RESULTS_SCHEMA.names).to_pylist(), start=1):
+    for row_number, row in enumerate(table.select(present).to_pylist(), start=1):
+        row = {**row, **defaults}  # a column added since the table was written: its field's default
         row["vlm_calls_by_template"] = dict(row["vlm_calls_by_template"] or [])
         results.append(from_json(SubtaskResult, row, file=path, where=f"row {row_number}"))
     return results

@@ -43,11 +43,19 @@ from ..navigation import (
     with_camera_height,
 )
 from ..reasoning import DecisionError, MSGNavAgent, OracleTruth, StepInputs, StepOutcome
-from ..vlm import LedgerHandle, ReplyCache, VLMClient
+from ..vlm import LedgerHandle, PromptError, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
-from ._recording import ImageStore, frontier_regret, record_calls, subtask_outcome, trace_step
+from ._recording import (
+    ImageStore,
+    call_truths,
+    frontier_regret,
+    record_calls,
+    rejected_targets,
+    subtask_outcome,
+    trace_step,
+)
 from ._route import subtask_route
 from ._state import SubtaskState
 from ._world import ReplayWorld, views_of_last_stations
@@ -130,7 +138,8 @@ class EpisodeReplay:
         station = state.station
         position = self.scene.stations[station].position
         frontiers = self.world.explored.frontiers(position, self.world.frames_seen)
-        state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
+        targets_before = self.target_object_ids(state.subtask)
+        state.target_seen = state.target_seen or bool(targets_before)
         distances = (
             [float(d) for d in state.goal_field.distance(np.stack([f.position for f in frontiers]))]
             if frontiers
@@ -165,7 +174,7 @@ class EpisodeReplay:
             raise
         if outcome.vocabulary_update is not None:  # AVU may have just brought the target into the graph
             state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
-        self.record_step(state, position, frontiers, distances, outcome)
+        self.record_step(state, position, frontiers, distances, outcome, targets_before)
         state.steps += 1
         return outcome
 
@@ -176,10 +185,13 @@ class EpisodeReplay:
         frontiers: Sequence[Frontier],
         distances: list[float],
         outcome: StepOutcome,
+        targets_before: Sequence[int],
     ) -> None:
         station = state.station
+        truths = call_truths(outcome, targets_before, self.target_object_ids(state.subtask), distances)
+        state.rejected_targets += rejected_targets(truths, outcome.calls)
         image_hashes, answers = record_calls(
-            state, self.episode.episode_id, station, outcome.calls, self.store_image
+            state, self.episode.episode_id, station, outcome.calls, self.store_image, truths
         )
         chosen = None
         if outcome.kind == "frontier" and outcome.frontier_index is not None:
@@ -355,6 +367,8 @@ class EpisodeReplay:
                     raise
                 state.end_reason = "error"
                 state.error = f"{type(error).__name__}: {error}"
+                failed_call = isinstance(error, DecisionError) and not isinstance(error.cause, PromptError)
+                state.error_source = "vlm" if failed_call else "replay"
                 logger.error("episode %s subtask %d failed: %s", self.episode.episode_id, index, state.error)
                 logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.outcome_of(state, time.perf_counter() - started)

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..dataset import Scene
 from ..eval import (
+    CallTruth,
     DecisionRecord,
     SubtaskResult,
     SubtaskTrace,
@@ -23,7 +24,7 @@ from ..eval import (
 )
 from ..graph import SceneGraph, match_to_ground_truth
 from ..navigation import Frontier, polyline_length
-from ..reasoning import CallRecord
+from ..reasoning import CallRecord, StepOutcome
 from ._state import SubtaskState
 
 ImageStore = Callable[[str, bytes], object]
@@ -36,13 +37,14 @@ def record_calls(
     station: int,
     calls: Sequence[CallRecord],
     store_image: ImageStore | None,
+    truths: Sequence[CallTruth | None] | None = None,
 ) -> tuple[list[str], list[str]]:
-    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``) and count their
-    key images, capped queries, invalid answers, repairs and fallbacks; return the step's distinct image
-    hashes and its replies."""
+    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``, each with its
+    ground truth from ``truths`` when given) and count their key images, capped queries, invalid answers,
+    repairs and fallbacks; return the step's distinct image hashes and its replies."""
     image_hashes: list[str] = []
     answers: list[str] = []
-    for call in calls:
+    for position, call in enumerate(calls):
         hashes = [image.sha256 for image in call.prompt.images]
         if store_image is not None:
             for image in call.prompt.images:
@@ -75,9 +77,80 @@ def record_calls(
                 latency_s=float(answer.latency_s),
                 cost_usd=float(answer.cost_usd or 0.0),
                 cache_keys=list(answer.cache_keys),
+                invalid_answers=int(answer.invalid_count),
+                repairs=int(answer.repair_count),
+                truth=truths[position] if truths is not None else None,
             )
         )
     return image_hashes, answers
+
+
+def call_truths(
+    outcome: StepOutcome,
+    targets_before: Sequence[int],
+    targets_after: Sequence[int],
+    frontier_distances: Sequence[float],
+) -> list[CallTruth]:
+    """The ground truth of each of a step's calls (:class:`msgnav_replay.eval.CallTruth`), from the graph
+    objects matched to a target before the step (what the focus call saw) and after it (AVU may add the
+    target before find_target's candidate is verified) and the frontiers' geodesic distances to the goal."""
+    before, after = sorted(targets_before), sorted(targets_after)
+    truths = []
+    for call in outcome.calls:
+        if call.template == "kss_select":
+            truths.append(CallTruth(target_object_ids=before, key_object_ids=list(outcome.key_object_ids)))
+        elif call.template == "find_target":
+            truths.append(
+                CallTruth(
+                    target_object_ids=after,
+                    shown_object_ids=sorted(set(outcome.key_object_ids) | prompt_object_ids(call)),
+                    candidate_id=find_target_candidate(call, outcome),
+                )
+            )
+        elif call.template == "verify":
+            candidate = outcome.object_id if outcome.verified else (outcome.rejected_ids or [None])[-1]
+            truths.append(CallTruth(target_object_ids=after, candidate_id=candidate))
+        elif call.template == "explore_frontier":
+            regrets = {
+                str(image): frontier_regret(frontier_distances, frontier)
+                for image, frontier in call.context.frontier_ids.items()
+            }
+            truths.append(
+                CallTruth(
+                    target_object_ids=before,
+                    frontier_regret_m={k: v for k, v in regrets.items() if v is not None},
+                )
+            )
+        else:
+            truths.append(CallTruth(target_object_ids=after))
+    return truths
+
+
+def prompt_object_ids(call: CallRecord) -> set[int]:
+    """Graph objects listed with the images of a find_target prompt (key images and current views)."""
+    entries = [*call.prompt.context.get("images", []), *call.prompt.context.get("views", [])]
+    return {int(o["id"]) for entry in entries for o in entry.get("objects", [])}
+
+
+def find_target_candidate(call: CallRecord, outcome: StepOutcome) -> int | None:
+    """The object a find_target answer named: its ``Object N``; for an image answer the object AVU
+    detected; None for Continue Exploration."""
+    decision = call.answer.decision
+    if decision.kind == "object":
+        return decision.object_id
+    if decision.kind == "image" and outcome.vocabulary_update is not None:
+        return outcome.vocabulary_update.candidate_id
+    return None
+
+
+def rejected_targets(truths: Sequence[CallTruth], calls: Sequence[CallRecord]) -> int:
+    """Verification calls that answered no for a candidate matched to a target."""
+    return sum(
+        call.template == "verify"
+        and truth.candidate_id in truth.target_object_ids
+        and not call.answer.decision
+        for truth, call in zip(truths, calls, strict=True)
+    )
 
 
 def frontier_regret(distances: Sequence[float], chosen: int) -> float | None:
@@ -183,6 +256,8 @@ def subtask_outcome(
         unreachable_frontiers=state.unreachable_frontiers,
         end_reason=state.end_reason,
         error=state.error,
+        error_source=state.error_source,
+        rejected_targets=state.rejected_targets,
         wall_time_s=wall_time_s,
     )
     result = rescore(unscored, success_distance)

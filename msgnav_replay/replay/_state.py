@@ -47,6 +47,10 @@ class SubtaskState:
     was walked); its end is where the agent stopped."""
     end_reason: str = "route-exhausted"
     error: str | None = None
+    error_source: str | None = None
+    """``vlm`` or ``replay`` (:attr:`msgnav_replay.eval.SubtaskResult.error_source`) when ``error`` is set."""
+    rejected_targets: int = 0
+    """Verification calls that said no to a candidate matched to a target."""
     invalid_answers: int = 0
     failed_requests: int = 0
     """Requests sent by a call that failed after its retries (no decision record holds them)."""

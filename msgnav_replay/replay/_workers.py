@@ -112,6 +112,7 @@ def failed_episode_record(episode: Episode, message: str) -> EpisodeRecord:
             target_ids=list(subtask.target_ids),
             end_reason="error",
             error=message,
+            error_source="replay",
         )
         for index, subtask in enumerate(episode.subtasks)
     ]
