@@ -1,8 +1,14 @@
-"""The ``msgnav-replay`` command: click groups over the stages (one module per command group)."""
+"""The ``msgnav-replay`` command: click groups over the stages (one module per command group).
+
+A command's module is imported only when that command runs (or its own ``--help`` is asked for), so that
+``msgnav-replay --help`` and a command's mistakes answer without the imports of the others (pyarrow, cv2,
+pydantic's models of the run log); the listing's one-line helps are kept here for that reason
+(``tests/test_startup.py`` checks that each is its command's own)."""
 
 from __future__ import annotations
 
 import gc
+import importlib
 import logging
 import os
 import sys
@@ -10,22 +16,58 @@ import sys
 import click
 
 from .. import __version__
-from ._cache import cache
-from ._datasets import datasets
-from ._eval import EXIT_INTERRUPTED, eval_command
-from ._graph import graph
-from ._prompts import prompts
-from ._runs import compare, report, score
+
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "eval": ("._eval", "eval_command", "Replay DATASET and run MSGNav on it."),
+    "score": (
+        "._runs",
+        "score",
+        "Recompute the metrics of RUN_DIR from its own records (no VLM); writes nothing unless --write.",
+    ),
+    "report": ("._runs", "report", "Rebuild the self-contained report.html of RUN_DIR."),
+    "compare": (
+        "._runs",
+        "compare",
+        "Compare RUN_B with RUN_A: metric deltas, changed subtasks and their first differing decision.",
+    ),
+    "datasets": ("._datasets", "datasets", "Check, generate and import replay datasets (format v1)."),
+    "graph": (
+        "._graph",
+        "graph",
+        "Build the scene graph of a scene of DATASET over a replay and print its statistics.",
+    ),
+    "prompts": ("._prompts", "prompts", "Show what MSGNav would send to the VLM (no model is called)."),
+    "cache": ("._cache", "cache", "Inspect and manage the VLM reply cache."),
+}
+"""Command name: (module, attribute, its help's first sentence, which the listing shows)."""
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class LazyGroup(click.Group):
+    """A group whose commands are imported on first use (:data:`COMMANDS`)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS:
+            return None
+        module, attribute, _ = COMMANDS[cmd_name]
+        return getattr(importlib.import_module(module, __name__), attribute)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """As click's, from :data:`COMMANDS` rather than the commands themselves."""
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(len(name) for name in names)
+        listed = (click.Command(name, help=COMMANDS[name][2]) for name in names)
+        rows = [(command.name, command.get_short_help_str(limit)) for command in listed]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="msgnav-replay")
 def main() -> None:
     """Offline, deterministic evaluation of MSGNav-style zero-shot navigation agents on recorded RGB-D."""
-
-
-for command in (eval_command, score, report, compare, datasets, graph, prompts, cache):
-    main.add_command(command)
 
 
 def entrypoint() -> None:
@@ -41,10 +83,11 @@ def entrypoint() -> None:
         main()
     except SystemExit as exit_request:
         gc.freeze()
-        if exit_request.code == EXIT_INTERRUPTED:
+        eval_module = sys.modules.get(f"{__name__}._eval")  # only eval is interrupted so
+        if eval_module is not None and exit_request.code == eval_module.EXIT_INTERRUPTED:
             logging.shutdown()
             sys.stdout.flush()
             sys.stderr.flush()
-            os._exit(EXIT_INTERRUPTED)
+            os._exit(eval_module.EXIT_INTERRUPTED)
         raise
     gc.freeze()

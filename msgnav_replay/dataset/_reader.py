@@ -13,7 +13,6 @@ from collections.abc import Sequence
 from functools import cached_property, lru_cache
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -384,6 +383,8 @@ def read_navmap(path: Path) -> NavMap:
 
 def read_image(path: Path, *, kind: str) -> np.ndarray:
     """kind 'rgb' -> uint8 [H, W, 3] RGB; 'depth' / 'instances' -> uint16 [H, W] as stored."""
+    import cv2  # here, not at the top: opening a dataset (a command's first check) decodes nothing
+
     flags = cv2.IMREAD_COLOR if kind == "rgb" else cv2.IMREAD_UNCHANGED
     image = cv2.imread(str(path), flags) if path.is_file() else None
     if image is None:

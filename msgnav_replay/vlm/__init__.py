@@ -12,10 +12,6 @@ import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")  # before litellm is imported: no network
 
-import litellm  # noqa: E402
-
-litellm.suppress_debug_info = True
-
 from ._accounting import count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
 from ._cache import (  # noqa: E402
     CACHE_DIR_ENV,

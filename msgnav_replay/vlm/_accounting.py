@@ -5,22 +5,22 @@ from __future__ import annotations
 
 from typing import Any
 
-import litellm
+from ._litellm import load_litellm
 
 
 def count_prompt_tokens(model: str, messages: list[dict[str, Any]]) -> int:
     """Tokens of ``messages`` by litellm's counter (text by the model's tokenizer, images by their size)."""
-    return int(litellm.token_counter(model=model, messages=messages))
+    return int(load_litellm().token_counter(model=model, messages=messages))
 
 
 def count_text_tokens(model: str, text: str) -> int:
-    return int(litellm.token_counter(model=model, text=text)) if text else 0
+    return int(load_litellm().token_counter(model=model, text=text)) if text else 0
 
 
 def price_usd(model: str, tokens_in: int, tokens_out: int) -> float | None:
     """tokens_in * price_in + tokens_out * price_out (litellm's cost map); None: the model has no price."""
     try:
-        cost_in, cost_out = litellm.cost_per_token(
+        cost_in, cost_out = load_litellm().cost_per_token(
             model=model, prompt_tokens=tokens_in, completion_tokens=tokens_out
         )
     except Exception:  # litellm raises several types for an unmapped model

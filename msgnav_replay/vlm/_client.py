@@ -1,6 +1,7 @@
 """The VLM client: one call of MSGNav's VLM reasoning (supplementary "VLM Reasoning and Prompt") through
-``litellm.completion``, with the reply cache, bounded retries, a concurrency cap, tolerant parsing, a
-bounded repair retry and the parser's fallback.
+``litellm.completion`` (a ``local/`` model: its provider, :func:`._providers.complete_locally`), with the
+reply cache, bounded retries, a concurrency cap, tolerant parsing, a bounded repair retry and the parser's
+fallback.
 
 One ``ask``:
 1. messages = one user message: the prompt text, then for each image a part "Image i:" and the JPEG
@@ -34,36 +35,41 @@ from datetime import UTC, datetime
 from email.utils import parsedate_to_datetime
 from typing import Any
 
-import litellm
 import numpy as np
 
 from ..config import VLMConfig
 from ._accounting import count_prompt_tokens, count_text_tokens, price_usd
 from ._cache import CachedReply, ReplyCache, reply_cache_key
 from ._limits import LedgerHandle, wait_for_permit
+from ._litellm import load_litellm
 from ._parsing import Parser, ParseResult
 from ._preflight import UNRECOVERABLE_STREAK, error_chain, unrecoverable_reason
 from ._providers import (
-    CONTEXT_METADATA_KEY,
     LocalProviderError,
+    LocalReply,
     ProviderInfo,
     ProviderRequest,
+    complete_locally,
     provider_info,
-    register_local_handler,
 )
 from ._templates import RenderedPrompt
 
 logger = logging.getLogger("msgnav_replay.reasoning")
 
-RETRYABLE_ERRORS: tuple[type[Exception], ...] = (
-    litellm.RateLimitError,
-    litellm.InternalServerError,
-    litellm.ServiceUnavailableError,
-    litellm.BadGatewayError,
-    litellm.Timeout,
-    litellm.APIConnectionError,
-)
-"""Rate limits, 5xx, timeouts and dropped connections (a refused one is not retried: see ``_send``)."""
+
+def retryable_errors() -> tuple[type[Exception], ...]:
+    """Rate limits, 5xx, timeouts and dropped connections (a refused one is not retried: see ``_send``)."""
+    litellm = load_litellm()
+    return (
+        litellm.RateLimitError,
+        litellm.InternalServerError,
+        litellm.ServiceUnavailableError,
+        litellm.BadGatewayError,
+        litellm.Timeout,
+        litellm.APIConnectionError,
+    )
+
+
 MAX_JITTER = 0.5
 
 
@@ -184,8 +190,6 @@ class VLMClient:
         self.provider: ProviderInfo = provider_info(config.model)
         """What the model declares (label, version, whether it may see ground truth)."""
         self._local = self.provider.local
-        if self._local:
-            register_local_handler()
         self._ledger = None if self._local else ledger
         """The run's shared limits and spending; a local provider is neither limited nor paid."""
         self._estimate = self._ledger is not None and self._ledger.limits().needs_estimates
@@ -214,9 +218,8 @@ class VLMClient:
             return "no-key"  # a local OpenAI-compatible server needs none, the OpenAI SDK insists on one
         return None
 
-    def _request_kwargs(
-        self, messages: list[dict[str, Any]], local_request: ProviderRequest | None
-    ) -> dict[str, Any]:
+    def _request_kwargs(self, messages: list[dict[str, Any]]) -> dict[str, Any]:
+        """litellm's arguments for a remote model's request."""
         kwargs: dict[str, Any] = {
             "model": self.config.model,
             "messages": messages,
@@ -229,11 +232,9 @@ class VLMClient:
         }
         if self.config.seed is not None:
             kwargs["seed"] = self.config.seed
-        if local_request is not None:
-            kwargs["metadata"] = {CONTEXT_METADATA_KEY: local_request}
-        elif self.config.api_base:
+        if self.config.api_base:
             kwargs["api_base"] = self.config.api_base
-        api_key = None if local_request is not None else self._api_key()
+        api_key = self._api_key()
         if api_key is not None:
             kwargs["api_key"] = api_key
         return kwargs
@@ -257,8 +258,9 @@ class VLMClient:
     def _send(
         self, kwargs: dict[str, Any], key: str, template: str, counters: dict[str, int]
     ) -> tuple[Any, int | None]:
-        """One completion with bounded retries on transient errors, and the ledger ticket the caller settles
-        with its cost; a None response means a content-filter refusal."""
+        """One completion from a remote model (litellm) with bounded retries on transient errors, and the
+        ledger ticket the caller settles with its cost; a None response means a content-filter refusal."""
+        litellm = load_litellm()
         attempts = self.config.max_retries + 1
         for attempt in range(attempts):
             ticket = self._permit(kwargs["messages"])
@@ -272,19 +274,13 @@ class VLMClient:
                 return None, ticket
             except Exception as error:  # classified below: litellm raises many types
                 self._settle(ticket, 0.0)  # a failed request costs nothing
-                chain = error_chain(error)
-                local_error = next((e for e in chain if isinstance(e, LocalProviderError)), None)
-                if local_error is not None:
-                    raise VLMError(
-                        template, self.config.model, str(local_error), attempts=attempt + 1
-                    ) from error
                 unrecoverable = unrecoverable_reason(error, self.config)
                 if unrecoverable is not None:  # not retried; enough in a row stop the run
                     UNRECOVERABLE_STREAK.failed(unrecoverable)
                     raise VLMError(
                         template, self.config.model, unrecoverable, attempts=attempt + 1
                     ) from error
-                if not isinstance(error, RETRYABLE_ERRORS):
+                if not isinstance(error, retryable_errors()):
                     raise VLMError(
                         template, self.config.model, f"{type(error).__name__}: {error}", attempts=attempt + 1
                     ) from error
@@ -311,6 +307,24 @@ class VLMClient:
                 )
                 time.sleep(delay)
         raise AssertionError("unreachable")
+
+    def _send_local(
+        self,
+        messages: list[dict[str, Any]],
+        request: ProviderRequest,
+        template: str,
+        counters: dict[str, int],
+    ) -> LocalReply:
+        """One request to the local provider (in the place of ``_send``: counted, under the concurrency cap;
+        a provider's failure is not retried)."""
+        with self._semaphore:
+            counters["requests"] += 1
+            try:
+                answer = complete_locally(self.config.model, messages, request)
+            except LocalProviderError as error:
+                raise VLMError(template, self.config.model, str(error), attempts=1) from error
+        UNRECOVERABLE_STREAK.reset()
+        return answer
 
     def _local_request(self, prompt: RenderedPrompt, provider_context: Any) -> ProviderRequest | None:
         """What a local provider reads besides the messages; None for a remote model."""
@@ -350,28 +364,33 @@ class VLMClient:
             if cached is not None:
                 return _Reply(cached.text, False, cached, True, key)
         started = time.time()
-        response, ticket = self._send(
-            self._request_kwargs(conversation, local_request), key, prompt.template, counters
-        )
-        cost: float | None = 0.0
-        try:
-            choice = response.choices[0] if response is not None and response.choices else None
-            if response is None or (choice is not None and choice.finish_reason == "content_filter"):
-                return _Reply("", True, None, False, key)
-            text = (choice.message.content if choice is not None else None) or ""
-            usage = getattr(response, "usage", None)
-            tokens_in = int(getattr(usage, "prompt_tokens", 0) or 0) or count_prompt_tokens(
-                self.config.model, conversation
-            )
-            tokens_out = int(getattr(usage, "completion_tokens", 0) or 0) or count_text_tokens(
-                self.config.model, text
-            )
-            cost = 0.0 if self._local else price_usd(self.config.model, tokens_in, tokens_out)
-        finally:
-            self._settle(ticket, cost)
+        if local_request is not None:
+            answer = self._send_local(conversation, local_request, prompt.template, counters)
+            text, finish_reason, cost = answer.text, "stop", 0.0
+            tokens_in, tokens_out = answer.tokens_in, answer.tokens_out
+        else:
+            kwargs = self._request_kwargs(conversation)
+            response, ticket = self._send(kwargs, key, prompt.template, counters)
+            cost: float | None = 0.0
+            try:
+                choice = response.choices[0] if response is not None and response.choices else None
+                if response is None or (choice is not None and choice.finish_reason == "content_filter"):
+                    return _Reply("", True, None, False, key)
+                text = (choice.message.content if choice is not None else None) or ""
+                finish_reason = choice.finish_reason if choice is not None else None
+                usage = getattr(response, "usage", None)
+                tokens_in = int(getattr(usage, "prompt_tokens", 0) or 0) or count_prompt_tokens(
+                    self.config.model, conversation
+                )
+                tokens_out = int(getattr(usage, "completion_tokens", 0) or 0) or count_text_tokens(
+                    self.config.model, text
+                )
+                cost = price_usd(self.config.model, tokens_in, tokens_out)
+            finally:
+                self._settle(ticket, cost)
         reply = CachedReply(
             text=text,
-            finish_reason=choice.finish_reason if choice is not None else None,
+            finish_reason=finish_reason,
             tokens_in=tokens_in,
             tokens_out=tokens_out,
             cost_usd=cost,

@@ -28,10 +28,8 @@ import threading
 import urllib.error
 import urllib.request
 
-import litellm
-import openai
-
 from ..config import DEFAULT_STOP_AFTER, VLMConfig
+from ._litellm import load_litellm
 from ._providers import LocalProviderError, is_local_model, local_provider_names, provider_info
 
 PREFLIGHT_TIMEOUT_S = 10.0
@@ -65,7 +63,7 @@ def check_model(config: VLMConfig) -> None:
             raise ModelUnavailableError(f"--model {config.model}: {error}") from None
         return
     try:
-        _, provider, provider_key, provider_base = litellm.get_llm_provider(
+        _, provider, provider_key, provider_base = load_litellm().get_llm_provider(
             config.model, api_base=config.api_base
         )
     except Exception:  # litellm raises BadRequestError, or others for malformed ids
@@ -81,7 +79,7 @@ def check_model(config: VLMConfig) -> None:
 def unknown_provider_message(model: str) -> str:
     """'--model X: unknown provider P' with the closest provider names litellm knows, and the local ones."""
     provider = model.split("/", 1)[0] if "/" in model else model
-    known = [str(getattr(p, "value", p)) for p in litellm.provider_list]  # LlmProviders members
+    known = [str(getattr(p, "value", p)) for p in load_litellm().provider_list]  # LlmProviders members
     close = difflib.get_close_matches(provider, known, n=3)
     hint = f" (did you mean {' or '.join(close)}?)" if close else ""
     return (
@@ -100,7 +98,7 @@ def _check_credentials(config: VLMConfig, provider: str) -> None:
         return
     if provider == "openai" and config.api_base:
         return  # a local OpenAI-compatible server needs no key (the client sends a placeholder)
-    missing = litellm.validate_environment(config.model, api_base=config.api_base)["missing_keys"]
+    missing = load_litellm().validate_environment(config.model, api_base=config.api_base)["missing_keys"]
     if missing:
         names = " or ".join(f"${name}" for name in missing)
         raise ModelUnavailableError(
@@ -200,6 +198,8 @@ def unrecoverable_reason(error: BaseException, config: VLMConfig) -> str | None:
     chain = error_chain(error)
     if any(isinstance(link, ConnectionRefusedError) for link in chain):
         return _connection_reason(config, where, ConnectionRefusedError())
+    import openai  # only a remote request fails so: it is loaded already
+
     client_side = next((link for link in chain if type(link) is openai.OpenAIError), None)
     if client_side is not None:
         first_sentence = str(client_side).split(".")[0]

@@ -1,17 +1,15 @@
-"""Embedded local providers: models named ``local/<name>`` answered by Python code through litellm.
+"""Embedded local providers: models named ``local/<name>`` answered by Python code.
 
-One litellm custom provider ``local`` (``litellm.custom_provider_map``) dispatches on the model name to a
-registered provider, so local providers travel the same render, cache and parse path as any VLM and
-answer in the same text format. A provider is any object with
-``complete(messages: list[dict], request: ProviderRequest) -> str``, and may declare as class attributes
-a ``label`` (how reports name it), a ``version`` (part of the reply cache key: bump it when the answers
-change) and ``sees_ground_truth`` (True only for a provider that is given ground truth, such as an
-oracle: the one place that decides who may see it, :func:`provider_info`).
+The client asks a local model through :func:`complete_locally` where it would send a remote model's
+request through litellm, with the same messages, so local providers travel the same render, cache and
+parse path as any VLM and answer in the same text format; litellm's HTTP stack is never loaded for them.
+A provider is any object with ``complete(messages: list[dict], request: ProviderRequest) -> str``, and
+may declare as class attributes a ``label`` (how reports name it), a ``version`` (part of the reply cache
+key: bump it when the answers change) and ``sees_ground_truth`` (True only for a provider that is given
+ground truth, such as an oracle: the one place that decides who may see it, :func:`provider_info`).
 
-How a provider receives its :class:`ProviderRequest`: the client passes it to ``litellm.completion`` as
-``metadata={"msgnav_context": request}``; litellm hands ``litellm_params["metadata"]`` to the custom
-handler, which calls ``provider.complete(messages, request)``. Only local providers get it: remote models
-receive messages only.
+A provider receives its :class:`ProviderRequest` beside the messages (``provider.complete(messages,
+request)``); remote models receive messages only.
 
 Providers are found by name: ``register_local_provider`` first, then the entry point group
 ``msgnav_replay.vlm`` (entry ``local/<name> = module:Class``; the class is built with no arguments).
@@ -21,21 +19,15 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Protocol
 
-import litellm
-from litellm import CustomLLM
-from litellm.types.utils import Choices, Message, ModelResponse, Usage
-
 from ._accounting import count_prompt_tokens, count_text_tokens
 
 LOCAL_PREFIX = "local/"
 ENTRY_POINT_GROUP = "msgnav_replay.vlm"
-CONTEXT_METADATA_KEY = "msgnav_context"
 
 
 @dataclass(frozen=True)
@@ -101,7 +93,6 @@ def register_local_provider(name: str, factory: Callable[[], LocalProvider]) -> 
     with _registry_lock:
         _factories[short] = factory
         _instances.pop(short, None)
-    register_local_handler()
 
 
 def unregister_local_provider(name: str) -> None:
@@ -185,65 +176,28 @@ def provider_info(model: str) -> ProviderInfo:
     )
 
 
-class _LocalHandler(CustomLLM):
-    """litellm custom handler of provider ``local``: ``model`` arrives without the ``local/`` prefix."""
+@dataclass(frozen=True)
+class LocalReply:
+    """A local provider's answer and its token counts (litellm's counter: as a server would report them)."""
 
-    def completion(
-        self,
-        model: str,
-        messages: list,
-        api_base: str,
-        custom_prompt_dict: dict,
-        model_response: ModelResponse,
-        print_verbose: Callable,
-        encoding: Any,
-        api_key: Any,
-        logging_obj: Any,
-        optional_params: dict,
-        acompletion: Any = None,
-        litellm_params: dict | None = None,
-        logger_fn: Any = None,
-        headers: dict | None = None,
-        timeout: Any = None,
-        client: Any = None,
-    ) -> ModelResponse:
-        metadata = (litellm_params or {}).get("metadata") or {}
-        request = metadata.get(CONTEXT_METADATA_KEY)
-        if not isinstance(request, ProviderRequest):
-            raise LocalProviderError(f"local provider '{LOCAL_PREFIX}{model}' was called without a request")
-        provider = get_local_provider(model)
-        try:
-            text = provider.complete(messages, request)
-        except (
-            Exception
-        ) as error:  # reported, never retried: a deterministic provider fails the same way again
-            raise LocalProviderError(f"local provider '{LOCAL_PREFIX}{model}' failed: {error}") from error
-        if not isinstance(text, str):
-            raise LocalProviderError(
-                f"local provider '{LOCAL_PREFIX}{model}' returned {type(text).__name__}, not str"
-            )
-        full_name = LOCAL_PREFIX + model
-        tokens_in = count_prompt_tokens(full_name, messages)
-        tokens_out = count_text_tokens(full_name, text)
-        model_response.choices = [
-            Choices(index=0, finish_reason="stop", message=Message(role="assistant", content=text))
-        ]
-        model_response.model = full_name
-        model_response.created = int(time.time())
-        model_response.usage = Usage(
-            prompt_tokens=tokens_in, completion_tokens=tokens_out, total_tokens=tokens_in + tokens_out
-        )
-        return model_response
+    text: str
+    tokens_in: int
+    tokens_out: int
 
 
-_handler = _LocalHandler()
-_handler_lock = threading.Lock()
+def complete_locally(model: str, messages: list[dict[str, Any]], request: ProviderRequest) -> LocalReply:
+    """Ask the provider of ``local/<name>`` ``model``: the client's request for a local model, in place of a
+    litellm completion (the same messages, the reply counted as litellm counts it).
 
-
-def register_local_handler() -> None:
-    """Add provider ``local`` to ``litellm.custom_provider_map`` once (other entries are kept)."""
-    with _handler_lock:
-        current = list(litellm.custom_provider_map or [])
-        if any(entry.get("provider") == "local" for entry in current):
-            return
-        litellm.custom_provider_map = [*current, {"provider": "local", "custom_handler": _handler}]
+    Raises:
+        LocalProviderError: no such provider, or it failed or returned no text (never retried: a
+            deterministic provider fails the same way again).
+    """
+    provider = get_local_provider(model)
+    try:
+        text = provider.complete(messages, request)
+    except Exception as error:  # a provider may fail in any way
+        raise LocalProviderError(f"local provider '{model}' failed: {error}") from error
+    if not isinstance(text, str):
+        raise LocalProviderError(f"local provider '{model}' returned {type(text).__name__}, not str")
+    return LocalReply(text, count_prompt_tokens(model, messages), count_text_tokens(model, text))

@@ -22,7 +22,6 @@ import dataclasses
 from collections import Counter
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 
 from msgnav_replay.config import PerceptionConfig, config_section
@@ -193,6 +192,8 @@ class GroundTruthPerception:
 
 def _morph(mask: np.ndarray, pixels: int) -> np.ndarray:
     """Dilate (pixels > 0) or erode (pixels < 0) with a (2|pixels|+1)-square kernel."""
+    import cv2  # here: the configuration loads this module, and a command's first checks decode nothing
+
     kernel = np.ones((2 * abs(pixels) + 1,) * 2, dtype=np.uint8)
     operation = cv2.dilate if pixels > 0 else cv2.erode
     return operation(mask.astype(np.uint8), kernel).astype(bool)

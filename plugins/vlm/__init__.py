@@ -1,1 +1,1 @@
-"""Embedded local VLM providers (litellm custom providers)."""
+"""Embedded local VLM providers (`local/<name>` models, asked by the client directly)."""
