@@ -21,7 +21,8 @@ segment with an arbitrary id. Frames: a loop of ``FRAMES`` camera positions 1.4 
 at the room's middle; colour JPEGs at 324x242 (ScanNet's 1296x968 / 4) and 16-bit millimetre depth PNGs
 at 160x120 (640x480 / 4), each with ScanNet's intrinsics / 4, rendered from the mesh by the pipeline's
 ray caster; poses printed '%f' as ScanNet does, frame ``LOST_FRAME`` all -inf (lost tracking). Optional:
-``instance-filt/N.png`` at colour resolution (8-bit, objectId + 1), the label map TSV with its 17 columns,
+``instance-filt/N.png`` at colour resolution (8-bit, objectId + 1), the label map TSV with its 17 columns
+(CRLF line ends, as ScanNet ships it),
 and, instead of the python export, the SensReader c++ layout (frame-000000.color.jpg, .depth.pgm with
 swapped bytes, .pose.txt, _info.txt) or the downloaded ``sceneXXXX_YY.sens`` alone (``write_sens``, the same
 JPEG bytes and depth values, float32 poses, ``IMU_FRAMES`` IMU frames after the frames).
@@ -233,8 +234,8 @@ def write_scan(
         meta["axisAlignment"] = " ".join(f"{v:f}" for v in ALIGNMENT.ravel()) + " "
     (scan / f"{SCAN_ID}.txt").write_text("".join(f"{k} = {v}\n" for k, v in sorted(meta.items())))
     if label_map:
-        (root / "scannetv2-labels.combined.tsv").write_text(
-            "\n".join((LABEL_MAP_HEADER, *LABEL_MAP_ROWS)) + "\n"
+        (root / "scannetv2-labels.combined.tsv").write_bytes(  # CRLF line ends, as the released file
+            ("\r\n".join((LABEL_MAP_HEADER, *LABEL_MAP_ROWS)) + "\r\n").encode()
         )
 
     mesh = SceneMesh.build(

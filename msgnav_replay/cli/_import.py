@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from ..dataset import DatasetError
+from ..dataset import DatasetError, files_under, reject_lfs_pointers
 from ..dataset.build import BuildError
 from ..dataset.sources.hm3d import GoatHM3DConfig
 from ..dataset.sources.scannet import ScanNetConfig
@@ -118,6 +118,10 @@ def scannet(
 
     Frames with invalid poses are skipped and counted; stations are grouped from the recorded trajectory,
     which each subtask's route replays; the nav map comes from the mesh."""
+    with one_line_errors(scans):
+        folders = [scans / scan for scan in scan_ids if (scans / scan).is_dir()] if scan_ids else [scans]
+        extra = [label_map] if label_map is not None else []
+        reject_lfs_pointers([*(path for folder in folders for path in files_under(folder)), *extra])
     from ..dataset.sources.scannet import find_scans, import_scannet, open_scans
 
     with one_line_errors(scans):
@@ -249,6 +253,11 @@ def goat_hm3d(
     Each scene is rendered offline from its textured mesh at stations on a grid over the navigable floor
     (and at every episode's start); GOAT's subtasks keep their order, targets and view points, and image
     goals are rendered from their own cameras. One dataset scene per storey that episodes start on."""
+    from ..dataset.sources.hm3d._files import reject_input_pointers, scene_hash
+
+    with one_line_errors(scenes_root, goat_dir):
+        hashes = {scene_hash(scene).rpartition("-")[2] for scene in scene_ids} if scene_ids else None
+        reject_input_pointers(scenes_root, goat_dir, split, hashes)
     from ..dataset.sources.hm3d import import_goat_hm3d, open_goat_hm3d
 
     try:

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import _schema as schema
+from ._lfs import reject_lfs_pointer
 from ._types import (
     DatasetError,
     DatasetInfo,
@@ -59,6 +60,7 @@ def read_dataset_info(root: Path) -> DatasetInfo:
     path = root / schema.DATASET_JSON
     if not path.is_file():
         raise DatasetError(path, "missing (not a msgnav-replay dataset folder?)")
+    reject_lfs_pointer(path)
     try:
         raw = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -207,6 +209,7 @@ def read_episodes(root: Path) -> list[Episode]:
     path = root / schema.EPISODES_JSONL
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     return [
         parse_episode_line(line, file=path, row=row)
         for row, line in enumerate(path.read_text().splitlines(), 1)
@@ -217,6 +220,7 @@ def read_table(path: Path, expected: pa.Schema) -> pa.Table:
     """A parquet table, with every column of ``expected`` present and of its type."""
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     try:
         table = pq.read_table(path)
     except Exception as error:  # pyarrow raises several unrelated types for a corrupt file
@@ -355,6 +359,7 @@ def parse_object(item: dict, *, file: str | Path, row: int) -> ObjectRecord:
 def read_navmap(path: Path) -> NavMap:
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
@@ -387,6 +392,7 @@ def read_image(path: Path, *, kind: str) -> np.ndarray:
     flags = cv2.IMREAD_COLOR if kind == "rgb" else cv2.IMREAD_UNCHANGED
     image = cv2.imread(str(path), flags) if path.is_file() else None
     if image is None:
+        reject_lfs_pointer(path)
         raise DatasetError(path, "missing or unreadable image", field=kind)
     if kind == "rgb":
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -29,6 +29,7 @@ from typing import TypeVar
 import numpy as np
 
 from . import _schema as schema
+from ._lfs import LFSPointerError, files_under, lfs_pointer_error
 from ._reader import (
     frame_errors,
     parse_episode_line,
@@ -181,6 +182,8 @@ def validate_dataset(root: str | Path, *, quick: bool = False, workers: int = 4)
     problems = _Problems()
     if not root.is_dir():
         problems.add(DatasetError(root, "dataset folder not found"))
+    elif pointers := lfs_pointers(root):
+        problems.add(*pointers)  # the other checks would only list the same files as broken
     else:
         report.info = problems.attempt(read_dataset_info, root)
     if report.info is not None:
@@ -207,6 +210,11 @@ def validate_dataset(root: str | Path, *, quick: bool = False, workers: int = 4)
     report.problems = problems.items
     report.seconds = time.perf_counter() - started
     return report
+
+
+def lfs_pointers(root: Path) -> list[LFSPointerError]:
+    """One error per file under ``root`` that is a Git LFS pointer (in path order)."""
+    return [error for path in files_under(root) if (error := lfs_pointer_error(path))]
 
 
 # ---------------------------------------------------------------- scenes

@@ -12,9 +12,13 @@ from __future__ import annotations
 import posixpath
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from ..._lfs import lfs_pointer_size, reject_lfs_pointer, reject_lfs_pointers
 from ..._types import DatasetError
-from ._gltf import TexturedMesh, read_glb
+
+if TYPE_CHECKING:
+    from ._gltf import TexturedMesh
 
 SCENE_PATH_PREFIX = "data/scene_datasets/"
 """habitat-lab's ``DEFAULT_SCENE_PATH_PREFIX``, stripped from scene ids."""
@@ -32,6 +36,15 @@ class HM3DSceneFiles:
     """Render meshes in the order tried: the plain ``<hash>.glb``, then ``<hash>.basis.glb``."""
     semantic_glb: Path | None
     semantic_txt: Path | None
+
+    def reject_lfs_pointers(self) -> None:
+        """An ``LFSPointerError`` for the first file the import would read that is a Git LFS pointer: the
+        render mesh when every one there is a pointer, the semantic mesh, semantic.txt."""
+        if all(lfs_pointer_size(path) is not None for path in self.render_glbs):
+            reject_lfs_pointer(self.render_glbs[0])
+        for path in (self.semantic_glb, self.semantic_txt):
+            if path is not None:
+                reject_lfs_pointer(path)
 
 
 def normalise_scene_id(scene_id: str) -> str:
@@ -86,7 +99,11 @@ def find_scene_files(scenes_root: str | Path, scene_id: str) -> HM3DSceneFiles:
 
 
 def read_render_mesh(files: HM3DSceneFiles) -> TexturedMesh:
-    """The first readable render mesh of ``files.render_glbs``; if none is, one error giving each reason."""
+    """The first readable render mesh of ``files.render_glbs``; if none is, one error giving each reason
+    (the first one's pointer error when every one is a Git LFS pointer)."""
+    from ._gltf import read_glb
+
+    files.reject_lfs_pointers()
     reasons = []
     for path in files.render_glbs:
         try:
@@ -94,3 +111,26 @@ def read_render_mesh(files: HM3DSceneFiles) -> TexturedMesh:
         except DatasetError as exc:
             reasons.append(exc.describe())
     raise DatasetError(files.render_glbs[0].parent, "no readable render mesh: " + "; ".join(reasons))
+
+
+def reject_input_pointers(
+    scenes_root: Path, goat_dir: Path, split: str, scene_hashes: set[str] | None = None
+) -> None:
+    """An ``LFSPointerError`` for the first input of an import that is a Git LFS pointer: the split's
+    episode files (``<split>.json.gz``, ``content/<hash>.json.gz``), then each scene's meshes and
+    semantic.txt (:meth:`HM3DSceneFiles.reject_lfs_pointers`), the scenes being ``scene_hashes`` or those
+    the content files are named by. Reads no file beyond its first KiB and needs none of the readers'
+    libraries, so a command runs it first; what is missing or malformed is left to the readers."""
+    split_dir = goat_dir / split if (goat_dir / split).is_dir() else goat_dir
+    contents = [
+        path
+        for path in sorted((split_dir / "content").glob("*.json.gz"))
+        if scene_hashes is None or path.name.split(".")[0] in scene_hashes
+    ]
+    reject_lfs_pointers([split_dir / f"{split_dir.name}.json.gz", *contents])
+    for name in sorted(scene_hashes or {path.name.split(".")[0] for path in contents}):
+        try:
+            files = find_scene_files(scenes_root, name)
+        except DatasetError:
+            continue
+        files.reject_lfs_pointers()

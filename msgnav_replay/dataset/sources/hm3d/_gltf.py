@@ -25,6 +25,7 @@ import pygltflib
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from ..._lfs import reject_lfs_pointer
 from ..._types import DatasetError
 from ._srgb import linear_to_srgb_bytes, scaled_srgb_table
 
@@ -252,6 +253,7 @@ def _image_bytes(gltf: pygltflib.GLTF2, buffers: list[bytes], texture_index: int
         raise DatasetError(path, "image has neither bufferView nor uri", field=field)
     if image.uri.startswith("data:"):
         return gltf.decode_data_uri(image.uri)
+    reject_lfs_pointer(path.parent / image.uri)
     try:
         return (path.parent / image.uri).read_bytes()
     except OSError as exc:
@@ -308,6 +310,7 @@ def read_glb(path: str | Path) -> TexturedMesh:
     A vertex p of a primitive instanced by a node with file-frame transform M lands at
     Z_UP_TO_Y_UP (M p), i.e. world (x, z, -y) of the transformed file coordinates."""
     path = Path(path)
+    reject_lfs_pointer(path)
     gltf, buffers = _load_gltf(path)
     texture_keys: dict[tuple[int, tuple[float, float, float]], int] = {}
     vertex_blocks, triangle_blocks, uv_blocks, colour_blocks, texture_blocks = [], [], [], [], []

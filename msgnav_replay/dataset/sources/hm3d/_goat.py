@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ..._types import DatasetError
 from ...build._render import Camera, intrinsics_from_hfov
 from ._files import normalise_scene_id, scene_hash
@@ -345,6 +346,7 @@ def _check_references(fields: _Fields, content: GoatContent) -> None:
 
 
 def _read_json_gz(path: Path) -> Any:
+    reject_lfs_pointer(path)
     try:
         with gzip.open(path, "rt", encoding="utf-8") as handle:
             return json.load(handle)

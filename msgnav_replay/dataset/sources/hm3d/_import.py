@@ -102,6 +102,7 @@ def open_goat_hm3d(
     for name in sorted(by_scene):
         content, episodes = by_scene[name]
         files = find_scene_files(scenes_root, episodes[0].scene_id)
+        files.reject_lfs_pointers()
         for path, kind in ((files.semantic_glb, "semantic.glb"), (files.semantic_txt, "semantic.txt")):
             if path is None:
                 raise SourceError(

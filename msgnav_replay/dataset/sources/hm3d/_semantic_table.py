@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ..._types import DatasetError
 
 HEADER = "HM3D Semantic Annotations"
@@ -107,6 +108,7 @@ def parse_semantic_line(line: str, path: str, line_number: int) -> SemanticInsta
 def read_semantic_table(path: str | Path) -> SemanticTable:
     """Parse a semantic.txt; errors name the file and line. Ids and colours must be unique."""
     path = Path(path)
+    reject_lfs_pointer(path)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:

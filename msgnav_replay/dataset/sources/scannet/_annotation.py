@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ...build import SourceError
 
 LABEL_MAP_COLUMNS = ("raw_category", "category")
@@ -36,6 +37,7 @@ class SegmentGroup:
 
 
 def _read_json(path: Path) -> dict:
+    reject_lfs_pointer(path)
     try:
         value = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as error:
@@ -101,7 +103,9 @@ def triangle_instances(vertex_instance: np.ndarray, faces: np.ndarray) -> np.nda
 
 
 def read_label_map(path: Path) -> dict[str, str]:
-    """raw_category -> category of a ScanNet label map TSV (rows with an empty category are left out)."""
+    """raw_category -> category of a ScanNet label map TSV (rows with an empty category are left out; the
+    released file's CRLF line endings are read as line ends)."""
+    reject_lfs_pointer(path)
     try:
         with path.open(newline="") as handle:
             reader = csv.DictReader(handle, delimiter="\t")

@@ -32,6 +32,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ...build import RecordedImages, SourceError
 from ._meta import intrinsics, parse_matrix, read_key_values, read_matrix
 from ._sens import read_sens
@@ -232,6 +233,7 @@ class InstanceExport:
         self.archive = scan_dir / f"{scan_id}_2d-instance-filt.zip"
         self.members: dict[int, str] = {}
         if not self.folder.is_dir() and self.archive.is_file():
+            reject_lfs_pointer(self.archive)
             try:
                 with zipfile.ZipFile(self.archive) as archive:
                     names = archive.namelist()
@@ -252,6 +254,7 @@ class InstanceExport:
             path = self.folder / f"{index}.png"
             if not path.is_file():
                 return None
+            reject_lfs_pointer(path)
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             where = path
         elif index in self.members:
@@ -268,6 +271,7 @@ class InstanceExport:
 
 def read_colour(path: Path) -> np.ndarray:
     """uint8 RGB [H, W, 3]."""
+    reject_lfs_pointer(path)
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise SourceError(path, "unreadable colour image")
@@ -276,6 +280,7 @@ def read_colour(path: Path) -> np.ndarray:
 
 def read_depth(path: Path) -> np.ndarray:
     """uint16 [H, W] as stored (PNG or PGM)."""
+    reject_lfs_pointer(path)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise SourceError(path, "unreadable depth image")

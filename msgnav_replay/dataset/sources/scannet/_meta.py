@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ...build import SourceError
 
 Z_UP_TO_Y_UP = np.array(
@@ -27,6 +28,7 @@ ScanNet prints poses with 6 decimals, about 1e-6 off."""
 
 def read_key_values(path: Path) -> dict[str, str]:
     """``key = value`` lines (split at the first ' = '); blank lines skipped."""
+    reject_lfs_pointer(path)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as error:
@@ -58,6 +60,7 @@ def parse_matrix(text: str, *, file: Path, field: str | None = None) -> np.ndarr
 
 def read_matrix(path: Path) -> np.ndarray:
     """A 4x4 matrix file (``pose/N.txt``, ``intrinsic/*.txt``)."""
+    reject_lfs_pointer(path)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as error:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ...build import SourceError
 
 _TYPES = {
@@ -96,6 +97,7 @@ def _header(path: Path, data: bytes) -> tuple[list[_Element], int]:
 
 def read_ply(path: Path) -> PlyMesh:
     """Vertices, colours and triangles of a binary little-endian PLY."""
+    reject_lfs_pointer(path)
     try:
         data = path.read_bytes()
     except OSError as error:

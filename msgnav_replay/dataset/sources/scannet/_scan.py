@@ -24,6 +24,7 @@ from zlib import crc32
 import numpy as np
 import open3d as o3d
 
+from ..._lfs import reject_lfs_pointers
 from ...build import (
     ObjectAnnotation,
     RecordedFrame,
@@ -255,6 +256,7 @@ def open_scan(folder: Path, *, frame_step: int = 1) -> ScanNetScan:
     for required in (files.segments, files.aggregation):
         if not required.is_file():
             raise SourceError(required, "missing (the scan's object annotation)")
+    reject_lfs_pointers((files.mesh, files.segments, files.aggregation))
     notes = []
     if files.meta.is_file():
         meta = read_key_values(files.meta)

@@ -28,6 +28,7 @@ from typing import BinaryIO
 import cv2
 import numpy as np
 
+from ..._lfs import reject_lfs_pointer
 from ...build import SourceError
 from ._meta import intrinsics
 
@@ -179,6 +180,7 @@ def _intrinsics(matrix: np.ndarray, path: Path, field: str) -> tuple[float, floa
 def read_sens(path: Path) -> tuple[SensHeader, tuple[SensFrame, ...]]:
     """The header and every frame (pose and byte offsets) of a ``.sens``, images left unread; a one-line
     SourceError for a wrong version, a bad header or a file that ends mid-frame."""
+    reject_lfs_pointer(path)
     try:
         file_size = os.path.getsize(path)
         stream = open(path, "rb")  # noqa: SIM115 - closed below
