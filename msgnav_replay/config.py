@@ -28,6 +28,7 @@ import tomllib
 import typing
 from collections.abc import Mapping
 from dataclasses import field
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -76,6 +77,16 @@ REPLAY_MODES: tuple[str, ...] = typing.get_args(ReplayMode)
 CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
 """Reply-cache policies (see ``VLMConfig.cache_policy``)."""
 CACHE_POLICIES: tuple[str, ...] = typing.get_args(CachePolicy)
+
+SuccessRule = Literal["stop", "any-stop"]
+"""When a subtask succeeds (``ScoringConfig.success_rule``): ``stop``, the agent stopped (STOP) within the
+success distance, as GOAT-Bench and Habitat score; ``any-stop``, the distance where the subtask ended is
+within it, STOP or not (a route or step budget that runs out near the goal counts), as MSGNav's public code
+scores."""
+SUCCESS_RULES: tuple[str, ...] = typing.get_args(SuccessRule)
+
+DEFAULT_PROTOCOL = "default"
+"""The protocol profile a run without ``--protocol`` is made under (``configs/default.toml``)."""
 
 DEFAULT_STOP_AFTER = 3
 """VLM requests failing in a row in a way retrying cannot mend that stop a run (``--stop-after-errors``)."""
@@ -189,6 +200,22 @@ class GraphConfig:
     """Text variant: vertical gap (m) up to which a stacked object is "on" the one below."""
     text_next_to: float = 0.5
     """Text variant: footprint gap (m) up to which two objects are "next to" each other (else "near")."""
+    initial_vocabulary: Literal["scannet200", "scene"] = "scannet200"
+    """The initial detection vocabulary: ``scannet200``, ScanNet-200's class names (the paper, 3.3.2);
+    ``scene``, the categories of the scene's own annotated objects (privileged: ground truth of what the
+    scene holds), as the public code's ``class_set: hm3d`` gives its detector HM3D's categories."""
+    inclusion_radius: float | None = None
+    """Detections whose points lie farther than this from the camera (median distance, m) are dropped
+    before they become objects, as the public code's ``obj_include_dist`` (3.5 m). None: resolved by the run
+    from the dataset (``resolve_admission``): 3.5 m on recorded datasets (imported scans), none on the
+    procedural ones (their views are clean to ``depth_max``); the manifest records the value used."""
+    background_categories: TextTuple = ("wall", "floor", "ceiling")
+    """Detections of these categories never become objects (the public code's ``skip_bg``): on recorded
+    scans walls and floors are seen beside everything and would be hub nodes of the graph. The procedural
+    datasets have no such objects. Set ``[]`` to keep them."""
+    max_box_fraction: float | None = None
+    """Detections whose mask box covers more than this fraction of the image are dropped (the public code:
+    0.5); None keeps them (the paper gives no such filter)."""
 
 
 @config_section
@@ -213,6 +240,9 @@ class PromptConfig:
     """A folder of templates that replaces or overrides the bundled ones (by file name)."""
     image_size: int = 512
     """Image prompt resolution (square, pixels)."""
+    image_goal_centre_cue: bool = True
+    """An image goal's prompts say the target is the object near the centre of the goal image, as the
+    public code's prompts do (a goal image shows more than its target); the paper's prompts do not say."""
     jpeg_quality: int = 90
     """JPEG quality (0-100) of prompt images."""
     overlay_ids: bool = False
@@ -234,6 +264,8 @@ class VLMConfig:
     max_tokens: int = 256
     seed: int | None = 0
     """Generation parameters: they change the output, so they are part of the reply cache key."""
+    system_prompt: str | None = None
+    """A system message sent before every prompt (part of the cache key); None sends none."""
     timeout_s: float = 60.0
     """Per-request timeout (s); not part of the cache key."""
     max_retries: int = 4
@@ -264,12 +296,25 @@ class ReasoningConfig:
     verify_steps: int = 3
     """Views of this many last steps go into the verification prompt (``verify_views="recent"``)."""
     verify_views: Literal["candidate", "recent"] = "candidate"
-    """What verification looks at. MSGNav verifies after walking to the target, over its last steps'
-    observations; a replay records no views on the way there, so ``candidate`` shows the latest recorded
-    views in which the candidate was detected (what the agent saw of it, at most verify_steps *
-    max_current_views), and ``recent`` the views of the last verify_steps steps wherever the agent stands."""
+    """What verification looks at. MSGNav verifies over its last steps' observations (the public code: after
+    walking to the target, the last ``frames_to_check`` = 5 steps); a replay verifies before the final leg,
+    whose views it has not yet observed, so ``candidate`` shows the recorded views in which the candidate's
+    box is largest (what the agent saw of it, from any time, at most verify_steps * max_current_views), and
+    ``recent`` the views of the last verify_steps steps (stations) wherever the agent stands. The prompt's
+    text says which of the two it shows."""
     max_frontier_images: int = 8
     """Frontier images in the explore_frontier prompt (frontiers in the loop's order, nearest first)."""
+    frontier_memory: bool = True
+    """The explore_frontier prompt carries CLR's decision memory (the paper, Eq. 5); the public code's
+    frontier prompt has none."""
+    answer_set: Literal["key-subgraph", "listed"] = "key-subgraph"
+    """Which ``Object <id>`` answers of find_target are valid: ``key-subgraph``, only the key subgraph's
+    objects (KSS, Algorithm 1; the public code); ``listed``, any object listed in an image of the prompt,
+    the current views' included."""
+    view_labels: Literal["key", "all", "none"] = "key"
+    """What the current views of find_target list: ``key``, the key subgraph's objects in them (the
+    answers that are valid); ``all``, every graph object detected in them; ``none``, no object (the public
+    code's unlabeled egocentric views)."""
     max_current_views: int = 7
     """Current views in the find_target prompt (MSGNav takes 7 views per step)."""
     verify_names_category: bool = False
@@ -353,6 +398,15 @@ class VVDConfig:
 
 
 @config_section
+class ScoringConfig:
+    success_rule: SuccessRule = "stop"
+    """When a subtask succeeds: ``stop`` (GOAT-Bench: the agent stopped within the success distance) or
+    ``any-stop`` (the public code: the distance where the subtask ended, STOP or not). ``overall.sr`` follows
+    it; the summary gives SR under both (``sr_stop``, ``sr_any_stop``), and ``score --success-rule``
+    re-scores a run under the other."""
+
+
+@config_section
 class MSGNavConfig:
     perception: PerceptionConfig = field(default_factory=default_perception)
     graph: GraphConfig = field(default_factory=GraphConfig)
@@ -362,7 +416,11 @@ class MSGNavConfig:
     reasoning: ReasoningConfig = field(default_factory=ReasoningConfig)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     vvd: VVDConfig = field(default_factory=VVDConfig)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
     seed: int = 0
+    protocol: str = DEFAULT_PROTOCOL
+    """The name of the protocol profile the configuration was built from (``--protocol NAME`` loads
+    ``configs/NAME.toml``, which sets it); recorded in the manifest, the summary and the report."""
 
     def to_dict(self) -> dict[str, Any]:
         """{section: {key: value}} and the top-level keys, as :func:`config_from_dict` reads them back."""
@@ -489,21 +547,62 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key.strip(), raw
 
 
-def load_config(file: str | Path | None = None, overrides: tuple[str, ...] | list[str] = ()) -> MSGNavConfig:
-    """Defaults, then ``file`` (JSON or TOML, nested by section), then ``key=value`` overrides; validated
-    once all are merged, so a ``perception.plugin`` override also decides which options the file may set."""
+def protocol_names() -> list[str]:
+    """The protocol profiles shipped with the package (``configs/*.toml``, package ``msgnav_replay.configs``),
+    by name."""
+    folder = resources.files("msgnav_replay.configs")
+    return sorted(
+        entry.name.removesuffix(".toml") for entry in folder.iterdir() if entry.name.endswith(".toml")
+    )
+
+
+def protocol_path(protocol: str) -> Path:
+    """The profile file of ``protocol``: a path to a TOML file, else the shipped ``configs/NAME.toml``.
+
+    Raises:
+        ConfigError: neither exists (the message lists the shipped names).
+    """
+    given = Path(protocol)
+    if given.suffix == ".toml" and given.is_file():
+        return given
+    shipped = Path(str(resources.files("msgnav_replay.configs").joinpath(f"{protocol}.toml")))
+    if shipped.is_file():
+        return shipped
+    raise ConfigError(
+        f"--protocol {protocol}: no such profile (shipped: {', '.join(protocol_names())}; or a path to a "
+        ".toml file)"
+    )
+
+
+def _read_layer(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+        layer = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (OSError, ValueError) as error:
+        raise ConfigError(f"{path}: cannot read config ({error})") from None
+    if not isinstance(layer, dict):
+        raise ConfigError(f"{path}: expected an object of config sections, got {type(layer).__name__}")
+    return layer
+
+
+def load_config(
+    file: str | Path | None = None,
+    overrides: tuple[str, ...] | list[str] = (),
+    *,
+    protocol: str | None = None,
+) -> MSGNavConfig:
+    """Defaults, then the ``protocol`` profile (a name of :func:`protocol_names` or a path; it sets
+    ``protocol`` to its name unless it names itself), then ``file`` (JSON or TOML, nested by section), then
+    ``key=value`` overrides; validated once all are merged, so a ``perception.plugin`` override also
+    decides which options the file may set."""
     raw: dict[str, Any] = {}
     sources: dict[str, str] = {}
+    if protocol is not None:
+        path = protocol_path(protocol)
+        _merge_layer({"protocol": path.stem, **_read_layer(path)}, str(path), raw, sources)
     if file is not None:
         path = Path(file)
-        try:
-            text = path.read_text()
-            layer = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-        except (OSError, ValueError) as error:
-            raise ConfigError(f"{path}: cannot read config ({error})") from None
-        if not isinstance(layer, dict):
-            raise ConfigError(f"{path}: expected an object of config sections, got {type(layer).__name__}")
-        _merge_layer(layer, str(path), raw, sources)
+        _merge_layer(_read_layer(path), str(path), raw, sources)
     for text in overrides:
         key, value = parse_override(text)
         section, dot, name = key.partition(".")

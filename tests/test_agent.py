@@ -416,7 +416,12 @@ def test_verify_prompt_names_no_candidate_unless_configured(scene):
     prompt, _ = agent.verify_prompt(chair, inputs(scene, 0))
     assert prompt.context["candidate"] is None
     assert "Object" not in prompt.text and "went to" not in prompt.text  # (the goal is a chair)
-    assert "These images are the agent's observations from the last steps" in prompt.text
+    # the default views are the candidate's best views from any time, and the text says so
+    assert "These images are the agent's recorded views of the object it chose as the target" in prompt.text
+    assert "last steps" not in prompt.text
+    recent, _ = make_agent(scene, make_config(verify_views="recent"), {})
+    prompt, _ = recent.verify_prompt(chair_id(recent), inputs(scene, 0))
+    assert "These images are the agent's observations from the last steps, oldest first" in prompt.text
     named, _ = make_agent(scene, make_config(verify_names_category=True), {})
     prompt, _ = named.verify_prompt(chair_id(named), inputs(scene, 0))
     assert f"The agent went to Object {chair_id(named)} (chair)." in prompt.text

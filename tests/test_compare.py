@@ -229,3 +229,31 @@ def test_compare_page_colours_rows_and_links_each_change_to_both_reports(tmp_pat
     assert "run A (no such subtask)" in html and '<a href="../b/report.html#subtask-e2-0">run B</a>' in html
     assert 'id="subtask-e0-1"' in (a.path / "report.html").read_text()
     assert 'id="subtask-e2-0"' in (b.path / "report.html").read_text()
+
+
+def test_score_re_scores_a_run_under_the_other_success_rule(tmp_path):
+    # e0#0 stopped 0.1 m from the goal (L* 2, L 4); e0#1 ran out of route 0.2 m from it without STOP
+    # (L* 1, L 2). By STOP (the run's rule): SR 1/2, SPL (2/4) / 2 = 0.25; by any-stop: SR 1, SPL
+    # (2/4 + 1/2) / 2 = 0.5.
+    run = make_run(
+        tmp_path / "run",
+        episodes={
+            "e0": [
+                make_result("e0", 0, "object", 0.1, 2.0, 4.0),
+                make_result("e0", 1, "image", 0.2, 1.0, 2.0, stopped=False),
+            ]
+        },
+    )
+    runner = CliRunner()
+    own = json.loads(runner.invoke(main, ["score", str(run.path), "--json"]).output)
+    assert (own["success_rule"], own["overall"]["sr"], own["overall"]["sr_any_stop"]) == ("stop", 0.5, 1.0)
+    result = runner.invoke(main, ["score", str(run.path), "--success-rule", "any-stop", "--json"])
+    assert result.exit_code == 0, result.output
+    other = json.loads(result.output)
+    assert other["success_rule"] == "any-stop"
+    assert (other["overall"]["sr"], other["overall"]["spl"]) == (1.0, 0.5)
+    text = runner.invoke(main, ["score", str(run.path), "--success-rule", "any-stop"]).output
+    assert "success any-stop" in text.splitlines()[0]
+    assert ["overall", "2", "1.000", "0.500"] in [line.split() for line in text.splitlines()]
+    bad = runner.invoke(main, ["score", str(run.path), "--success-rule", "nearby"])
+    assert bad.exit_code == 2

@@ -93,7 +93,17 @@ def test_a_written_config_reads_back_equal():
 def test_fields_keep_their_docstrings_and_assignments_are_checked():
     assert VVDConfig.__pydantic_fields__["num_angles"].description == "K: candidates per circle."
     assert GroundTruthConfig.__pydantic_fields__["miss_rate"].description.startswith("Probability that")
-    assert set(SECTIONS) == {"perception", "graph", "kss", "prompts", "vlm", "reasoning", "navigation", "vvd"}
+    assert set(SECTIONS) == {
+        "perception",
+        "graph",
+        "kss",
+        "prompts",
+        "vlm",
+        "reasoning",
+        "navigation",
+        "vvd",
+        "scoring",
+    }
     config = MSGNavConfig()
     config.vvd.camera_height = 2  # an int sets a float
     assert isinstance(config.vvd.camera_height, float)
@@ -152,3 +162,20 @@ def test_a_manifest_from_before_plugin_options_rebuilds_dropping_the_other_plugi
     written["perception"]["no_such_option"] = 1  # anything else is still refused
     with pytest.raises(ConfigError, match="unknown config key 'perception.no_such_option'"):
         config_from_dict(written)
+
+
+def test_a_protocol_profile_is_a_shipped_file_under_its_name_or_a_path(tmp_path):
+    from msgnav_replay.config import protocol_names
+
+    assert {"default", "msgnav-code", "paper"} <= set(protocol_names())
+    code = load_config(protocol="msgnav-code")
+    assert (code.protocol, code.scoring.success_rule) == ("msgnav-code", "any-stop")
+    assert load_config().protocol == "default"
+    # a later layer overrides the profile, and the profile keeps its name
+    edited = load_config(protocol="msgnav-code", overrides=["scoring.success_rule=stop"])
+    assert (edited.protocol, edited.scoring.success_rule) == ("msgnav-code", "stop")
+    own = tmp_path / "mine.toml"
+    own.write_text('[scoring]\nsuccess_rule = "any-stop"\n')
+    assert load_config(protocol=str(own)).protocol == "mine"  # named after the file unless it says
+    with pytest.raises(ConfigError, match="no such profile .*shipped: .*msgnav-code"):
+        load_config(protocol="nonesuch")

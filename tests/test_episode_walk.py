@@ -13,7 +13,6 @@ from msgnav_replay.navigation import geodesic_distance, polyline_length
 from msgnav_replay.replay import EpisodeReplay
 from msgnav_replay.replay._explore import explore_step_budget
 from msgnav_replay.replay._last_mile import leg_steps
-from msgnav_replay.replay._route import subtask_route
 
 
 @pytest.fixture(scope="module")
@@ -97,18 +96,16 @@ def test_only_explore_mode_tells_the_agent_it_goes_toward_its_frontiers(tiny, mo
     assert runner.agent.follows_frontiers is follows
 
 
-@pytest.mark.parametrize("mode", ["route", "explore"])
-def test_find_target_is_told_the_loops_step_budget(tiny, mode):
-    """Prompt 2's "step c of max": the route's stations in route mode, the explore loop's budget."""
-    runner, record = replay(tiny, mode)
-    subtask = runner.episode.subtasks[0]
-    if mode == "route":
-        budget = len(subtask_route(subtask, runner.episode.start_station))
-    else:
-        area = float(runner.scene.navmap.navigable.sum()) * runner.scene.navmap.resolution**2
-        budget = explore_step_budget(area, None)
+def test_find_target_is_told_the_explore_loops_step_budget_and_no_route_length_in_route_mode(tiny):
+    """Prompt 2's "step c of max" in explore mode is the loop's budget; in route mode no prompt tells the
+    model how long its recorded route is (that would tell how near the target is)."""
+    runner, record = replay(tiny, "explore")
+    area = float(runner.scene.navmap.navigable.sum()) * runner.scene.navmap.resolution**2
+    budget = explore_step_budget(area, None)
     first = next(d for d in record.decisions if d.template == "find_target" and d.subtask_index == 0)
     assert f"This is step 1 of at most {budget} to find it." in first.text
+    _, routed = replay(tiny, "route")
+    assert routed.decisions and not [d for d in routed.decisions if "of at most" in d.text]
 
 
 def test_results_count_the_key_images_of_the_find_target_prompts(tiny):

@@ -218,6 +218,32 @@ def test_a_subtask_that_never_stopped_fails_at_every_threshold():
     assert summary["overall"]["distance_to_goal_mean"] == pytest.approx(0.05)  # (0.1 + 0.0) / 2
 
 
+def test_both_success_rules_side_by_side_and_any_stop_counts_a_route_that_ends_near_the_goal():
+    # A stopped 0.1 m from the goal (L* 4, L 5); B ran out of route 0.2 m from it without STOP (L* 2, L 4);
+    # C ran out 0.9 m away (L* 3, L 3).
+    stopped = make_result("e0", 0, "object", 0.1, 4.0, 5.0)
+    ran_out_near = make_result("e0", 1, "image", 0.2, 2.0, 4.0, stopped=False)
+    ran_out_far = make_result("e0", 2, "image", 0.9, 3.0, 3.0, stopped=False)
+    results = [stopped, ran_out_near, ran_out_far]
+    assert rescore(ran_out_near, 0.25, "any-stop").success is True
+    assert rescore(ran_out_near, 0.25, "any-stop").spl == 0.5  # 2 / max(2, 4)
+    by_stop = summarize(results, 0.25)
+    assert by_stop["success_rule"] == "stop"
+    assert by_stop["overall"]["sr"] == pytest.approx(1 / 3)  # only A
+    assert by_stop["overall"]["sr_stop"] == pytest.approx(1 / 3)
+    assert by_stop["overall"]["sr_any_stop"] == pytest.approx(2 / 3)  # A and B: 0.1 and 0.2 < 0.25
+    assert by_stop["by_goal_type"]["image"]["sr_any_stop"] == 0.5  # B of B, C
+    assert by_stop["by_goal_type"]["image"]["sr"] == 0.0
+    by_any = summarize(results, 0.25, rule="any-stop", protocol="msgnav-code")
+    assert (by_any["success_rule"], by_any["protocol"]) == ("any-stop", "msgnav-code")
+    assert by_any["overall"]["sr"] == pytest.approx(2 / 3)
+    assert by_any["overall"]["spl"] == pytest.approx((4 / 5 + 2 / 4) / 3)  # A 0.8, B 0.5, C 0
+    assert by_any["sr_at_threshold"]["1.0"] == 1.0  # 0.9 < 1.0 too
+    assert by_stop["sr_at_threshold"]["1.0"] == pytest.approx(1 / 3)
+    with pytest.raises(MetricError, match="unknown success rule"):
+        rescore(stopped, 0.25, "nearby")
+
+
 def test_a_path_shorter_than_its_shortest_path_is_refused_naming_the_subtask():
     """Guards R2R's invariant on every scoring: L* <= L + d (one metric for both) held by nothing."""
     # L* = 5.0 m but the agent walked L = 3.0 m and stopped d = 1.0 m from the goal: 5 > 3 + 1.

@@ -23,13 +23,40 @@ UNCOUNTED = {"key_images": None, "capped_queries": None}
 
 
 def upgraded_summary(old: dict) -> dict:
-    """The old summary.json as today's layout holds the same figures (summary format 2): the all-prompts
-    images per query renamed ``images_per_prompt``, and the KSS figures the old records cannot give."""
+    """The old summary.json as today's layout holds the same figures (summary format 3): the all-prompts
+    images per query renamed ``images_per_prompt``, the KSS figures the old records cannot give, the rule
+    it was scored by (``stop``, the only one then), no protocol, and each group's SR under both rules:
+    ``sr_stop`` its SR, ``sr_any_stop`` the share of its rows of results.parquet whose distance at the end
+    is below the success distance."""
     vlm = dict(old["vlm"])
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)
     kss = {"find_target_queries": queries, "key_images": None, "key_images_per_query": None}
-    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
+    rows = pq.read_table(OLD_RUN / "results.parquet").to_pylist()
+
+    def any_stop(goal_type: str | None) -> float | None:
+        group = [r for r in rows if goal_type in (None, r["goal_type"])]
+        near = [
+            r["distance_to_goal"] is not None and r["distance_to_goal"] < old["success_distance"]
+            for r in group
+        ]
+        return sum(near) / len(near) if near else None
+
+    def with_rules(group: dict, goal_type: str | None) -> dict:
+        return {**group, "sr_stop": group["sr"], "sr_any_stop": any_stop(goal_type)}
+
+    by_goal_type = {g: with_rules(group, g) for g, group in old["by_goal_type"].items()}
+    overall = with_rules(old["overall"], None)
+    return {
+        **old,
+        "format": 3,
+        "success_rule": "stop",
+        "protocol": None,
+        "overall": overall,
+        "by_goal_type": by_goal_type,
+        "vlm": vlm,
+        "kss": {**kss, "capped_queries": None},
+    }
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ import click
 
 from ..config import (
     CACHE_POLICIES,
+    DEFAULT_PROTOCOL,
     DEFAULT_STOP_AFTER,
     GRAPH_VARIANTS,
     REPLAY_MODES,
@@ -167,6 +168,7 @@ def eval_command(
     cache_policy: str | None,
     cache_dir: str | None,
     prompts_dir: str | None,
+    protocol: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
     graph_variant: str | None,
@@ -202,11 +204,11 @@ def eval_command(
         if flag:
             flags.append((key, False))
     try:  # options and paths first: the replay's imports (torch, litellm, open3d) take seconds
-        if resume_dir is not None and (flags or overrides or config_file):
+        if resume_dir is not None and (flags or overrides or config_file or protocol):
             raise ConfigError(
                 "--resume continues a run with its recorded configuration: drop the configuration options"
             )
-        config = load_config(config_file, overrides)
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
         for key, value in flags:
             section, name = key.split(".")
             setattr(getattr(config, section), name, value)
@@ -278,9 +280,13 @@ def eval_command(
         sys.exit(EXIT_STOPPED)
     overall = outcome.summary["overall"]
     vlm = outcome.summary["vlm"]
+    from ..eval import RunFolder, rooms_line, run_description
+
+    manifest = RunFolder(outcome.run_dir).read_manifest()
     click.echo(f"run: {outcome.run_dir}")
     click.echo(
-        f"SR {overall['sr']:.3f}  SPL {overall['spl']:.3f}  subtasks {overall['subtasks']}  "
+        f"SR {overall['sr']:.3f} (any-stop {overall['sr_any_stop']:.3f})  SPL {overall['spl']:.3f}  "
+        f"subtasks {overall['subtasks']}  "
         f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
         f"cost ${vlm['cost_usd']:.4f} (paid ${outcome.paid_usd:.4f})"
     )
@@ -289,10 +295,9 @@ def eval_command(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
             f"subtasks {figures['subtasks']}"
         )
-    from ..eval import RunFolder, rooms_line
-
-    click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
+    click.echo(rooms_line(manifest) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
+    click.echo(f"what SR is: {run_description(manifest)}")
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)
         for episode_id, error in first_errors(outcome.run_dir, outcome.failed_episodes).items():

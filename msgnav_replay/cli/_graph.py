@@ -8,7 +8,7 @@ import logging
 
 import click
 
-from ..config import GRAPH_VARIANTS, ConfigError, load_config
+from ..config import DEFAULT_PROTOCOL, GRAPH_VARIANTS, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
@@ -51,6 +51,7 @@ def graph(
     episode_id: str | None,
     variant: str | None,
     plugin: str | None,
+    protocol: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
     save_path: str | None,
@@ -67,16 +68,19 @@ def graph(
         save_top_down,
     )
     from ..perception import PerceptionError, load_perception, observe
-    from ..replay import graph_builder, resolve_rooms
+    from ..replay import graph_builder, resolve_admission, resolve_rooms
     from ..vlm import LocalProviderError
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
         plugin_override = () if plugin is None else (f"perception.plugin={plugin}",)
-        config = resolve_rooms(load_config(config_file, (*overrides, *plugin_override)))
+        config = resolve_rooms(
+            load_config(config_file, (*overrides, *plugin_override), protocol=protocol or DEFAULT_PROTOCOL)
+        )
         if variant is not None:
             config.graph.variant = variant
         data = Dataset(dataset)
+        config = resolve_admission(config, data.info)
         scene = data.scene(scene_id)
         episode = None
         if episode_id is not None:
@@ -85,7 +89,7 @@ def graph(
                 raise click.ClickException(f"no episode '{episode_id}' in scene '{scene_id}'")
             episode = matches[0]
         perception = load_perception(config.perception.plugin, config.perception, scene)
-        builder = graph_builder(config, perception)
+        builder = graph_builder(config, perception, scene)
         records = _replayed_records(scene, episode)
         instance_images = []
         for record in records:

@@ -8,7 +8,8 @@ import click
 
 
 def config_options(example: str) -> Callable:
-    """``--config FILE`` and repeatable ``--set KEY=VALUE``, passed on as ``config_file`` and ``overrides``.
+    """``--protocol NAME``, ``--config FILE`` and repeatable ``--set KEY=VALUE``, passed on as ``protocol``,
+    ``config_file`` and ``overrides`` (applied in that order: the profile, the file, the overrides).
 
     Args:
         example: an override shown in the help, e.g. ``vvd.radii=[0.5,1.0]``.
@@ -21,6 +22,13 @@ def config_options(example: str) -> Callable:
             multiple=True,
             metavar="KEY=VALUE",
             help=f"Override one setting, e.g. --set {example} (repeatable).",
+        )(command)
+        command = click.option(
+            "--protocol",
+            default=None,
+            metavar="NAME",
+            help="Protocol profile: paper, msgnav-code, default (configs/NAME.toml, shipped with the "
+            "package; docs/protocols.md), or a path to such a .toml file. Default: default.",
         )(command)
         return click.option(
             "--config",

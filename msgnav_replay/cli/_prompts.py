@@ -20,7 +20,7 @@ from pathlib import Path
 
 import click
 
-from ..config import QUESTION_TEMPLATES, ConfigError, load_config
+from ..config import DEFAULT_PROTOCOL, QUESTION_TEMPLATES, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
@@ -70,6 +70,7 @@ def render(
     out_dir: str,
     related: str | None,
     candidate: int | None,
+    protocol: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
 ) -> None:
@@ -80,7 +81,7 @@ def render(
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
-        config = resolve_rooms(load_config(config_file, overrides))
+        config = resolve_rooms(load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL))
         related_ids = _parse_ids(related) if related is not None else None
         replay = _replay_to_station(dataset, episode_id, subtask_index, station_id, config)
         prompt = _render(replay, template, related_ids, candidate)
@@ -128,9 +129,10 @@ class _Replay:
 
     def __init__(self, dataset, episode, subtask_index: int, station_id: int, config):
         from ..reasoning import MSGNavAgent
-        from ..replay import ReplayWorld, episode_routes
+        from ..replay import ReplayWorld, episode_routes, resolve_admission
         from ..vlm import VLMClient
 
+        config = resolve_admission(config, dataset.info)
         self.dataset, self.episode, self.config = dataset, episode, config
         self.subtask = episode.subtasks[subtask_index]
         self.scene = dataset.scene(episode.scene)
@@ -202,7 +204,7 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=[],
         frontiers=replay.world.explored.frontiers(position, replay.world.frames_seen),
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     if template == "kss_select":
         return agent.kss_prompt(inputs)[0]
@@ -243,6 +245,6 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=replay.recent_frame_ids(),
         frontiers=[],
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     return agent.verify_prompt(candidate, inputs)[0]

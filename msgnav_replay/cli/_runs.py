@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..config import SUCCESS_RULES
 from ..dataset import DatasetError
 from ..eval import (
     MetricError,
@@ -18,6 +19,7 @@ from ..eval import (
     format_comparison,
     format_summary,
     rooms_line,
+    run_description,
     write_comparison_html,
     write_report,
 )
@@ -55,17 +57,31 @@ def _run_errors(action):
     is_flag=True,
     help="Rewrite results.parquet, decisions.jsonl and summary.json at this distance.",
 )
+@click.option(
+    "--success-rule",
+    type=click.Choice(SUCCESS_RULES),
+    default=None,
+    help="stop: the agent must stop (STOP) within the distance (GOAT-Bench); any-stop: the distance where "
+    "the subtask ended, STOP or not (MSGNav's public code). Default: the run's, from its manifest.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def score(run_dir: Path, success_distance: float | None, write: bool, as_json: bool) -> None:
+def score(
+    run_dir: Path, success_distance: float | None, success_rule: str | None, write: bool, as_json: bool
+) -> None:
     """Recompute the metrics of RUN_DIR from its own records (no VLM); writes nothing unless --write.
     Exit 1 when the run is incomplete (the figures then cover the finished subtasks only)."""
     folder = RunFolder(run_dir)
-    results, decisions, summary = _run_errors(lambda: folder.score(success_distance=success_distance))
+    results, decisions, summary = _run_errors(
+        lambda: folder.score(success_distance=success_distance, success_rule=success_rule)
+    )
     progress = _run_errors(lambda: folder.completeness(results))
     if write and progress.complete:
         _run_errors(lambda: folder.write_scores(results, decisions, summary))
-    rooms = rooms_line(folder.read_manifest())
-    click.echo(dumps_json(summary) if as_json else format_summary(summary) + (f"\n{rooms}" if rooms else ""))
+    manifest = folder.read_manifest()
+    rooms = rooms_line(manifest)
+    described = run_description({**manifest, "success_rule": summary["success_rule"]})
+    text = f"{described}\n{format_summary(summary)}" + (f"\n{rooms}" if rooms else "")
+    click.echo(dumps_json(summary) if as_json else text)
     if not progress.complete:
         dataset = folder.read_manifest().get("dataset_path", "DATASET")
         raise click.ClickException(

@@ -21,7 +21,7 @@ from typing import Any
 from ..dataset import GOAL_TYPES
 from ._metrics import rescore, summarize
 from ._records import DecisionRecord, SubtaskResult
-from ._report import html_environment, subtask_anchor
+from ._report import html_environment, run_description, subtask_anchor
 from ._runfolder import REPORT_HTML, RunFolder, write_atomic
 
 REPLY_CHARS_SHOWN = 240
@@ -156,6 +156,9 @@ class RunComparison:
     """Common subtasks whose VLM calls all agree (same decisions and replies)."""
     notes: list[str] = field(default_factory=list)
     """Caveats, e.g. different success distances."""
+    description_a: str = ""
+    description_b: str = ""
+    """What each run's SR is (``run_description``: mode, perception, protocol, success rule)."""
 
 
 def first_decision_difference(
@@ -191,9 +194,11 @@ def compare_runs(
     folder_a, folder_b = RunFolder(run_a), RunFolder(run_b)
     distance_a = success_distance or folder_a.success_distance()
     distance_b = success_distance or folder_b.success_distance()
-    results_a = [rescore(r, distance_a) for r in folder_a.results()]
-    results_b = [rescore(r, distance_b) for r in folder_b.results()]
-    summary_a, summary_b = summarize(results_a, distance_a), summarize(results_b, distance_b)
+    rule_a, rule_b = folder_a.success_rule(), folder_b.success_rule()
+    results_a = [rescore(r, distance_a, rule_a) for r in folder_a.results()]
+    results_b = [rescore(r, distance_b, rule_b) for r in folder_b.results()]
+    summary_a = summarize(results_a, distance_a, rule=rule_a)
+    summary_b = summarize(results_b, distance_b, rule=rule_b)
     calls_a, calls_b = _calls_by_subtask(folder_a.decisions()), _calls_by_subtask(folder_b.decisions())
 
     by_key_b = {r.key: r for r in results_b}
@@ -219,7 +224,11 @@ def compare_runs(
         notes.append(
             f"the runs are scored at different success distances ({distance_a} m and {distance_b} m)"
         )
+    if rule_a != rule_b:
+        notes.append(f"the runs are scored under different success rules ({rule_a} and {rule_b})")
     return RunComparison(
+        description_a=run_description(folder_a.read_manifest()),
+        description_b=run_description(folder_b.read_manifest()),
         run_a=str(run_a),
         run_b=str(run_b),
         success_distance_a=distance_a,
@@ -234,7 +243,7 @@ def compare_runs(
 
 def metric_deltas(summary_a: dict[str, Any], summary_b: dict[str, Any]) -> list[MetricDelta]:
     """The compared figures of two summaries, in a fixed order."""
-    names = ["overall.sr", "overall.spl", "overall.subtasks"]
+    names = ["overall.sr", "overall.sr_any_stop", "overall.spl", "overall.subtasks"]
     goal_types = list(GOAL_TYPES) + sorted(
         (set(summary_a["by_goal_type"]) | set(summary_b["by_goal_type"])) - set(GOAL_TYPES)
     )
@@ -262,8 +271,8 @@ def metric_deltas(summary_a: dict[str, Any], summary_b: dict[str, Any]) -> list[
 def format_comparison(comparison: RunComparison, *, max_changes: int = 50) -> str:
     """The comparison as plain text for a terminal."""
     lines = [
-        f"A: {comparison.run_a}",
-        f"B: {comparison.run_b}",
+        f"A: {comparison.run_a}" + (f" ({comparison.description_a})" if comparison.description_a else ""),
+        f"B: {comparison.run_b}" + (f" ({comparison.description_b})" if comparison.description_b else ""),
         *(f"note: {n}" for n in comparison.notes),
         "",
         f"{'metric':<34}{'A':>12}{'B':>12}{'B - A':>12}",

@@ -18,15 +18,17 @@ from typing import Any
 
 import numpy as np
 
+from ..config import SUCCESS_RULES, SuccessRule
 from ..dataset import GOAL_TYPES
 from ._records import DecisionRecord, SubtaskResult
 
 SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
 """Success distances (m) of the threshold sweep, as the paper's Table 5."""
 
-SUMMARY_FORMAT = 2
+SUMMARY_FORMAT = 3
 """Version of the ``summary.json`` layout (2: ``vlm.images_per_query`` became ``vlm.images_per_prompt``,
-and the ``kss`` figures came)."""
+and the ``kss`` figures came; 3: ``success_rule``, ``protocol`` and each group's ``sr_stop`` /
+``sr_any_stop``)."""
 
 _TOLERANCE = 1e-9
 _LENGTH_TOLERANCE = 1e-6
@@ -45,10 +47,17 @@ def is_success(distance_to_goal: float | None, success_distance: float) -> bool:
     return distance_to_goal is not None and distance_to_goal < success_distance
 
 
-def stop_distance(result: SubtaskResult) -> float | None:
-    """The distance success is judged on: distance_to_goal if the agent stopped there itself, else None
-    (a failure at any threshold: an agent that never stops does not succeed by passing the goal)."""
-    return result.distance_to_goal if result.stopped else None
+def stop_distance(result: SubtaskResult, rule: SuccessRule = "stop") -> float | None:
+    """The distance success is judged on, by the success rule:
+
+    - ``stop`` (GOAT-Bench / Habitat): distance_to_goal if the agent stopped there itself (STOP), else None,
+      a failure at any threshold (an agent that never stops does not succeed by passing the goal);
+    - ``any-stop`` (MSGNav's public code): distance_to_goal where the subtask ended, STOP or not (a route
+      or step budget that runs out near the goal counts).
+    """
+    if rule not in SUCCESS_RULES:
+        raise MetricError(f"unknown success rule {rule!r} (one of {', '.join(SUCCESS_RULES)})")
+    return result.distance_to_goal if result.stopped or rule == "any-stop" else None
 
 
 def spl(success: bool, shortest_path_length: float, path_length: float) -> float:
@@ -88,25 +97,30 @@ def threshold_key(threshold: float) -> str:
     return repr(float(threshold))
 
 
-def rescore(result: SubtaskResult, success_distance: float) -> SubtaskResult:
-    """The result with S and SPL recomputed at ``success_distance`` (from stop, distance, path lengths)."""
-    success = is_success(stop_distance(result), success_distance)
+def rescore(result: SubtaskResult, success_distance: float, rule: SuccessRule = "stop") -> SubtaskResult:
+    """The result with S and SPL recomputed at ``success_distance`` under the success ``rule`` (from stop,
+    distance, path lengths): S = [d < success_distance], d = :func:`stop_distance`. The one place a
+    subtask's success is decided."""
+    success = is_success(stop_distance(result, rule), success_distance)
     return result.model_copy(
         update={"success": success, "spl": spl(success, result.shortest_path_length, result.path_length)}
     )
 
 
-def check_recorded_scores(results: Iterable[SubtaskResult], success_distance: float) -> None:
-    """Raise :class:`MetricError` if a recorded S or SPL differs from the formulas at ``success_distance``."""
+def check_recorded_scores(
+    results: Iterable[SubtaskResult], success_distance: float, rule: SuccessRule = "stop"
+) -> None:
+    """Raise :class:`MetricError` if a recorded S or SPL differs from the formulas at ``success_distance``
+    under ``rule``."""
     for result in results:
-        expected = rescore(result, success_distance)
+        expected = rescore(result, success_distance, rule)
         if expected.success != result.success or abs(expected.spl - result.spl) > _TOLERANCE:
             raise MetricError(
                 f"{subtask_label(result)}: recorded success={result.success} "
                 f"spl={result.spl} but distance {result.distance_to_goal} m, "
                 f"L*={result.shortest_path_length} m, "
                 f"L={result.path_length} m give success={expected.success} spl={expected.spl} at "
-                f"{success_distance} m"
+                f"{success_distance} m ({rule})"
             )
 
 
@@ -175,24 +189,34 @@ def navigation_metrics(
     success_distance: float,
     thresholds: Sequence[float] = SR_THRESHOLDS,
     *,
+    rule: SuccessRule = "stop",
     where: str = "overall",
 ) -> dict[str, Any]:
-    """SR, SPL (mean of S_i * L*_i / max(L*_i, L_i)), the threshold sweep and target rates of a group.
+    """SR, SPL (mean of S_i * L*_i / max(L*_i, L_i)), the threshold sweep and target rates of a group,
+    all under the success ``rule``; ``sr_stop`` and ``sr_any_stop`` give SR under each rule side by side
+    (one of them equals ``sr``).
 
     ``target_seen`` / ``target_chosen`` are the fractions of subtasks whose target was ever in the graph and
     was chosen: SR below target_chosen points at the last mile, target_chosen below target_seen at reasoning,
     target_seen below 1 at perception or exploration.
     """
-    rescored = [rescore(r, success_distance) for r in results]
+    rescored = [rescore(r, success_distance, rule) for r in results]
     check_path_invariants(rescored)
     sr = mean([float(r.success) for r in rescored])
     spl_mean = mean([r.spl for r in rescored])
     check_spl_not_above_sr(sr, spl_mean, where=where)
-    distances = [stop_distance(r) for r in results]
+    distances = [stop_distance(r, rule) for r in results]
     measured = [r.distance_to_goal for r in results if r.distance_to_goal is not None]
+    by_rule = {
+        f"sr_{name.replace('-', '_')}": success_rate(
+            [stop_distance(r, name) for r in results], success_distance
+        )
+        for name in SUCCESS_RULES
+    }
     return {
         "subtasks": len(results),
         "sr": sr,
+        **by_rule,
         "spl": spl_mean,
         "sr_at_threshold": sr_at_thresholds(distances, thresholds),
         "distance_to_goal_mean": mean(measured),
@@ -259,15 +283,19 @@ def summarize(
     failed_episodes: Sequence[str] = (),
     decisions: Sequence[DecisionRecord] | None = None,
     thresholds: Sequence[float] = SR_THRESHOLDS,
+    rule: SuccessRule = "stop",
+    protocol: str | None = None,
 ) -> dict[str, Any]:
     """The ``summary.json`` dictionary of a run.
 
     Args:
         results: every subtask of the run, in run order.
-        success_distance: S_i = stopped_i and distance_to_goal_i < success_distance (m).
+        success_distance: S_i = [d_i < success_distance] (m), d_i by :func:`stop_distance` under ``rule``.
         failed_episodes: ids of episodes that failed (listed as given).
         decisions: the run's VLM calls, for the latency figures under ``timing``.
         thresholds: success distances of the ``sr_at_threshold`` sweep.
+        rule: the success rule (``stop``: the agent must have stopped there; ``any-stop``: where it ended).
+        protocol: the name of the protocol profile the run was made under (the summary records it).
 
     Raises:
         MetricError: SPL > SR overall or in a goal type, or a subtask breaks :func:`check_path_invariants`.
@@ -280,16 +308,19 @@ def summarize(
             [r for r in results if r.goal_type == goal_type],
             success_distance,
             thresholds,
+            rule=rule,
             where=f"goal type '{goal_type}'",
         )
         for goal_type in goal_types
     }
-    overall = navigation_metrics(results, success_distance, thresholds)
+    overall = navigation_metrics(results, success_distance, thresholds, rule=rule)
     overall["episodes"] = len({r.episode_id for r in results})
     regret = weighted_frontier_regret(results)
     return {
         "format": SUMMARY_FORMAT,
         "success_distance": float(success_distance),
+        "success_rule": rule,
+        "protocol": protocol,
         "overall": overall,
         "by_goal_type": by_goal_type,
         "sr_at_threshold": overall["sr_at_threshold"],

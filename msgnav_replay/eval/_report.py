@@ -157,6 +157,7 @@ def write_report(
             manifest=manifest,
             rooms=manifest.get("rooms") if isinstance(manifest.get("rooms"), dict) else None,
             rooms_line=rooms_line(manifest),
+            run_description=run_description(manifest),
             manifest_json=json.dumps(manifest, indent=2, sort_keys=True),
             summary=summary,
             goal_types=[
@@ -357,6 +358,25 @@ def rooms_line(manifest: dict[str, Any]) -> str | None:
     return f"{line}. WARNING: {rooms['warning']}" if rooms.get("warning") else line
 
 
+PERCEPTION_WORDS = {"gt": "detection upper bound"}
+"""What a perception plugin's figures are, where they are not a detector's (``gt``: the dataset's instance
+masks, so every figure is an upper bound on detection)."""
+
+
+def run_description(manifest: dict[str, Any]) -> str:
+    """What a run's SR is, from its manifest: ``MODE · perception PLUGIN (what it means) · protocol NAME ·
+    success RULE`` (``route · perception gt (detection upper bound) · protocol default · success stop``); a
+    field the manifest lacks (a run made before it was recorded) reads ``?``, the rule ``stop``."""
+    config = manifest.get("config") if isinstance(manifest.get("config"), dict) else {}
+    perception = config.get("perception") if isinstance(config.get("perception"), dict) else {}
+    plugin = perception.get("plugin", "?")
+    meaning = f" ({PERCEPTION_WORDS[plugin]})" if plugin in PERCEPTION_WORDS else ""
+    return (
+        f"{manifest.get('mode', '?')} · perception {plugin}{meaning} · "
+        f"protocol {manifest.get('protocol', '?')} · success {manifest.get('success_rule', 'stop')}"
+    )
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """A summary as plain text for a terminal: SR / SPL overall and per goal type, the sweep, VLM totals.
     Rates are fractions with 3 decimals, as ``eval`` prints them."""
@@ -365,12 +385,21 @@ def format_summary(summary: dict[str, Any]) -> str:
         return "-" if value is None else f"{value:.3f}"
 
     lines = [
-        f"success distance {summary['success_distance']} m",
+        f"success distance {summary['success_distance']} m, rule {summary.get('success_rule', 'stop')}",
         f"{'':<14}{'subtasks':>9}{'SR':>9}{'SPL':>9}",
     ]
     groups = [("overall", summary["overall"]), *summary["by_goal_type"].items()]
     for name, group in groups:
         lines.append(f"{name:<14}{group['subtasks']:>9}{fraction(group['sr']):>9}{fraction(group['spl']):>9}")
+    if "sr_any_stop" in summary["overall"]:
+        lines.append(
+            "SR by rule: "
+            + "  ".join(
+                f"{name} stop {fraction(group['sr_stop'])} any-stop {fraction(group['sr_any_stop'])}"
+                for name, group in groups
+            )
+            + " (any-stop: the distance where the subtask ended, STOP or not)"
+        )
     lines.append(
         "SR at threshold: " + "  ".join(f"{k} m {fraction(v)}" for k, v in summary["sr_at_threshold"].items())
     )

@@ -17,8 +17,8 @@ last three data files are assembled from ``episodes/`` by :meth:`RunFolder.final
 identical episode files give byte-identical ``results.parquet`` and ``summary.json``
 apart from the wall-time figures (``wall_time_s`` column, ``timing`` key).
 
-Manifest keys read here: ``success_distance`` (m, the dataset's), ``episode_ids``
-(the run's episode order), ``dataset_path`` (for the report's nav maps).
+Manifest keys read here: ``success_distance`` (m, the dataset's), ``success_rule`` (``stop`` when absent),
+``protocol``, ``episode_ids`` (the run's episode order), ``dataset_path`` (for the report's nav maps).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from typing import Annotated, Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..config import SUCCESS_RULES, SuccessRule
 from ..dataset import Dataset, DatasetError
 from ._metrics import SR_THRESHOLDS, check_recorded_scores, rescore, summarize
 from ._records import (
@@ -462,16 +463,39 @@ class RunFolder:
 
     # -------------------------------------------------------------- assembling
 
+    def success_rule(self) -> SuccessRule:
+        """The run's success rule: the manifest's ``success_rule``; ``stop`` for a run made before it was
+        recorded (the only rule then)."""
+        rule = self.read_manifest().get("success_rule", "stop")
+        if rule not in SUCCESS_RULES:
+            raise RecordError(
+                self.manifest_path, f"unknown success rule {rule!r} ({', '.join(SUCCESS_RULES)})",
+                field="success_rule",
+            )  # fmt: skip
+        return rule
+
+    def protocol(self) -> str | None:
+        """The protocol profile the run was made under (the manifest's ``protocol``; None before it was
+        recorded)."""
+        return self.read_manifest().get("protocol")
+
     def score(
-        self, *, success_distance: float | None = None, thresholds: Sequence[float] = SR_THRESHOLDS
+        self,
+        *,
+        success_distance: float | None = None,
+        thresholds: Sequence[float] = SR_THRESHOLDS,
+        success_rule: SuccessRule | None = None,
     ) -> tuple[list[SubtaskResult], list[DecisionRecord], dict[str, Any]]:
         """Rescore the run from its records, writing nothing: (rescored results, decisions, summary).
 
         Args:
-            success_distance: score at this distance (m); default the run's. At the run's own distance the
-                recorded S and SPL must match the formulas (else :class:`MetricError`).
+            success_distance: score at this distance (m); default the run's. At the run's own distance and
+                rule the recorded S and SPL must match the formulas (else :class:`MetricError`).
             thresholds: the SR sweep.
+            success_rule: score under this rule (``stop`` or ``any-stop``); default the run's.
         """
+        own_rule = self.success_rule()
+        rule = own_rule if success_rule is None else success_rule
         distance = self.success_distance() if success_distance is None else float(success_distance)
         if self._episode_files():
             episodes = self.read_episodes()
@@ -481,11 +505,17 @@ class RunFolder:
         else:
             results, decisions = self.results(), self.decisions()
             failed = list(dict.fromkeys(r.episode_id for r in results if r.error is not None))
-        if distance == self.read_manifest().get("success_distance"):
-            check_recorded_scores(results, distance)
-        rescored = [rescore(r, distance) for r in results]
+        if distance == self.read_manifest().get("success_distance") and rule == own_rule:
+            check_recorded_scores(results, distance, rule)
+        rescored = [rescore(r, distance, rule) for r in results]
         summary = summarize(
-            rescored, distance, decisions=decisions, thresholds=thresholds, failed_episodes=failed
+            rescored,
+            distance,
+            decisions=decisions,
+            thresholds=thresholds,
+            failed_episodes=failed,
+            rule=rule,
+            protocol=self.protocol(),
         )
         return rescored, decisions, summary
 

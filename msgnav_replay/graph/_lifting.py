@@ -6,7 +6,8 @@ finite are dropped), then voxel down-sampled and denoised (the largest DBSCAN
 cluster is kept). A frame that cannot be lifted (no depth, all-zero depth,
 non-finite pose or intrinsics) and a detection that cannot (wrong mask size,
 non-finite feature, empty mask, no valid depth) are reported by reason, never
-raised; too few points after denoising is a rejection by design.
+raised; too few points after denoising is a rejection by design, and so are the admission filters of the
+public code (``graph.background_categories``, ``max_box_fraction``, ``inclusion_radius``).
 """
 
 from __future__ import annotations
@@ -89,6 +90,17 @@ def pixel_box(mask: np.ndarray) -> Box | None:
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
+def box_fraction(box: Box, shape: tuple[int, ...]) -> float:
+    """Share of the image a pixel box covers: (x1 - x0) (y1 - y0) / (H W)."""
+    x0, y0, x1, y1 = box
+    return (x1 - x0) * (y1 - y0) / float(shape[0] * shape[1])
+
+
+def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
+    """Median Euclidean distance (m) of world points [N, 3] from the camera centre [3]."""
+    return float(np.median(np.linalg.norm(points - camera[None, :], axis=1)))
+
+
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
     """World points of the mask inside its box, every ``stride`` pixels (automatic: from the detection's
     median depth), finite and in the depth range."""
@@ -121,9 +133,13 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     if detection.feature is not None and not np.all(np.isfinite(detection.feature)):
         return Rejection("feature with NaN or inf", bad_input=True)
     mask = mask if mask.dtype == bool else mask != 0
+    if detection.category in config.background_categories:
+        return Rejection("background category", bad_input=False)
     box = pixel_box(mask)
     if box is None:
         return Rejection("empty mask", bad_input=True)
+    if config.max_box_fraction is not None and box_fraction(box, mask.shape) > config.max_box_fraction:
+        return Rejection("box over max_box_fraction of the image", bad_input=False)
     points = lift_box(frame, mask, box, config)
     if len(points) == 0:
         return Rejection("detection without valid depth", bad_input=True)
@@ -132,6 +148,9 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     )
     if len(points) < config.min_points:
         return Rejection("too few points after denoising", bad_input=False)
+    radius = config.inclusion_radius
+    if radius is not None and median_distance(points, frame.record.pose[:3, 3]) > radius:
+        return Rejection("beyond the inclusion radius", bad_input=False)
     feature = None if detection.feature is None else np.asarray(detection.feature, dtype=np.float32)
     return LiftedDetection(
         points, detection.category, float(detection.confidence), feature, detection.room, box

@@ -44,6 +44,9 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 IMAGE_GOAL_TEXT = "the object shown in the goal image"
+IMAGE_GOAL_CENTRE_TEXT = "the object shown near the centre of the goal image"
+"""An image goal's target with the centre cue (``prompts.image_goal_centre_cue``), as the public code
+words it ("the target object shown near the center of the reference image")."""
 FRAME_CACHE_SIZE = 64
 
 
@@ -89,7 +92,8 @@ class StepInputs:
     """Steps of the subtask taken so far (0-based; in prompts the current step is ``step_index + 1``)."""
     max_steps: int | None = None
     """The subtask's step budget: the explore loop's (``navigation.explore_step_budget``, else max(50,
-    2 * sqrt(scene area))), in route mode the stations of the route; None when not known."""
+    2 * sqrt(scene area))); None in route mode, whose recorded route's length would tell the model how near
+    the target is, and when not known."""
     ground_truth: Callable[[], OracleTruth] | None = None
     """Given only when the client's model declares ``sees_ground_truth`` (``local/oracle``); never passed
     to another provider. Called afresh for every question of the step, since AVU can add the target to
@@ -215,7 +219,9 @@ class MSGNavAgent:
         prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
         key_images = {"key_images": len(prompt.context["images"]), "capped": bool(subgraph.uncovered_edges)}
         decision = self._ask(prompt, parse_find_target, context, calls, **key_images).decision
-        candidate, reason = self._candidate(decision, image_frames, inputs, outcome)
+        candidate, reason = self._candidate(
+            decision, image_frames, inputs, outcome, key_ids=set(subgraph.object_ids)
+        )
         if candidate is not None and reasoning.verify:
             accepted = self._verify(candidate, inputs, calls)
             outcome.verified = accepted
@@ -292,7 +298,8 @@ class MSGNavAgent:
         key_images = [entry for image in subgraph.images if (entry := add_image(image.frame_id, key_ids))]
         edges = self._edge_entries(subgraph, {e["index"]: image_frames[e["index"]] for e in key_images})
         view_ids = list(dict.fromkeys(inputs.current_frame_ids))[: self.config.reasoning.max_current_views]
-        views = [entry for frame_id in view_ids if (entry := add_image(frame_id, None))]
+        labelled = {"key": key_ids, "all": None, "none": set()}[self.config.reasoning.view_labels]
+        views = [entry for frame_id in view_ids if (entry := add_image(frame_id, labelled))]
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "objects": [self._object_entry(i) for i in subgraph.object_ids],
@@ -318,15 +325,25 @@ class MSGNavAgent:
         )
 
     def _candidate(
-        self, decision, image_frames: dict[int, int], inputs: StepInputs, outcome: StepOutcome
+        self,
+        decision,
+        image_frames: dict[int, int],
+        inputs: StepInputs,
+        outcome: StepOutcome,
+        key_ids: set[int] | None = None,
     ) -> tuple[int | None, str]:
-        """The target candidate of a find-target decision (running AVU for an image answer)."""
+        """The target candidate of a find-target decision (running AVU for an image answer). With
+        ``reasoning.answer_set="key-subgraph"`` an ``Object <id>`` answer outside ``key_ids`` (the key
+        subgraph's objects) is no candidate."""
         if decision.kind == "continue":
             return None, "find_target: Continue Exploration"
         if decision.kind == "object":
             object_id = decision.object_id
             if object_id not in self.graph.objects:
                 return None, f"find_target named Object {object_id}, which is not in the graph"
+            if self.config.reasoning.answer_set == "key-subgraph" and key_ids is not None:
+                if object_id not in key_ids:
+                    return None, f"find_target named Object {object_id}, which is not in the key subgraph"
             if self.config.reasoning.clr and object_id in self.memory.avoided_object_ids():
                 return None, f"find_target chose Object {object_id} again after verification rejected it"
             return object_id, f"find_target: Object {object_id}"
@@ -373,6 +390,7 @@ class MSGNavAgent:
             "goal": self.goal_variables(inputs.goal),
             "candidate": {"id": candidate, "category": graph.objects[candidate].category} if named else None,
             "views": views,
+            "views_source": self.config.reasoning.verify_views,
         }
         seen = {i for boxes in image_boxes.values() for i in boxes}
         context = self._provider_context(
@@ -434,7 +452,7 @@ class MSGNavAgent:
         variables = {
             "goal": self.goal_variables(inputs.goal),
             "frontiers": entries,
-            "memory": self.memory.for_prompt(),
+            "memory": self.memory.for_prompt() if self.config.reasoning.frontier_memory else [],
         }
         context = self._provider_context(
             inputs,
@@ -475,7 +493,8 @@ class MSGNavAgent:
             return {"type": "object", "text": goal.category}
         if goal.type == "description":
             return {"type": "description", "text": goal.text or goal.category}
-        return {"type": "image", "text": IMAGE_GOAL_TEXT}
+        centre = self.config.prompts.image_goal_centre_cue
+        return {"type": "image", "text": IMAGE_GOAL_CENTRE_TEXT if centre else IMAGE_GOAL_TEXT}
 
     def frame(self, frame_id: int) -> Frame | None:
         """A stored frame, through a small LRU cache (prompt images reuse frames across steps); None (logged,

@@ -10,7 +10,7 @@ from ._logs import logs_above_progress_bar
 from ._route import episode_routes, route_stations, subtask_route
 from ._run import EvalInputError, EvalOptions, RunOutcome, run_evaluation
 from ._workers import EpisodeFailure
-from ._world import ReplayWorld, graph_builder, resolve_rooms, views_of_last_stations
+from ._world import ReplayWorld, graph_builder, resolve_admission, resolve_rooms, views_of_last_stations
 
 __all__ = [
     "EpisodeFailure",
@@ -23,6 +23,7 @@ __all__ = [
     "episode_routes",
     "graph_builder",
     "logs_above_progress_bar",
+    "resolve_admission",
     "resolve_rooms",
     "route_stations",
     "run_evaluation",

@@ -283,8 +283,7 @@ class EpisodeReplay:
             self.run_explore(state, goal_image)
 
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        route = subtask_route(state.subtask, state.start_station)
-        state.step_budget = len(route)
+        route = subtask_route(state.subtask, state.start_station)  # no step budget: its length would tell
         for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
@@ -337,6 +336,7 @@ class EpisodeReplay:
             graph=self.world.graph,
             success_distance=self.dataset.info.success_distance,
             wall_time_s=wall_time_s,
+            success_rule=self.config.scoring.success_rule,
         )
 
     def run(self, *, fail_fast: bool = False) -> EpisodeRecord:

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..config import SuccessRule
 from ..dataset import Scene
 from ..eval import (
     DecisionRecord,
@@ -130,9 +131,10 @@ def subtask_outcome(
     graph: SceneGraph,
     success_distance: float,
     wall_time_s: float,
+    success_rule: SuccessRule = "stop",
 ) -> tuple[SubtaskResult, SubtaskTrace]:
-    """The subtask's result row (scored by :func:`msgnav_replay.eval.rescore` at ``success_distance``) and
-    its trace for the report."""
+    """The subtask's result row (scored by :func:`msgnav_replay.eval.rescore` at ``success_distance`` under
+    ``success_rule``) and its trace for the report."""
     subtask = state.subtask
     label = f"subtask {episode_id}#{state.subtask_index}"
     walked = walked_path(scene, state)
@@ -185,7 +187,7 @@ def subtask_outcome(
         error=state.error,
         wall_time_s=wall_time_s,
     )
-    result = rescore(unscored, success_distance)
+    result = rescore(unscored, success_distance, success_rule)
     path = [[float(v) for v in p] for p in walked]
     trace = SubtaskTrace(
         episode_id=episode_id,

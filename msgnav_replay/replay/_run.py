@@ -54,7 +54,7 @@ from ._executors import (
     worker_slots,
 )
 from ._workers import RunSetup, long_lived_objects_frozen
-from ._world import resolve_rooms
+from ._world import resolve_admission, resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -235,6 +235,8 @@ def build_manifest(
         "dataset_path": str(dataset.root.resolve()),
         "dataset_hash": dataset_content_hash(dataset.root),
         "success_distance": dataset.info.success_distance,
+        "success_rule": config.scoring.success_rule,
+        "protocol": config.protocol,
         "episode_ids": [e.episode_id for e in episodes],
         "template_hashes": {
             name: load_template_source(name, config.prompts).sha256
@@ -305,6 +307,7 @@ def run_evaluation(
                 f"(content hash differs from {folder.manifest_path})"
             )
         config = resolve_rooms(config_from_dict(manifest["config"]))  # an older manifest records no rooms
+        config = resolve_admission(config, dataset.info)
         options = dataclasses.replace(
             options, mode=manifest.get("mode", "route"), limit=None, episode_ids=None, overwrite=False
         )
@@ -329,7 +332,7 @@ def run_evaluation(
         check_options(config, options)
         check_before_run(dataset, episodes, config)
         rooms_explicit = config.perception.rooms is not None
-        config = resolve_rooms(config)
+        config = resolve_admission(resolve_rooms(config), dataset.info)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)

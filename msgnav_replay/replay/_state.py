@@ -29,8 +29,8 @@ class SubtaskState:
     """Stations the agent stood at, in order (each move a nav-graph edge)."""
     steps: int = 0
     step_budget: int | None = None
-    """Steps the subtask may take: the explore loop's budget, in route mode the stations of its route (what
-    the find_target prompt gives as "step c of at most max")."""
+    """Steps the subtask may take in explore mode (what the find_target prompt gives as "step c of at most
+    max"); None in route mode, where it would be the recorded route's length, a hint of the target."""
     decisions: list[DecisionRecord] = field(default_factory=list)
     trace_steps: list[TraceStep] = field(default_factory=list)
     snapshots: list[ExploredSnapshot] = field(default_factory=list)

@@ -9,10 +9,11 @@ occluders) and every later look at the frame (AVU re-detection, prompt images) s
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 from ..config import MSGNavConfig, with_room_source
-from ..dataset import Frame, Scene
+from ..dataset import DatasetInfo, Frame, Scene
 from ..graph import GraphBuilder
 from ..navigation import ExploredMap
 from ..perception import RoomRecogniser, initial_vocabulary, load_perception, observe
@@ -39,13 +40,46 @@ def resolve_rooms(config: MSGNavConfig) -> MSGNavConfig:
     return with_room_source(config, provider_info(config.vlm.model).sees_ground_truth)
 
 
-def graph_builder(config: MSGNavConfig, perception) -> GraphBuilder:
-    """The graph builder of a resolved ``config`` over ``perception``, from the initial vocabulary."""
+RECORDED_INCLUSION_RADIUS = 3.5
+"""``graph.inclusion_radius`` on a recorded dataset when unset (m): the public code's ``obj_include_dist``."""
+
+
+def is_procedural(info: DatasetInfo) -> bool:
+    """Whether a dataset was made by this project's generator (``datasets synth``: its ``source`` says so),
+    not recorded (an imported scan, GOAT-Bench scenes, one's own data)."""
+    return (info.source or "").startswith("msgnav-replay synth")
+
+
+def resolve_admission(config: MSGNavConfig, info: DatasetInfo) -> MSGNavConfig:
+    """``config`` with ``graph.inclusion_radius`` resolved for the dataset when unset: none on a procedural
+    dataset (its views are clean to ``graph.depth_max``), :data:`RECORDED_INCLUSION_RADIUS` on a recorded one,
+    where far detections are the noisiest (a copy; ``config`` is not changed)."""
+    if config.graph.inclusion_radius is not None or is_procedural(info):
+        return config
+    graph = dataclasses.replace(config.graph, inclusion_radius=RECORDED_INCLUSION_RADIUS)
+    return dataclasses.replace(config, graph=graph)
+
+
+def scene_vocabulary(scene: Scene, background: Sequence[str]) -> list[str]:
+    """The categories of the scene's annotated objects, sorted, background categories left out (the
+    ``scene`` initial vocabulary: ground truth of what the scene holds)."""
+    return sorted({o.category for o in scene.objects.values()} - set(background))
+
+
+def graph_builder(config: MSGNavConfig, perception, scene: Scene | None = None) -> GraphBuilder:
+    """The graph builder of a resolved ``config`` over ``perception``, from the initial vocabulary
+    (``graph.initial_vocabulary``: ScanNet-200, or the ``scene``'s own categories, which needs ``scene``)."""
     rooms = config.perception
+    if config.graph.initial_vocabulary == "scene":
+        if scene is None:
+            raise ValueError("graph.initial_vocabulary=scene needs the scene")
+        vocabulary = scene_vocabulary(scene, config.graph.background_categories)
+    else:
+        vocabulary = initial_vocabulary()
     return GraphBuilder(
         config.graph,
         perception,
-        initial_vocabulary(),
+        vocabulary,
         rooms=rooms.rooms,
         room_recogniser=RoomRecogniser(rooms.room_types, rooms.room_margin),
     )
@@ -60,7 +94,7 @@ class ReplayWorld:
         self.scene = scene
         self.config = config
         self.perception = load_perception(config.perception.plugin, config.perception, scene)
-        self.builder = graph_builder(config, self.perception)
+        self.builder = graph_builder(config, self.perception, scene)
         self.explored = ExploredMap(scene.navmap, config.navigation)
         self.observed_stations: set[int] = set()
         self.frames_seen: list[int] = []

@@ -3,8 +3,8 @@
 bounded repair retry and the parser's fallback.
 
 One ``ask``:
-1. messages = one user message: the prompt text, then for each image a part "Image i:" and the JPEG
-   (base64 data URL, MIME image/jpeg);
+1. messages = the system message (``VLMConfig.system_prompt``) if one is set, then one user message: the
+   prompt text, then for each image a part "Image i:" and the JPEG (base64 data URL, MIME image/jpeg);
 2. the reply comes from the cache (key: ``_cache.reply_cache_key``) or from a request; one that fails
    in a way retrying cannot mend (``_preflight.unrecoverable_reason``: authentication, permission,
    unknown model, connection refused) is not retried, and a few in a row stop the run
@@ -131,6 +131,15 @@ def _user_content(prompt: RenderedPrompt, *, inline_images: bool) -> list[dict[s
         parts.append({"type": "text", "text": f"Image {position}:"})
         parts.append({"type": "image_url", "image_url": reference})
     return parts
+
+
+def _opening(
+    prompt: RenderedPrompt, system_prompt: str | None, *, inline_images: bool
+) -> list[dict[str, Any]]:
+    """The first request's messages: the system message (``VLMConfig.system_prompt``) if any, then the
+    user message of :func:`_user_content`."""
+    system = [{"role": "system", "content": system_prompt}] if system_prompt else []
+    return [*system, {"role": "user", "content": _user_content(prompt, inline_images=inline_images)}]
 
 
 def retry_after_s(headers: Mapping[str, str] | None, now: datetime | None = None) -> float | None:
@@ -332,7 +341,7 @@ class VLMClient:
 
     def cache_key(self, prompt: RenderedPrompt, *, provider_context: Any = None) -> str:
         """The cache key of the first request ``ask(prompt)`` would send (repairs extend the messages)."""
-        keyed = [{"role": "user", "content": _user_content(prompt, inline_images=False)}]
+        keyed = _opening(prompt, self.config.system_prompt, inline_images=False)
         return self._key(keyed, self._local_request(prompt, provider_context))
 
     def _reply(
@@ -399,12 +408,9 @@ class VLMClient:
         """
         started = time.perf_counter()
         local_request = self._local_request(prompt, provider_context)
-        conversation: list[dict[str, Any]] = [
-            {"role": "user", "content": _user_content(prompt, inline_images=True)}
-        ]
-        keyed: list[dict[str, Any]] = [
-            {"role": "user", "content": _user_content(prompt, inline_images=False)}
-        ]
+        system = self.config.system_prompt
+        conversation: list[dict[str, Any]] = _opening(prompt, system, inline_images=True)
+        keyed: list[dict[str, Any]] = _opening(prompt, system, inline_images=False)
         counters = {"requests": 0, "retries": 0}
         replies: list[_Reply] = []
         invalid = repairs = 0
