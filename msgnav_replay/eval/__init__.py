@@ -62,7 +62,7 @@ from ._records import (
     from_json,
     to_json,
 )
-from ._report import format_summary, rooms_line, subtask_anchor, write_report
+from ._report import format_summary, rooms_line, run_description, subtask_anchor, write_report
 from ._runfolder import (
     NONDETERMINISTIC_DECISION_FIELDS,
     NONDETERMINISTIC_RESULT_COLUMNS,
@@ -138,6 +138,7 @@ __all__ = [
     "spl",
     "sr_at_thresholds",
     "rooms_line",
+    "run_description",
     "subtask_anchor",
     "success_rate",
     "summarize",
