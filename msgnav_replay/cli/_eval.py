@@ -18,7 +18,10 @@ from ..config import (
 )
 from ..dataset import Dataset, DatasetError
 from ..processes import start_worker_server
+from ..questions import check_question_templates
+from ..templates import PromptError
 from ._options import config_options
+from ._prompts import print_template_problems
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130
@@ -211,7 +214,9 @@ def eval_command(
             section, name = key.split(".")
             setattr(getattr(config, section), name, value)
         Dataset(dataset)
-    except (ConfigError, DatasetError) as error:
+        if resume_dir is None:  # a resumed run's templates are checked with its recorded configuration
+            check_templates(config)
+    except (ConfigError, DatasetError, PromptError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
 
@@ -299,6 +304,15 @@ def eval_command(
             click.echo(f"  {episode_id}: {error}", err=True)
         click.echo(f"after fixing: msgnav-replay eval {dataset} --resume {outcome.run_dir}", err=True)
         sys.exit(EXIT_EPISODES_FAILED)
+
+
+def check_templates(config) -> None:
+    """``prompts check`` on the templates the run will use: warnings printed, an error raised as
+    PromptError (exit 2 before any request)."""
+    problems = check_question_templates(config.prompts)
+    if print_template_problems(problems):
+        errors = sum(p.severity == "error" for p in problems)
+        raise PromptError(f"{errors} template problem(s) above; no request was sent")
 
 
 def first_errors(run_dir: Path, episode_ids: list[str]) -> dict[str, str]:

@@ -1,4 +1,11 @@
-"""``msgnav-replay prompts render``: the prompt engineer's view of one MSGNav question, with no model called.
+"""``msgnav-replay prompts``: the prompt engineer's commands.
+
+``prompts check`` compiles and renders every question template (``--prompts DIR`` over the bundled ones)
+against synthetic variables and, with ``--run``, the variables a run recorded, and reads each template's
+output declaration: one line per problem with file and line, exit 2 on an error (``eval`` runs the same
+check before its first request).
+
+``prompts render`` is the view of one MSGNav question, with no model called.
 
 The episode's recorded routes are replayed up to a station (earlier subtasks in full, the chosen subtask up to
 and including the station): the station's views go into the scene graph (perception plugin from the config,
@@ -16,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 
 import click
@@ -27,7 +35,76 @@ from ._options import config_options
 
 @click.group()
 def prompts() -> None:
-    """Show what MSGNav would send to the VLM (no model is called)."""
+    """Check, show and benchmark what MSGNav sends to the VLM."""
+
+
+PROMPTS_OPTION = click.option(
+    "--prompts",
+    "prompts_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A folder of templates overriding the bundled ones by file name.",
+)
+RECORDED_PER_TEMPLATE = 20
+"""``prompts check --run``: the recorded variable sets rendered per template (the first calls)."""
+
+
+def print_template_problems(problems) -> bool:
+    """One line per problem on stderr (errors first); True when there is an error."""
+    ordered = sorted(problems, key=lambda p: (p.severity != "error", str(p.path), p.line))
+    for problem in ordered:
+        click.echo(problem.describe(), err=True)
+    return any(p.severity == "error" for p in problems)
+
+
+@prompts.command("check")
+@PROMPTS_OPTION
+@click.option(
+    "--run",
+    "run_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="Also render against the variables this run recorded (decisions.jsonl).",
+)
+@config_options("reasoning.avu=false")
+def check(prompts_dir: str | None, run_dir: str | None, config_file: str | None, overrides: tuple[str, ...]):
+    """Check every question template before any request: syntax, undefined variables, render errors and
+    output declarations, with file and line. Exit 0 (warnings only) or 2."""
+    from ..questions import check_question_templates
+    from ..templates import PromptError
+
+    try:
+        config = load_config(config_file, overrides)
+        if prompts_dir is not None:
+            config.prompts.templates_dir = prompts_dir
+        recorded = _recorded_variables(Path(run_dir)) if run_dir else None
+        problems = check_question_templates(config.prompts, recorded)
+    except (ConfigError, PromptError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    if print_template_problems(problems):
+        sys.exit(2)
+    where = config.prompts.templates_dir or "the bundled templates"
+    click.echo(f"{len(QUESTION_TEMPLATES)} templates checked ({where}): no error")
+
+
+def _recorded_variables(run_dir: Path) -> dict[str, list[dict]]:
+    """{template: the first RECORDED_PER_TEMPLATE recorded variable sets} from ``decisions.jsonl``
+    (calls recorded without their variables are skipped)."""
+    path = run_dir / "decisions.jsonl"
+    if not path.is_file():
+        raise click.ClickException(f"{path} not found (not a finished run folder?)")
+    recorded: dict[str, list[dict]] = {}
+    with path.open(encoding="utf-8") as lines:
+        for number, line in enumerate(lines, start=1):
+            try:
+                call = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise click.ClickException(f"{path}:{number}: not JSON ({error.msg})") from None
+            kept = recorded.setdefault(call.get("template", ""), [])
+            if isinstance(call.get("variables"), dict) and len(kept) < RECORDED_PER_TEMPLATE:
+                kept.append(call["variables"])
+    return recorded
 
 
 @prompts.command()
@@ -60,6 +137,7 @@ def prompts() -> None:
 @click.option(
     "--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth)."
 )
+@PROMPTS_OPTION
 @config_options("prompts.overlay_ids=true")
 def render(
     dataset: str,
@@ -70,6 +148,7 @@ def render(
     out_dir: str,
     related: str | None,
     candidate: int | None,
+    prompts_dir: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
 ) -> None:
@@ -81,6 +160,8 @@ def render(
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
         config = resolve_rooms(load_config(config_file, overrides))
+        if prompts_dir is not None:
+            config.prompts.templates_dir = prompts_dir
         related_ids = _parse_ids(related) if related is not None else None
         replay = _replay_to_station(dataset, episode_id, subtask_index, station_id, config)
         prompt = _render(replay, template, related_ids, candidate)

@@ -29,7 +29,7 @@ import numpy as np
 from ..dataset import DatasetError
 from ..vlm import PromptError, PromptImageInput, RenderedPrompt, render_prompt
 from ._context import NormalisedBox, OracleTruth, QuestionContext
-from ._parse import parse_find_target, parse_frontier, parse_object_ids, parse_yes_no
+from ._parse import declared_parser
 from .avu import VocabularyLog, VocabularyUpdate, adaptive_vocabulary_update, box_area
 from .clr import DecisionMemory
 from .kss import KeySubgraph, Relation, all_relations, compress_graph, covered_graph, full_graph, key_subgraph
@@ -214,7 +214,7 @@ class MSGNavAgent:
 
         prompt, context, image_frames = self.find_target_prompt(inputs, subgraph)
         key_images = {"key_images": len(prompt.context["images"]), "capped": bool(subgraph.uncovered_edges)}
-        decision = self._ask(prompt, parse_find_target, context, calls, **key_images).decision
+        decision = self._ask(prompt, context, calls, **key_images).decision
         candidate, reason = self._candidate(decision, image_frames, inputs, outcome)
         if candidate is not None and reasoning.verify:
             accepted = self._verify(candidate, inputs, calls)
@@ -242,7 +242,7 @@ class MSGNavAgent:
         if not self.graph.objects:
             return key_subgraph(self.graph, [], kss.max_images)
         prompt, context = self.kss_prompt(inputs)
-        related = self._ask(prompt, parse_object_ids, context, calls).decision
+        related = self._ask(prompt, context, calls).decision
         return key_subgraph(self.graph, related, kss.max_images)
 
     def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
@@ -400,7 +400,7 @@ class MSGNavAgent:
 
     def _verify(self, candidate: int, inputs: StepInputs, calls: list[CallRecord]) -> bool:
         prompt, context = self.verify_prompt(candidate, inputs)
-        return bool(self._ask(prompt, parse_yes_no, context, calls).decision)
+        return bool(self._ask(prompt, context, calls).decision)
 
     # ------------------------------------------------------------------------------------------ explore
     def explore_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict, dict[int, Frontier]] | None:
@@ -459,7 +459,7 @@ class MSGNavAgent:
             outcome.reason = f"{reason}; no frontier has an image, first frontier taken".lstrip("; ")
         else:
             prompt, context, by_index = rendered
-            frontier = by_index[self._ask(prompt, parse_frontier, context, calls).decision]
+            frontier = by_index[self._ask(prompt, context, calls).decision]
             outcome.reason = f"{reason}; explore_frontier: Frontier {frontier.index}".lstrip("; ")
         position = tuple(float(v) for v in frontier.position)
         self.memory.record_frontier(
@@ -562,14 +562,15 @@ class MSGNavAgent:
     def _ask(
         self,
         prompt: RenderedPrompt,
-        parser,
         context: QuestionContext,
         calls: list[CallRecord],
         *,
         key_images: int | None = None,
         capped: bool = False,
     ) -> VLMAnswer:
+        """Ask ``prompt``, its answer read as the template declares (:func:`._parse.declared_parser`)."""
         try:
+            parser = declared_parser(prompt.template, prompt.output)
             answer = self.client.ask(prompt, parser, provider_context=context)
         except Exception as error:  # transport, cache policy, provider: one typed error for the loop
             raise _CallFailed(prompt.template, error) from error

@@ -32,6 +32,8 @@ from ..dataset import Dataset, Episode
 from ..eval import EpisodeRecord, RunFolder, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
+from ..questions import check_question_templates
+from ..templates import PromptError
 from ..vlm import (
     DEFAULT_STOP_AFTER,
     UNRECOVERABLE_STREAK,
@@ -263,13 +265,22 @@ def build_manifest(
 
 def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig) -> None:
     """What can be checked before anything is spent or written: every file the episodes reference exists
-    (``Dataset.check_files_exist``) and the model can be asked (``vlm.check_model``).
+    (``Dataset.check_files_exist``), the question templates compile, render and declare a readable output
+    (``questions.check_question_templates``) and the model can be asked (``vlm.check_model``).
 
     Raises:
         DatasetError: a file is missing.
-        EvalInputError: the model cannot be asked (unknown provider, missing key, endpoint refused).
+        EvalInputError: a template error (each named with file and line), or the model cannot be asked
+            (unknown provider, missing key, endpoint refused).
     """
     dataset.check_files_exist(episodes)
+    try:
+        problems = check_question_templates(config.prompts)
+    except PromptError as error:
+        raise EvalInputError(str(error)) from None
+    errors = [p.describe() for p in problems if p.severity == "error"]
+    if errors:
+        raise EvalInputError("; ".join(errors))
     try:
         check_model(config.vlm)
     except ModelUnavailableError as error:

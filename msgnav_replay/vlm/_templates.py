@@ -1,46 +1,44 @@
 """Prompt templates: strict Jinja rendering of a question to a VLM, with its images.
 
-Templates live in the bundled package ``msgnav_replay.prompts`` (the repository's ``prompts/`` folder);
-``PromptConfig.templates_dir`` names a folder whose files replace the bundled template of the same name.
-Rendering is strict (a missing variable is an error that names it), every template used is hashed
-(sha256 of its source) for the run manifest, and the variables are kept as a JSON copy (``context``)
+Where templates are found and how a template declares its answer format is
+:mod:`msgnav_replay.templates` (which imports no litellm, for the check before a run). Rendering is
+strict (a missing variable is an error that names it), every template used is hashed (sha256 of its
+source) for the run manifest, and the variables are kept as a JSON copy (``context``)
 that embedded local providers read. The rendered text is tidied (trailing spaces, repeated blank lines),
 so templates need no whitespace-control gymnastics.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib.resources import files
-from pathlib import Path
 from typing import Any
 
 import jinja2
 import numpy as np
 
 from ..config import PromptConfig
+from ..templates import (
+    BUNDLED_TEMPLATES_DIR,
+    OutputDeclaration,
+    PromptError,
+    TemplateSource,
+    available_templates,
+    jinja_environment,
+    load_template_source,
+)
 from ._images import PromptImage, PromptImageInput, encode_prompt_image
 
-TEMPLATE_SUFFIX = ".j2"
-BUNDLED_TEMPLATES_DIR = Path(str(files("msgnav_replay.prompts")))
-
-
-class PromptError(ValueError):
-    """A template that cannot be found or rendered, or variables that do not fit it; names the template."""
-
-
-@dataclass(frozen=True)
-class TemplateSource:
-    name: str
-    path: Path
-    source: str
-    sha256: str
-    overridden: bool
-    """True when the file comes from ``PromptConfig.templates_dir`` instead of the bundled package."""
+__all__ = [
+    "BUNDLED_TEMPLATES_DIR",
+    "PromptError",
+    "RenderedPrompt",
+    "available_templates",
+    "load_template_source",
+    "render_prompt",
+]
 
 
 @dataclass
@@ -53,58 +51,15 @@ class RenderedPrompt:
     images: list[PromptImage]
     context: dict[str, Any]
     """JSON copy of the template variables; read by embedded local providers, never sent to remote models."""
+    output: OutputDeclaration | None = None
+    """How the template says its answer is read (``templates.OutputDeclaration``); None: not declared."""
 
 
 _used_templates: dict[str, str] = {}
 _used_lock = threading.Lock()
 
-
-def _template_dirs(config: PromptConfig) -> list[Path]:
-    dirs = [BUNDLED_TEMPLATES_DIR]
-    if config.templates_dir is not None:
-        override = Path(config.templates_dir)
-        if not override.is_dir():
-            raise PromptError(f"prompts.templates_dir: {override} is not a folder")
-        dirs.insert(0, override)
-    return dirs
-
-
-def available_templates(config: PromptConfig) -> list[str]:
-    """Names (without ``.j2``) of the templates the config can render, sorted."""
-    names = {
-        p.name[: -len(TEMPLATE_SUFFIX)] for d in _template_dirs(config) for p in d.glob(f"*{TEMPLATE_SUFFIX}")
-    }
-    return sorted(names)
-
-
-def load_template_source(name: str, config: PromptConfig) -> TemplateSource:
-    """Find template ``name``: the override folder first, then the bundled package."""
-    dirs = _template_dirs(config)
-    for folder in dirs:
-        path = folder / f"{name}{TEMPLATE_SUFFIX}"
-        if path.is_file():
-            source = path.read_text(encoding="utf-8")
-            sha = hashlib.sha256(source.encode("utf-8")).hexdigest()
-            return TemplateSource(name, path, source, sha, overridden=folder != BUNDLED_TEMPLATES_DIR)
-    raise PromptError(
-        f"template '{name}' not found in {', '.join(str(d) for d in dirs)} "
-        f"(available: {', '.join(available_templates(config))})"
-    )
-
-
 _compiled: dict[tuple[str, str], jinja2.Template] = {}
 _compiled_lock = threading.Lock()
-
-
-def _environment(config: PromptConfig) -> jinja2.Environment:
-    """Strict undefined, no autoescape, and a test ``startswith``:
-    ``memory | selectattr("outcome", "startswith", "rejected")``."""
-    loader = jinja2.FileSystemLoader([str(d) for d in _template_dirs(config)])
-    environment = jinja2.Environment(
-        loader=loader, undefined=jinja2.StrictUndefined, keep_trailing_newline=True, autoescape=False
-    )
-    environment.tests["startswith"] = lambda value, prefix: str(value).startswith(prefix)
-    return environment
 
 
 def _compile(source: TemplateSource, config: PromptConfig) -> jinja2.Template:
@@ -112,7 +67,7 @@ def _compile(source: TemplateSource, config: PromptConfig) -> jinja2.Template:
     with _compiled_lock:
         if key not in _compiled:
             try:
-                _compiled[key] = _environment(config).from_string(source.source)
+                _compiled[key] = jinja_environment(config).from_string(source.source)
             except jinja2.TemplateSyntaxError as error:
                 raise PromptError(
                     f"template '{source.name}' ({source.path}:{error.lineno}): {error.message}"
@@ -209,7 +164,7 @@ def render_prompt(
             kind = type(image).__name__
             raise PromptError(f"template '{name}': image {position} is {kind}, not PromptImageInput")
     encoded = [encode_prompt_image(image, config) for image in images]
-    return RenderedPrompt(name, source.sha256, tidy_text(text), encoded, context)
+    return RenderedPrompt(name, source.sha256, tidy_text(text), encoded, context, source.output)
 
 
 def template_hashes() -> dict[str, str]:
