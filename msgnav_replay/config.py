@@ -251,6 +251,9 @@ class VLMConfig:
     replies); off."""
     cache_dir: str | None = None
     """Default: $MSGNAV_CACHE_DIR, else the per-user cache folder (``cache stats`` prints which)."""
+    cache_file: str | None = None
+    """A reply cassette (``cache export``'s JSON lines, ``.gz`` optional) read in front of the cache folder
+    and never written: with ``read-only``, a run that needs nothing else (a CI fixture)."""
 
 
 @config_section

@@ -440,15 +440,13 @@ def test_vlm_failures_are_recorded_and_the_run_goes_on_unless_fail_fast(tmp_path
         assert manifest(fast_run)["status"] == "failed"
 
 
-def test_read_only_cache_miss_is_an_error_per_subtask_naming_the_template(tmp_path):
+def test_read_only_cache_miss_stops_the_run_with_exit_4_naming_the_template_and_station(tmp_path):
     dataset = build_dataset(tmp_path / "ds")
     result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "empty-cache", "--cache", "read-only"))
-    assert_clean_exit(result, 1)
-    rows = results(tmp_path / "run")
-    assert len(rows) == 3
-    for row in rows:
-        assert row["end_reason"] == "error" and row["vlm_requests"] == 0
-        assert "read-only" in row["error"] and "'kss_select'" in row["error"], row["error"]
+    assert_clean_exit(result, 4)
+    line = one_line_error(result)
+    assert "read-only" in line and "'kss_select'" in line and "station 0" in line, line
+    assert manifest(tmp_path / "run")["status"] == "failed" and episode_files(tmp_path / "run") == []
 
 
 def test_cache_prune_keep_run_keeps_exactly_what_a_read_only_rerun_needs(tmp_path):
@@ -472,7 +470,7 @@ def test_cache_prune_keep_run_keeps_exactly_what_a_read_only_rerun_needs(tmp_pat
     assert_clean_exit(again, 0)
     assert results(tmp_path / "again", COUNTERS) == results(tmp_path / "oracle", COUNTERS)
     gone = run_cli(*eval_args(dataset, tmp_path / "gone", cache, "--cache", "read-only"))
-    assert_clean_exit(gone, 1)
+    assert_clean_exit(gone, 4)
     missing = run_cli("cache", "prune", "--cache-dir", str(cache), "--keep-run", str(tmp_path / "ds"))
     assert missing.exit_code == 1 and "no recorded VLM calls" in missing.output
 

@@ -1,10 +1,11 @@
-"""``msgnav-replay cache stats|clear|prune``: inspect and manage the VLM reply cache.
+"""``msgnav-replay cache stats|clear|prune|export``: inspect and manage the VLM reply cache.
 
 The folder is ``--cache-dir``, else $MSGNAV_CACHE_DIR, else the per-user cache folder
 (``~/.cache/msgnav-replay`` on Linux): the same whichever folder a command runs from.
 ``prune`` removes entries by age (``--older-than DAYS``), template and/or model (all given filters must
 match), never those a run folder's calls used (``--keep-run RUN``, alone: everything else); ``clear``
-removes everything.
+removes everything; ``export RUN FILE`` writes the replies a run used as a cassette (``vlm._cassette``), the
+text file ``eval --cache-file`` reads.
 """
 
 from __future__ import annotations
@@ -115,14 +116,9 @@ def prune(
 
 def _run_cache_keys(runs: tuple[str, ...]) -> set[str]:
     """Reply-cache keys recorded in the decisions of each run folder (finished or interrupted)."""
-    from ..eval import RecordError, RunFolder
-
     keys: set[str] = set()
     for run in runs:
-        try:
-            decisions = RunFolder(run).decisions()
-        except RecordError as error:
-            raise click.ClickException(str(error)) from None
+        decisions = _decisions(run)
         if not decisions:
             raise click.ClickException(f"{run}: no recorded VLM calls (decisions.jsonl or episodes/)")
         if any(decision.raw_reply is not None and not decision.cache_keys for decision in decisions):
@@ -132,3 +128,53 @@ def _run_cache_keys(runs: tuple[str, ...]) -> set[str]:
             )
         keys.update(key for decision in decisions for key in decision.cache_keys)
     return keys
+
+
+class _BadInput(click.ClickException):
+    exit_code = 2
+
+
+@cache.command()
+@cache_dir_option
+@click.argument("run", type=click.Path(exists=True, file_okay=False))
+@click.argument("file", type=click.Path(dir_okay=False))
+def export(cache_dir: str | None, run: str, file: str) -> None:
+    """Write the replies RUN used to FILE, a cassette: JSON lines, one reply a line in call order (gzip
+    when FILE ends in .gz), for eval --cache-file. Exit 2 when a reply is not in the cache any more."""
+    from ..vlm import CassetteEntry, write_cassette
+
+    _run_cache_keys((run,))  # checks that the run recorded its calls' keys
+    entries = []
+    with _open(cache_dir) as reply_cache:
+        for decision in _decisions(run):
+            for repair, key in enumerate(decision.cache_keys):
+                reply = reply_cache.lookup(key, template=decision.template)
+                if reply is None:
+                    raise _BadInput(
+                        f"{run}: the reply of {decision.template} at episode {decision.episode_id}, station "
+                        f"{decision.station_id} (key {key}) is not in {reply_cache.directory} any more"
+                    )
+                entries.append(
+                    CassetteEntry(
+                        key=key,
+                        episode_id=decision.episode_id,
+                        subtask_index=decision.subtask_index,
+                        step=decision.step,
+                        station_id=decision.station_id,
+                        template=decision.template,
+                        repair=repair,
+                        prompt=decision.text,
+                        reply=reply,
+                    )
+                )
+    written = write_cassette(file, entries)
+    click.echo(f"wrote {written} replies of {run} to {file}")
+
+
+def _decisions(run: str):
+    from ..eval import RecordError, RunFolder
+
+    try:
+        return RunFolder(run).decisions()
+    except RecordError as error:
+        raise click.ClickException(str(error)) from None

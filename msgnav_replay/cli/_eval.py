@@ -20,7 +20,7 @@ from ..dataset import Dataset, DatasetError
 from ..processes import start_worker_server
 from ._options import config_options
 
-EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
+EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
 """Ctrl-C: the episodes in flight were abandoned, their threads still running (see ``cli.entrypoint``)."""
 
@@ -117,6 +117,13 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     "msgnav-replay cache stats says where).",
 )
 @click.option(
+    "--cache-file",
+    type=click.Path(dir_okay=False, exists=True),
+    default=None,
+    help="A reply cassette (msgnav-replay cache export) read in front of the cache, never written; "
+    "with --cache read-only a CI fixture.",
+)
+@click.option(
     "--prompts",
     "prompts_dir",
     type=click.Path(file_okay=False, exists=True),
@@ -166,6 +173,7 @@ def eval_command(
     resume_dir: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
+    cache_file: str | None,
     prompts_dir: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
@@ -181,13 +189,14 @@ def eval_command(
 ) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input or a model
     that cannot be asked (checked before the run starts, and stopping it when it stops answering), 3 stopped
-    at --max-cost."""
+    at --max-cost, 4 a call that --cache read-only has no reply for."""
     flags = []
     for value, key in (
         (model, "vlm.model"),
         (api_base, "vlm.api_base"),
         (cache_policy, "vlm.cache_policy"),
         (cache_dir, "vlm.cache_dir"),
+        (cache_file, "vlm.cache_file"),
         (prompts_dir, "prompts.templates_dir"),
         (graph_variant, "graph.variant"),
     ):
@@ -219,7 +228,7 @@ def eval_command(
         start_worker_server(concurrency, workers)
     from ..eval import RecordError
     from ..replay import EpisodeFailure, EvalInputError, EvalOptions, logs_above_progress_bar, run_evaluation
-    from ..vlm import RequestLimits, VLMUnrecoverableError
+    from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
 
     options = EvalOptions(
         mode=mode,
@@ -257,6 +266,12 @@ def eval_command(
             err=True,
         )
         sys.exit(EXIT_BAD_INPUT)
+    except CacheMissError as miss:
+        click.echo(f"error: {miss}", err=True)
+        if miss.nearest_diff:
+            click.echo("the nearest recorded prompt, and what changed:", err=True)
+            click.echo(miss.nearest_diff, err=True)
+        sys.exit(EXIT_CACHE_MISS)
     except EpisodeFailure as error:
         click.echo(
             f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)", err=True

@@ -43,7 +43,7 @@ from ..navigation import (
     with_camera_height,
 )
 from ..reasoning import DecisionError, MSGNavAgent, OracleTruth, StepInputs, StepOutcome
-from ..vlm import LedgerHandle, ReplyCache, VLMClient
+from ..vlm import CacheMissError, LedgerHandle, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
@@ -341,7 +341,8 @@ class EpisodeReplay:
 
     def run(self, *, fail_fast: bool = False) -> EpisodeRecord:
         """All subtasks in order; a failing subtask is recorded with its reason and the episode goes on
-        from where the agent stands (``fail_fast`` re-raises instead)."""
+        from where the agent stands (``fail_fast`` re-raises instead). A read-only cache's miss is not a
+        failure of the episode: its ``CacheMissError`` stops the run, naming the episode and station."""
         results, decisions, traces = [], [], []
         station = self.episode.start_station
         stop = self.scene.stations[station].position
@@ -351,6 +352,8 @@ class EpisodeReplay:
             try:
                 self.run_subtask(state)
             except Exception as error:
+                if isinstance(getattr(error, "cause", None), CacheMissError):  # read-only: the run stops
+                    raise error.cause.at(self.episode.episode_id, state.station) from None
                 if fail_fast:
                     raise
                 state.end_reason = "error"

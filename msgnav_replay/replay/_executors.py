@@ -23,7 +23,14 @@ from typing import Protocol
 from ..config import ReplayMode
 from ..dataset import Episode
 from ..processes import worker_context
-from ..vlm import LedgerServer, LedgerStatus, RequestLedger, RequestLimits, VLMUnrecoverableError
+from ..vlm import (
+    CacheMissError,
+    LedgerServer,
+    LedgerStatus,
+    RequestLedger,
+    RequestLimits,
+    VLMUnrecoverableError,
+)
 from ._logs import forwarded_worker_logs
 from ._workers import (
     EpisodeFailure,
@@ -96,6 +103,7 @@ def run_episodes(
 
     Raises:
         EpisodeFailure: ``--fail-fast`` and an episode failed.
+        CacheMissError: a read-only cache had no reply for a call.
         RuntimeError: a worker failed.
     """
     pending = deque(episode_ids)
@@ -111,7 +119,7 @@ def run_episodes(
             in_flight[worker] += 1
         for worker, outcome in executor.collect(COLLECT_TIMEOUT_S):
             in_flight[worker] -= 1
-            if isinstance(outcome, EpisodeFailure | VLMUnrecoverableError):
+            if isinstance(outcome, EpisodeFailure | VLMUnrecoverableError | CacheMissError):
                 raise outcome
             if isinstance(outcome, Exception):
                 raise RuntimeError(f"worker {worker} failed: {outcome}") from outcome

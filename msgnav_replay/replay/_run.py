@@ -35,6 +35,7 @@ from ..processes import available_cores, resolve_parallelism
 from ..vlm import (
     DEFAULT_STOP_AFTER,
     UNRECOVERABLE_STREAK,
+    CassetteError,
     LedgerStatus,
     ModelUnavailableError,
     RequestLimits,
@@ -42,6 +43,7 @@ from ..vlm import (
     available_templates,
     check_model,
     load_template_source,
+    open_cassette,
     price_usd,
     provider_info,
     resolve_cache_dir,
@@ -263,16 +265,19 @@ def build_manifest(
 
 def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig) -> None:
     """What can be checked before anything is spent or written: every file the episodes reference exists
-    (``Dataset.check_files_exist``) and the model can be asked (``vlm.check_model``).
+    (``Dataset.check_files_exist``), the model can be asked (``vlm.check_model``) and the reply cassette,
+    if any, can be read.
 
     Raises:
         DatasetError: a file is missing.
-        EvalInputError: the model cannot be asked (unknown provider, missing key, endpoint refused).
+        EvalInputError: the model cannot be asked (unknown provider, missing key, endpoint refused), or the
+            cassette cannot be read.
     """
     dataset.check_files_exist(episodes)
     try:
         check_model(config.vlm)
-    except ModelUnavailableError as error:
+        open_cassette(config.vlm)
+    except (ModelUnavailableError, CassetteError) as error:
         raise EvalInputError(str(error)) from None
 
 
@@ -420,7 +425,8 @@ def run_evaluation(
 
 def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
     """What can be known wrong before a run starts: a cost limit for a model litellm has no price for (a
-    local provider costs nothing), Ray asked for but not installed, more workers than episodes in flight.
+    local provider costs nothing), a cassette with a cache policy that reads none, Ray asked for but not
+    installed, more workers than episodes in flight.
 
     Raises:
         EvalInputError: naming the option.
@@ -434,6 +440,11 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
         raise EvalInputError(
             f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known"
         )
+    if config.vlm.cache_file and config.vlm.cache_policy in ("off", "refresh"):
+        raise EvalInputError(
+            f"--cache-file: a cassette is read in front of the cache, which policy "
+            f"'{config.vlm.cache_policy}' does not read: use read-only or read-write"
+        )
     if options.executor == "ray" and importlib.util.find_spec("ray") is None:
         raise EvalInputError("--executor ray needs Ray, which is not installed: pip install -e '.[ray]'")
     try:
@@ -443,10 +454,13 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
 
 
 def worker_config(config: MSGNavConfig) -> dict:
-    """The configuration the workers get: the reply cache folder resolved here, to an absolute path (a worker
-    process or a cluster node does not share this process's working folder or environment)."""
+    """The configuration the workers get: the reply cache folder and cassette resolved here, to absolute
+    paths (a worker process or a cluster node does not share this process's working folder or
+    environment)."""
     resolved = config_from_dict(config.to_dict())
     resolved.vlm.cache_dir = str(resolve_cache_dir(config.vlm.cache_dir).resolve())
+    if config.vlm.cache_file:
+        resolved.vlm.cache_file = str(Path(config.vlm.cache_file).resolve())
     return resolved.to_dict()
 
 

@@ -9,8 +9,9 @@ replays it.
 
 A worker never raises for an episode: it hands back the record (a failed episode is recorded as such),
 :class:`EpisodeStopped` (the run's cost limit was reached: the episode is not written, ``--resume``
-replays it, its paid replies in the cache), :class:`EpisodeFailure` (``--fail-fast``) or the
-``VLMUnrecoverableError`` of a model that stopped answering.
+replays it, its paid replies in the cache), :class:`EpisodeFailure` (``--fail-fast``), the
+``VLMUnrecoverableError`` of a model that stopped answering or the ``CacheMissError`` of a read-only cache
+that has no reply for a call.
 """
 
 from __future__ import annotations
@@ -30,11 +31,14 @@ from ..config import ReplayMode, config_from_dict
 from ..dataset import Dataset, Episode
 from ..eval import EpisodeRecord, RunFolder, SubtaskResult
 from ..vlm import (
+    CacheMissError,
+    Cassette,
     CostLimitReached,
     LedgerHandle,
     ReplyCache,
     ReplyStore,
     VLMUnrecoverableError,
+    open_cassette,
     open_reply_cache,
     stop_after_unrecoverable,
 )
@@ -58,8 +62,8 @@ class EpisodeStopped:
     reason: str
 
 
-EpisodeOutcome = EpisodeRecord | EpisodeStopped | EpisodeFailure | VLMUnrecoverableError
-"""What a worker hands back; the last two stop the run (the driver raises them)."""
+EpisodeOutcome = EpisodeRecord | EpisodeStopped | EpisodeFailure | VLMUnrecoverableError | CacheMissError
+"""What a worker hands back; the last three stop the run (the driver raises them)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -145,6 +149,8 @@ class EpisodeWorker:
         self.store_image = store_image or RunFolder(setup.run_dir).store_image
         self._dataset: Dataset | None = None
         self._dataset_lock = threading.Lock()
+        self._cassette: Cassette | None = None
+        self._cassette_lock = threading.Lock()
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -153,11 +159,21 @@ class EpisodeWorker:
                 self._dataset = Dataset(self.setup.dataset_root)
             return self._dataset
 
+    def cassette(self) -> Cassette | None:
+        """The run's reply cassette (``vlm.cache_file``), read on first use and shared by this worker's
+        episodes."""
+        with self._cassette_lock:
+            if self._cassette is None:
+                self._cassette = open_cassette(self.config.vlm)
+            return self._cassette
+
     def open_cache(self) -> ReplyCache | None:
         vlm = self.config.vlm
         if self.reply_store is None or vlm.cache_policy == "off":
-            return open_reply_cache(vlm)
-        return ReplyCache(vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store)
+            return open_reply_cache(vlm, cassette=self.cassette())
+        return ReplyCache(
+            vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store, cassette=self.cassette()
+        )
 
     def run(self, episode_id: str) -> EpisodeOutcome:
         """Replay one episode (see the module docstring for what comes back)."""
@@ -177,7 +193,7 @@ class EpisodeWorker:
             return replay.run(fail_fast=self.setup.fail_fast)
         except CostLimitReached as stop:
             return EpisodeStopped(episode_id, str(stop))
-        except VLMUnrecoverableError as error:
+        except (VLMUnrecoverableError, CacheMissError) as error:
             return error
         except Exception as error:
             reason = f"{type(error).__name__}: {error}"

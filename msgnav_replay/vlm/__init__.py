@@ -3,9 +3,9 @@ cache, and embedded local providers (``local/<name>`` models).
 
 It knows nothing of MSGNav: templates, prompt images, the client (retries, backoff, concurrency cap,
 repair re-asks through a caller's parser), a run's shared request limits and spending, the reply cache
-(diskcache, JSON only), local providers, what a call costs, and whether a model can be asked at all (the
-check before a run, the unrecoverable errors that stop one). The MSGNav questions and their answer
-formats live in :mod:`msgnav_replay.reasoning`.
+(diskcache, JSON only) and the reply cassettes read in front of it, local providers, what a call costs,
+and whether a model can be asked at all (the check before a run, the unrecoverable errors that stop one).
+The MSGNav questions and their answer formats live in :mod:`msgnav_replay.reasoning`.
 """
 
 import os
@@ -28,11 +28,13 @@ from ._cache import (  # noqa: E402
     ReplyStore,
     cache_dir_origin,
     default_cache_dir,
+    open_cassette,
     open_reply_cache,
     open_reply_store,
     reply_cache_key,
     resolve_cache_dir,
 )
+from ._cassette import Cassette, CassetteEntry, CassetteError, NearestPrompt, write_cassette  # noqa: E402
 from ._client import VLMAnswer, VLMClient, VLMError  # noqa: E402
 from ._images import PromptImage, PromptImageInput, encode_prompt_image  # noqa: E402
 from ._limits import (  # noqa: E402
@@ -85,6 +87,9 @@ __all__ = [
     "CachePolicy",
     "CacheStats",
     "CachedReply",
+    "Cassette",
+    "CassetteEntry",
+    "CassetteError",
     "CostLimitReached",
     "LedgerClient",
     "LedgerHandle",
@@ -93,6 +98,7 @@ __all__ = [
     "LocalProvider",
     "LocalProviderError",
     "ModelUnavailableError",
+    "NearestPrompt",
     "ParseResult",
     "Permit",
     "Parser",
@@ -122,6 +128,7 @@ __all__ = [
     "is_local_model",
     "load_template_source",
     "local_provider_names",
+    "open_cassette",
     "open_reply_cache",
     "open_reply_store",
     "price_usd",
@@ -133,4 +140,5 @@ __all__ = [
     "stop_after_unrecoverable",
     "template_hashes",
     "unregister_local_provider",
+    "write_cassette",
 ]

@@ -11,7 +11,8 @@ Where: ``--cache-dir``, else $MSGNAV_CACHE_DIR, else the per-user cache folder (
 runs started from any folder share it.
 
 Policies: ``read-write`` (default), ``read-only`` (a miss raises CacheMissError naming the call),
-``refresh`` (ignore hits, store replies), ``off``.
+``refresh`` (ignore hits, store replies), ``off``. A reply cassette (:mod:`._cassette`, ``vlm.cache_file``)
+is read in front of the folder and never written.
 """
 
 from __future__ import annotations
@@ -22,12 +23,15 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import diskcache
 import platformdirs
 
 from ..config import CACHE_POLICIES, CachePolicy, VLMConfig
+
+if TYPE_CHECKING:
+    from ._cassette import Cassette
 
 CACHE_DIR_ENV = "MSGNAV_CACHE_DIR"
 CACHE_APP_NAME = "msgnav-replay"
@@ -36,15 +40,37 @@ KEY_SCHEMA = "msgnav-replay/vlm-reply/1"
 
 
 class CacheMissError(LookupError):
-    """A ``read-only`` cache has no reply for a call; names the template, the key and the folder."""
+    """A ``read-only`` cache has no reply for a call: names the template, the key and the folder, and, once
+    the replay adds them, the episode and station; ``nearest_diff`` is the unified diff from the nearest
+    prompt a cassette recorded to the one that missed. Its fields are its pickled form (it crosses from a
+    worker process to the driver)."""
 
-    def __init__(self, template: str, key: str, directory: Path) -> None:
+    def __init__(
+        self,
+        template: str,
+        key: str,
+        directory: str | os.PathLike,
+        nearest_diff: str | None = None,
+        episode_id: str | None = None,
+        station_id: int | None = None,
+    ) -> None:
+        self.template, self.key, self.directory = template, key, Path(directory)
+        self.nearest_diff, self.episode_id, self.station_id = nearest_diff, episode_id, station_id
+        where = f" at episode {episode_id}, station {station_id}" if episode_id is not None else ""
         super().__init__(
-            f"read-only VLM cache {directory} has no reply for template '{template}' (key {key}); "
-            "run once with --cache read-write (or --set vlm.cache_policy=read-write) to record it"
+            f"read-only VLM cache {self.directory} has no reply for template '{template}' (key {key})"
+            f"{where}; run once with --cache read-write (or --set vlm.cache_policy=read-write) to record it"
         )
-        self.template = template
-        self.key = key
+
+    def at(self, episode_id: str, station_id: int | None) -> CacheMissError:
+        """The same miss, naming where the replay asked."""
+        return CacheMissError(
+            self.template, self.key, self.directory, self.nearest_diff, episode_id, station_id
+        )
+
+    def __reduce__(self) -> tuple:
+        fields = (self.template, self.key, str(self.directory), self.nearest_diff)
+        return CacheMissError, (*fields, self.episode_id, self.station_id)
 
 
 class _TextOnlyDisk(diskcache.Disk):
@@ -178,7 +204,8 @@ class ReplyCache:
     """Replies by key under ``directory``, following ``policy``. Thread-safe (diskcache).
 
     ``store``: lookups and writes go there instead of the folder itself (which then only names the cache
-    in messages); ``stats``, ``clear`` and ``prune`` need the folder."""
+    in messages); ``stats``, ``clear`` and ``prune`` need the folder. ``cassette``: looked up before the
+    folder (which is not opened while the cassette answers), never written."""
 
     def __init__(
         self,
@@ -186,6 +213,7 @@ class ReplyCache:
         policy: CachePolicy = "read-write",
         *,
         store: ReplyStore | None = None,
+        cassette: Cassette | None = None,
     ) -> None:
         if policy not in CACHE_POLICIES:
             raise ValueError(f"cache policy '{policy}' is not one of {', '.join(CACHE_POLICIES)}")
@@ -193,6 +221,7 @@ class ReplyCache:
         self.policy: CachePolicy = policy
         self._remote = store
         self._store: diskcache.Cache | None = None
+        self.cassette = cassette
 
     def _open(self) -> diskcache.Cache:
         if self._store is None:
@@ -202,25 +231,33 @@ class ReplyCache:
     def _replies(self) -> ReplyStore:
         return self._remote if self._remote is not None else self._open()
 
-    def lookup(self, key: str, *, template: str) -> CachedReply | None:
-        """The stored reply, or None (a miss; also always under ``refresh`` and ``off``).
+    def lookup(self, key: str, *, template: str, prompt: str | None = None) -> CachedReply | None:
+        """The stored reply, from the cassette, else the folder, or None (a miss; also always under
+        ``refresh`` and ``off``).
 
         Raises:
-            CacheMissError: under ``read-only``, when there is no reply for ``key``.
+            CacheMissError: under ``read-only``, when there is no reply for ``key``; with a cassette and
+                ``prompt`` (the call's rendered text), it shows the recorded prompt nearest to it.
         """
         if self.policy in ("refresh", "off"):
             return None
+        if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
+            return recorded
         stored = self._replies().get(key)
-        if stored is None:
-            if self.policy == "read-only":
-                raise CacheMissError(template, key, self.directory)
-            return None
-        try:
-            return CachedReply.from_json(stored)
-        except (TypeError, ValueError):
-            if self.policy == "read-only":
-                raise CacheMissError(template, key, self.directory) from None
-            return None
+        if stored is not None:
+            try:
+                return CachedReply.from_json(stored)
+            except (TypeError, ValueError):
+                pass
+        if self.policy == "read-only":
+            raise self._miss(key, template, prompt) from None
+        return None
+
+    def _miss(self, key: str, template: str, prompt: str | None) -> CacheMissError:
+        nearest = None
+        if self.cassette is not None and prompt is not None:
+            nearest = self.cassette.nearest(template, prompt)
+        return CacheMissError(template, key, self.directory, nearest.diff if nearest is not None else None)
 
     def store(self, key: str, reply: CachedReply) -> None:
         """Write ``reply`` under ``read-write`` and ``refresh``; nothing under ``read-only`` and ``off``."""
@@ -305,11 +342,27 @@ class ReplyCache:
         self.close()
 
 
-def open_reply_cache(config: VLMConfig, cache_dir: str | os.PathLike | None = None) -> ReplyCache | None:
+def open_reply_cache(
+    config: VLMConfig, cache_dir: str | os.PathLike | None = None, *, cassette: Cassette | None = None
+) -> ReplyCache | None:
     """The cache ``config`` asks for (None under policy ``off``), in ``cache_dir``, else ``config.cache_dir``,
-    else $MSGNAV_CACHE_DIR, else the per-user cache folder (:func:`default_cache_dir`)."""
+    else $MSGNAV_CACHE_DIR, else the per-user cache folder (:func:`default_cache_dir`), with ``cassette``
+    in front of it (default: the one ``config.cache_file`` names, read now)."""
     if config.cache_policy == "off":
         return None
     return ReplyCache(
-        resolve_cache_dir(cache_dir if cache_dir is not None else config.cache_dir), config.cache_policy
+        resolve_cache_dir(cache_dir if cache_dir is not None else config.cache_dir),
+        config.cache_policy,
+        cassette=cassette if cassette is not None else open_cassette(config),
     )
+
+
+def open_cassette(config: VLMConfig) -> Cassette | None:
+    """The cassette ``config.cache_file`` names, if any.
+
+    Raises:
+        CassetteError: the file cannot be read or holds a line that is not a cassette line.
+    """
+    from ._cassette import Cassette
+
+    return Cassette(config.cache_file) if config.cache_file else None

@@ -346,7 +346,7 @@ class VLMClient:
         """The reply to ``conversation`` (``keyed``: the same with image hashes): cache, else a request."""
         key = self._key(keyed, local_request)
         if self.cache is not None:
-            cached = self.cache.lookup(key, template=prompt.template)
+            cached = self.cache.lookup(key, template=prompt.template, prompt=prompt.text)
             if cached is not None:
                 return _Reply(cached.text, False, cached, True, key)
         started = time.time()
