@@ -80,6 +80,7 @@ def _variables(template: str, goal: dict, *, filled: bool) -> dict[str, Any]:
             "goal": goal,
             "candidate": dict(_OBJECT) if filled else None,
             "views": [{"index": 2}, {"index": 3}] if filled else [{"index": 2}],
+            "views_source": "candidate" if filled else "recent",
         }
     raise KeyError(template)
 

@@ -36,7 +36,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "graph",
         "Build the scene graph of a scene of DATASET over a replay and print its statistics.",
     ),
-    "prompts": ("._prompts", "prompts", "Show what MSGNav would send to the VLM (no model is called)."),
+    "prompts": ("._prompts", "prompts", "Check, show and benchmark what MSGNav sends to the VLM."),
     "cache": ("._cache", "cache", "Inspect and manage the VLM reply cache."),
 }
 """Command name: (module, attribute, its help's first sentence, which the listing shows)."""

@@ -67,14 +67,20 @@ def print_template_problems(problems) -> bool:
     help="Also render against the variables this run recorded (decisions.jsonl).",
 )
 @config_options("reasoning.avu=false")
-def check(prompts_dir: str | None, run_dir: str | None, config_file: str | None, overrides: tuple[str, ...]):
+def check(
+    prompts_dir: str | None,
+    run_dir: str | None,
+    protocol: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+):
     """Check every question template before any request: syntax, undefined variables, render errors and
     output declarations, with file and line. Exit 0 (warnings only) or 2."""
     from ..questions import check_question_templates
     from ..templates import PromptError
 
     try:
-        config = load_config(config_file, overrides)
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
         if prompts_dir is not None:
             config.prompts.templates_dir = prompts_dir
         recorded = _recorded_variables(Path(run_dir)) if run_dir else None
