@@ -127,8 +127,13 @@ def test_report_and_compare_commands(tmp_path):
     result = runner.invoke(main, ["report", str(a.path), "--max-subtasks", "1"])
     assert result.exit_code == 0, result.output
     assert (a.path / "report.html").is_file()
+    # B holds an episode A lacks (e2): refused, unless the mismatch is allowed
     result = runner.invoke(main, ["compare", str(a.path), str(b.path), "--html", str(tmp_path / "c.html")])
+    assert result.exit_code == 2 and "episodes differ (0 only in A, 1 only in B: e2)" in result.output
+    html = ["--html", str(tmp_path / "c.html")]
+    result = runner.invoke(main, ["compare", str(a.path), str(b.path), "--allow-mismatch", *html])
     assert result.exit_code == 0, result.output
+    assert "compared on the 3 subtasks of 2 episodes both runs hold" in result.output
     assert "overall.sr" in result.output and (tmp_path / "c.html").is_file()
 
 
@@ -197,7 +202,7 @@ def test_score_counts_episodes_when_the_dataset_is_gone(tmp_path):
 
 def test_compare_html_without_a_path_goes_into_the_first_run(tmp_path):
     a, b = run_pair(tmp_path)
-    result = CliRunner().invoke(main, ["compare", str(a.path), str(b.path), "--html"])
+    result = CliRunner().invoke(main, ["compare", str(a.path), str(b.path), "--html", "--allow-mismatch"])
     assert result.exit_code == 0, result.output
     assert (a.path / "compare-b.html").is_file() and f"wrote {a.path / 'compare-b.html'}" in result.output
 

@@ -10,13 +10,18 @@ import click
 from ..dataset import DatasetError
 from ..eval import (
     MetricError,
+    ProtocolMismatch,
     RecordError,
     RunComparison,
     RunFolder,
     compare_runs,
+    data_mismatch,
     default_html_path,
     format_comparison,
+    format_runs,
     format_summary,
+    paired_json,
+    read_manifest,
     rooms_line,
     write_comparison_html,
     write_report,
@@ -109,7 +114,12 @@ def report(run_dir: Path, dataset_path: Path | None, max_subtasks: int, out: Pat
 
 @click.command()
 @click.argument("run_a", type=_RUN_DIR)
-@click.argument("run_b", type=_RUN_DIR)
+@click.argument("runs", nargs=-1, required=True, type=_RUN_DIR)
+@click.option(
+    "--allow-mismatch",
+    is_flag=True,
+    help="Compare runs on a different dataset or episode set anyway, over the subtasks both hold.",
+)
 @click.option(
     "--html",
     "html_path",
@@ -136,21 +146,58 @@ def report(run_dir: Path, dataset_path: Path | None, max_subtasks: int, out: Pat
 @click.option("--json", "as_json", is_flag=True, help="Print the metric deltas and changes as JSON.")
 def compare(
     run_a: Path,
-    run_b: Path,
+    runs: tuple[Path, ...],
+    allow_mismatch: bool,
     html_path: str | None,
     success_distance: float | None,
     max_changes: int,
     as_json: bool,
 ) -> None:
-    """Compare RUN_B with RUN_A: metric deltas, changed subtasks and their first differing decision."""
-    comparison = _run_errors(lambda: compare_runs(run_a, run_b, success_distance=success_distance))
+    """Compare RUN_B with RUN_A (compare RUN_A RUN_B [RUN ...]: each run with the first): what the runs vary,
+    paired differences with 95 % intervals and verdicts, metric deltas, changed subtasks and their first
+    differing decision. Runs on a different dataset or episode set are refused (exit 2) unless
+    --allow-mismatch."""
+    mismatched = _protocol_check(run_a, runs, allow_mismatch)
+    comparisons = [
+        _run_errors(
+            lambda run=run: compare_runs(
+                run_a, run, success_distance=success_distance, matched_only=run in mismatched
+            )
+        )
+        for run in runs
+    ]
     if as_json:
-        click.echo(json.dumps(_comparison_json(comparison), indent=2, sort_keys=True))
+        payload = _comparison_json(comparisons[0])
+        if len(comparisons) > 1:
+            payload = {**payload, "base": str(run_a), "runs": [_comparison_json(c) for c in comparisons]}
+        click.echo(json.dumps(payload, indent=2, sort_keys=True))
+    elif len(comparisons) == 1:
+        click.echo(format_comparison(comparisons[0], max_changes=max_changes))
     else:
-        click.echo(format_comparison(comparison, max_changes=max_changes))
+        click.echo(format_runs(comparisons, max_changes=max_changes))
     if html_path is not None:
-        target = Path(html_path) if html_path else default_html_path(run_a, run_b)
-        click.echo(f"wrote {write_comparison_html(comparison, target)}", err=True)
+        target = Path(html_path) if html_path else default_html_path(run_a, runs[0])
+        click.echo(f"wrote {write_comparison_html(comparisons, target)}", err=True)
+
+
+def _protocol_check(run_a: Path, runs: tuple[Path, ...], allow_mismatch: bool) -> set[Path]:
+    """Refuse (exit 2, one line) runs on other data than RUN_A's unless allowed; returns the runs that
+    differ (then compared over the subtasks both hold). Reads the manifests only, so a refusal is quick."""
+    mismatched = set()
+    try:
+        base = read_manifest(run_a)
+        for run in runs:
+            mismatch = data_mismatch(base, read_manifest(run))
+            if mismatch and not allow_mismatch:
+                raise BadRunInput(
+                    f"{run} is not comparable with {run_a}: {mismatch} "
+                    "(--allow-mismatch compares the subtasks both hold)"
+                )
+            if mismatch:
+                mismatched.add(run)
+    except ProtocolMismatch as error:
+        raise BadRunInput(str(error)) from None
+    return mismatched
 
 
 def _comparison_json(comparison: RunComparison) -> dict:
@@ -181,6 +228,8 @@ def _comparison_json(comparison: RunComparison) -> dict:
         "run_a": comparison.run_a,
         "run_b": comparison.run_b,
         "notes": comparison.notes,
+        "varies": comparison.protocol.varies,
+        "paired": paired_json(comparison.paired),
         "metrics": {
             m.name: {"a": m.a, "b": m.b, "delta": m.delta, "change": m.change} for m in comparison.metrics
         },

@@ -9,6 +9,7 @@ from ._compare import (
     compare_runs,
     default_html_path,
     format_comparison,
+    format_runs,
     metric_direction,
     write_comparison_html,
 )
@@ -48,6 +49,16 @@ from ._metrics import (
     vlm_totals,
     weighted_frontier_regret,
 )
+from ._paired import (
+    PairedComparison,
+    PairedMetric,
+    episode_bootstrap_ci,
+    mcnemar_p,
+    paired_json,
+    paired_statistics,
+    verdict,
+)
+from ._protocol import ProtocolCheck, ProtocolMismatch, check_protocol, data_mismatch, read_manifest
 from ._records import (
     CallTruth,
     DecisionRecord,
@@ -78,6 +89,19 @@ from ._runfolder import (
 )
 
 __all__ = [
+    "format_runs",
+    "PairedComparison",
+    "PairedMetric",
+    "episode_bootstrap_ci",
+    "mcnemar_p",
+    "paired_json",
+    "paired_statistics",
+    "verdict",
+    "ProtocolCheck",
+    "ProtocolMismatch",
+    "check_protocol",
+    "data_mismatch",
+    "read_manifest",
     "TEMPLATE_DIAGNOSTICS",
     "call_counts",
     "find_target_candidate",

@@ -1,10 +1,12 @@
-"""Comparing two runs: metric deltas, subtasks whose outcome changed, the first decision that differed.
+"""Comparing two runs: what the comparison varies, paired statistics, metric deltas, subtasks whose outcome
+changed, the first decision that differed.
 
-The view a prompt engineer needs after changing a template or a model: each
-run's metrics are recomputed from its own records (at its own success distance
-unless one is given), subtasks are matched by (episode id, subtask index), and
-for each subtask whose success flipped the two runs' VLM calls are walked in
-order to the first whose parsed decision or raw reply differs.
+The view a prompt engineer needs after changing a template or a model: the manifests are checked first
+(:mod:`._protocol`: same data, and what else differs); each run's metrics are recomputed from its own
+records (at its own success distance unless one is given); subtasks are matched by (episode id, subtask
+index) for the paired differences and their intervals (:mod:`._paired`), and for each subtask whose
+success flipped the two runs' VLM calls are walked in order to the first whose parsed decision or raw
+reply differs. Several runs are each compared with the first (:func:`format_runs`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from ..dataset import GOAL_TYPES
+from ._failures import FAILURE_KINDS
 from ._metrics import rescore, summarize
+from ._paired import PairedComparison, PairedMetric, paired_statistics
+from ._protocol import ProtocolCheck, check_protocol
 from ._records import DecisionRecord, SubtaskResult
 from ._report import html_environment, subtask_anchor
 from ._runfolder import REPORT_HTML, RunFolder, write_atomic
@@ -66,17 +71,46 @@ LOWER_IS_BETTER = frozenset(
         "vlm.invalid_answers",
         "vlm.fallbacks",
         "vlm.cost_usd",
+        "templates.explore_frontier.regret_m",
+        "templates.verify.confusion.fp",
+        "templates.verify.confusion.fn",
     ]
 )
-"""Compared metrics where less is better: regret (m) and what the VLM costs for the same decisions."""
+"""Compared metrics where less is better: regret (m), what the VLM costs for the same decisions, and
+verification's errors."""
+
+HIGHER_IS_BETTER = frozenset(
+    [
+        "templates.kss_select.target_kept",
+        "templates.find_target.precision",
+        "templates.find_target.recall",
+        "templates.verify.confusion.tp",
+        "templates.verify.confusion.tn",
+    ]
+)
+"""Per-prompt diagnostics where more is better (besides SR and SPL)."""
+
+TEMPLATE_FIGURES = (
+    "templates.kss_select.target_kept",
+    "templates.find_target.precision",
+    "templates.find_target.recall",
+    "templates.verify.confusion.tp",
+    "templates.verify.confusion.fp",
+    "templates.verify.confusion.tn",
+    "templates.verify.confusion.fn",
+    "templates.explore_frontier.regret_m",
+)
+"""The per-prompt diagnostics compared (``summary.json``'s ``templates``)."""
 
 
 def metric_direction(name: str) -> int:
     """+1 when a higher value is better (SR and SPL overall, per goal type and along the threshold
-    sweep), -1 when a lower one is (:data:`LOWER_IS_BETTER`), 0 for counts with no better side
-    (subtasks, cache hits)."""
+    sweep, :data:`HIGHER_IS_BETTER`), -1 when a lower one is (:data:`LOWER_IS_BETTER`), 0 for counts with
+    no better side (subtasks, cache hits, failure kinds: one kind's fall can be another's rise)."""
     if name in LOWER_IS_BETTER:
         return -1
+    if name in HIGHER_IS_BETTER:
+        return 1
     if name.startswith("sr_at_threshold.") or name.rsplit(".", 1)[-1] in ("sr", "spl"):
         return 1
     return 0
@@ -154,6 +188,10 @@ class RunComparison:
     """Subtasks present in both runs."""
     identical_decisions: int
     """Common subtasks whose VLM calls all agree (same decisions and replies)."""
+    paired: PairedComparison
+    """Paired differences over the matched subtasks, with intervals and verdicts."""
+    protocol: ProtocolCheck
+    """What the manifests say: a data mismatch, what the comparison varies, fields a manifest lacks."""
     notes: list[str] = field(default_factory=list)
     """Caveats, e.g. different success distances."""
 
@@ -179,7 +217,11 @@ def first_decision_difference(
 
 
 def compare_runs(
-    run_a: str | Path, run_b: str | Path, *, success_distance: float | None = None
+    run_a: str | Path,
+    run_b: str | Path,
+    *,
+    success_distance: float | None = None,
+    matched_only: bool = False,
 ) -> RunComparison:
     """Compare run B with run A from their own records (no VLM).
 
@@ -187,14 +229,32 @@ def compare_runs(
         run_a: the reference run folder.
         run_b: the run measured against it.
         success_distance: score both at this distance (m); default each run's own.
+        matched_only: compare only the subtasks both runs hold (``--allow-mismatch``); the paired
+            statistics always do.
     """
     folder_a, folder_b = RunFolder(run_a), RunFolder(run_b)
+    protocol = check_protocol(folder_a.read_manifest(), folder_b.read_manifest())
     distance_a = success_distance or folder_a.success_distance()
     distance_b = success_distance or folder_b.success_distance()
     results_a = [rescore(r, distance_a) for r in folder_a.results()]
     results_b = [rescore(r, distance_b) for r in folder_b.results()]
-    summary_a, summary_b = summarize(results_a, distance_a), summarize(results_b, distance_b)
-    calls_a, calls_b = _calls_by_subtask(folder_a.decisions()), _calls_by_subtask(folder_b.decisions())
+    decisions_a, decisions_b = folder_a.decisions(), folder_b.decisions()
+    notes = []
+    if matched_only:
+        common = {r.key for r in results_a} & {r.key for r in results_b}
+        notes.append(
+            f"compared on the {len(common)} subtasks of {len({k[0] for k in common})} episodes both runs "
+            f"hold (of {len(results_a)} in A, {len(results_b)} in B)"
+        )
+        results_a, results_b = (
+            [r for r in results_a if r.key in common],
+            [r for r in results_b if r.key in common],
+        )
+        decisions_a = [d for d in decisions_a if (d.episode_id, d.subtask_index) in common]
+        decisions_b = [d for d in decisions_b if (d.episode_id, d.subtask_index) in common]
+    summary_a = summarize(results_a, distance_a, decisions=decisions_a)
+    summary_b = summarize(results_b, distance_b, decisions=decisions_b)
+    calls_a, calls_b = _calls_by_subtask(decisions_a), _calls_by_subtask(decisions_b)
 
     by_key_b = {r.key: r for r in results_b}
     keys_a = {r.key for r in results_a}
@@ -208,7 +268,6 @@ def compare_runs(
             changes.append(SubtaskChange(*result_a.key, result_a, result_b, difference))
     changes += [SubtaskChange(*r.key, None, r, None) for r in results_b if r.key not in keys_a]
 
-    notes = []
     only_a, only_b = len(keys_a - set(by_key_b)), len(set(by_key_b) - keys_a)
     if only_a or only_b:
         notes.append(
@@ -228,7 +287,9 @@ def compare_runs(
         changes=changes,
         common_subtasks=len(keys_a & set(by_key_b)),
         identical_decisions=identical,
-        notes=notes,
+        paired=paired_statistics(results_a, results_b),
+        protocol=protocol,
+        notes=notes + protocol.notes,
     )
 
 
@@ -256,15 +317,20 @@ def metric_deltas(summary_a: dict[str, Any], summary_b: dict[str, Any]) -> list[
     ]
     names += ["kss.key_images_per_query", "kss.capped_queries"]
     names += ["frontier_regret_m.mean"]
+    names += [*TEMPLATE_FIGURES, *(f"failures.{kind}" for kind in FAILURE_KINDS)]
     return [MetricDelta(name, _lookup(summary_a, name), _lookup(summary_b, name)) for name in names]
 
 
 def format_comparison(comparison: RunComparison, *, max_changes: int = 50) -> str:
-    """The comparison as plain text for a terminal."""
+    """The comparison as plain text for a terminal: what it varies, the paired table, the metric deltas
+    and the changed subtasks."""
     lines = [
         f"A: {comparison.run_a}",
         f"B: {comparison.run_b}",
         *(f"note: {n}" for n in comparison.notes),
+        *varies_lines([comparison]),
+        "",
+        *paired_lines([comparison]),
         "",
         f"{'metric':<34}{'A':>12}{'B':>12}{'B - A':>12}",
     ]
@@ -308,25 +374,110 @@ def format_comparison(comparison: RunComparison, *, max_changes: int = 50) -> st
     return "\n".join(lines)
 
 
+def varies_lines(comparisons: Sequence[RunComparison]) -> list[str]:
+    """ "What this comparison varies": per run, each manifest value that differs from the first run's."""
+    several = len(comparisons) > 1
+    lines = ["what this comparison varies:"]
+    for number, comparison in enumerate(comparisons, start=1):
+        varies = comparison.protocol.varies or ["nothing the manifests record"]
+        lines += [f"  {f'R{number}: ' if several else ''}{line}" for line in varies]
+    return lines
+
+
+def paired_cell(metric: PairedMetric | None) -> str:
+    """``+0.0312 [-0.0156, +0.0781] not distinguishable at 95 %`` (``-`` when not compared)."""
+    if metric is None:
+        return "-"
+    low, high = metric.ci95
+    return f"{metric.delta:+.4f} [{low:+.4f}, {high:+.4f}] {metric.verdict}"
+
+
+def paired_lines(comparisons: Sequence[RunComparison]) -> list[str]:
+    """The paired table: one row per metric, one column per run (B - A, its 95 % interval, the verdict),
+    McNemar p under each success row."""
+    first = comparisons[0].paired
+    names = list(dict.fromkeys(m.name for c in comparisons for m in c.paired.metrics))
+    counts = ", ".join(
+        f"{c.paired.n_subtasks} subtasks / {c.paired.n_episodes} episodes" for c in comparisons
+    )
+    lines = [
+        f"paired over the matched subtasks ({counts}); 95 % interval from an episode bootstrap "
+        f"({first.resamples} resamples, seed {first.seed})",
+    ]
+    headers = (
+        ["B - A [95 % interval] verdict"]
+        if len(comparisons) == 1
+        else [f"R{i}" for i in range(1, len(comparisons) + 1)]
+    )
+    width = 52
+    lines.append(f"{'metric':<30}" + "".join(f"{h:<{width}}" for h in headers).rstrip())
+    for name in names:
+        metrics = [c.paired.metric(name) for c in comparisons]
+        lines.append(f"{name:<30}" + "".join(f"{paired_cell(m):<{width}}" for m in metrics).rstrip())
+        if name == "sr":
+            cells = [
+                "-"
+                if m is None
+                else f"p = {m.p_mcnemar:.4g} (flips {m.flips[0]} A only, {m.flips[1]} B only)"
+                for m in metrics
+            ]
+            lines.append(f"{'  McNemar':<30}" + "".join(f"{c:<{width}}" for c in cells).rstrip())
+    return lines
+
+
+def format_runs(comparisons: Sequence[RunComparison], *, max_changes: int = 20) -> str:
+    """Several runs, each against the first (BASE): what each varies, the paired table with one column
+    per run, the failure kinds and per-prompt diagnostics of every run, and each run's changed subtasks."""
+    runs = [comparisons[0].run_a, *(c.run_b for c in comparisons)]
+    lines = [f"BASE: {runs[0]}", *(f"R{i}: {run}" for i, run in enumerate(runs[1:], start=1))]
+    for number, comparison in enumerate(comparisons, start=1):
+        lines += [f"note (R{number}): {n}" for n in comparison.notes]
+    lines += varies_lines(comparisons) + [""] + paired_lines(comparisons) + [""]
+    headers = ["BASE", *(f"R{i}" for i in range(1, len(comparisons) + 1))]
+    lines.append(f"{'figure':<40}" + "".join(f"{h:>12}" for h in headers))
+    for name in [*TEMPLATE_FIGURES, *(f"failures.{kind}" for kind in FAILURE_KINDS)]:
+        values = [_metric(comparisons[0], name).a, *(_metric(c, name).b for c in comparisons)]
+        lines.append(f"{name:<40}" + "".join(f"{_number(v):>12}" for v in values))
+    for number, comparison in enumerate(comparisons, start=1):
+        kinds = [c.kind for c in comparison.changes]
+        lines += [
+            "",
+            f"R{number}: outcome changed in {kinds.count('gained') + kinds.count('lost')} subtasks "
+            f"({kinds.count('gained')} gained, {kinds.count('lost')} lost)",
+        ]
+        for change in comparison.changes[:max_changes]:
+            lines.append(f"  {change.episode_id}#{change.subtask_index} [{change.kind}] {_outcome(change)}")
+        if len(comparison.changes) > max_changes:
+            lines.append(f"  ... {len(comparison.changes) - max_changes} more")
+    return "\n".join(lines)
+
+
+def _metric(comparison: RunComparison, name: str) -> MetricDelta:
+    return next(m for m in comparison.metrics if m.name == name)
+
+
 def default_html_path(run_a: str | Path, run_b: str | Path) -> Path:
     """Where ``compare --html`` writes without a path: ``RUN_A/compare-RUN_B.html`` (RUN_B's folder name)."""
     return Path(run_a) / f"compare-{Path(run_b).resolve().name}.html"
 
 
-def write_comparison_html(comparison: RunComparison, path: str | Path) -> Path:
-    """Write the comparison as one self-contained HTML page (everything from the runs escaped); each
-    changed subtask links to its place in each run's ``report.html`` (when the run has one)."""
+def write_comparison_html(comparison: RunComparison | Sequence[RunComparison], path: str | Path) -> Path:
+    """Write the comparison (or several runs' comparisons with the first) as one self-contained HTML page
+    (everything from the runs escaped): the paired table with one column per run, then each comparison's
+    metrics and changed subtasks, each linked to its place in each run's ``report.html`` (when the run has
+    one)."""
     target = Path(path)
+    comparisons = [comparison] if isinstance(comparison, RunComparison) else list(comparison)
     html = (
         html_environment()
         .get_template("compare.html.j2")
         .render(
-            c=comparison,
+            comparisons=comparisons,
+            names=list(dict.fromkeys(m.name for c in comparisons for m in c.paired.metrics)),
             number=_number,
             canonical=_canonical,
             outcome=_outcome,
-            report_a=_report_href(comparison.run_a, target),
-            report_b=_report_href(comparison.run_b, target),
+            reports={run: _report_href(run, target) for c in comparisons for run in (c.run_a, c.run_b)},
             anchor=subtask_anchor,
         )
     )
