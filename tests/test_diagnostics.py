@@ -113,6 +113,10 @@ def test_oracle_names_targets_and_never_verifies_a_non_target(tmp_path):
     assert templates["verify"]["confusion"]["fp"] == 0 and templates["verify"]["confusion"]["tp"] > 0
     assert templates["kss_select"]["target_kept"] == 1.0
     assert all((r["failure"] is None) == r["success"] for r in rows)
+    # the report lists each subtask's failure and the prompts' figures
+    report = (tmp_path / "oracle" / "report.html").read_text()
+    assert '<th class="t">failure</th>' in report and "target kept 100.0%" in report
+    assert all(f'<td class="t">{r["failure"]}</td>' in report for r in rows if r["failure"])
 
 
 def test_a_model_that_rejects_every_candidate_shows_false_negatives(tmp_path, monkeypatch):

@@ -236,9 +236,9 @@ def compare_runs(
     protocol = check_protocol(folder_a.read_manifest(), folder_b.read_manifest())
     distance_a = success_distance or folder_a.success_distance()
     distance_b = success_distance or folder_b.success_distance()
-    results_a = [rescore(r, distance_a) for r in folder_a.results()]
-    results_b = [rescore(r, distance_b) for r in folder_b.results()]
-    decisions_a, decisions_b = folder_a.decisions(), folder_b.decisions()
+    (recorded_a, decisions_a, _), (recorded_b, decisions_b, _) = folder_a.records(), folder_b.records()
+    results_a = [rescore(r, distance_a) for r in recorded_a]
+    results_b = [rescore(r, distance_b) for r in recorded_b]
     notes = []
     if matched_only:
         common = {r.key for r in results_a} & {r.key for r in results_b}

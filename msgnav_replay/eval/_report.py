@@ -391,5 +391,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     if regret["mean"] is not None:
         lines.append(f"frontier regret: {regret['mean']:.3f} m mean over {regret['choices']} choices")
     lines.append("end reasons: " + ", ".join(f"{k} {v}" for k, v in summary["end_reasons"].items()))
+    failures = ", ".join(f"{k} {v}" for k, v in summary.get("failures", {}).items() if v)
+    lines.append("failures: " + (failures or "none"))
     lines.append("failed episodes: " + (", ".join(summary["failed_episodes"]) or "none"))
     return "\n".join(lines)
