@@ -28,8 +28,9 @@ OLD_FAILURES = {("tiny0-e0", 0): "last_mile", ("tiny0-e0", 1): "wrong_choice", (
 
 
 def upgraded_summary(old: dict) -> dict:
-    """The old summary.json as today's layout holds the same figures (summary format 2): the all-prompts
-    images per query renamed ``images_per_prompt``, and the KSS figures the old records cannot give."""
+    """The old summary.json as today's layout holds the same figures (summary format 3): the all-prompts
+    images per query renamed ``images_per_prompt``, the KSS and per-prompt figures the old records cannot
+    give, and the failure kinds."""
     vlm = dict(old["vlm"])
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)
@@ -57,7 +58,7 @@ def upgraded_summary(old: dict) -> dict:
     }
     return {
         **old,
-        "format": 2,
+        "format": 3,
         "vlm": vlm,
         "kss": {**kss, "capped_queries": None},
         "failures": failures,

@@ -26,9 +26,9 @@ from ._records import DecisionRecord, SubtaskResult
 SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
 """Success distances (m) of the threshold sweep, as the paper's Table 5."""
 
-SUMMARY_FORMAT = 2
+SUMMARY_FORMAT = 3
 """Version of the ``summary.json`` layout (2: ``vlm.images_per_query`` became ``vlm.images_per_prompt``,
-and the ``kss`` figures came)."""
+and the ``kss`` figures came; 3: the ``failures`` counts and the per-prompt ``templates`` figures came)."""
 
 _TOLERANCE = 1e-9
 _LENGTH_TOLERANCE = 1e-6
