@@ -12,7 +12,8 @@ from __future__ import annotations
 from ._records import SubtaskResult
 
 FAILURE_KINDS: dict[str, str] = {
-    "vlm_error": "a VLM call failed after its retries (the subtask ended on it)",
+    "vlm_error": "a VLM call failed after its retries, or found no reply in a read-only cache (the subtask "
+    "ended on it)",
     "error": "the replay failed on something other than a VLM call (the dataset, a template, the program)",
     "invalid_answer": "a reply could not be parsed even after its repairs, and a fallback rule decided",
     "wrong_choice": "the agent stopped at an object that is not a target",
