@@ -375,7 +375,7 @@ def format_comparison(comparison: RunComparison, *, max_changes: int = 50) -> st
 
 
 def varies_lines(comparisons: Sequence[RunComparison]) -> list[str]:
-    """ "What this comparison varies": per run, each manifest value that differs from the first run's."""
+    """What the comparison varies, per run: each manifest value that differs from the first run's."""
     several = len(comparisons) > 1
     lines = ["what this comparison varies:"]
     for number, comparison in enumerate(comparisons, start=1):
@@ -396,38 +396,41 @@ def paired_lines(comparisons: Sequence[RunComparison]) -> list[str]:
     """The paired table: one row per metric, one column per run (B - A, its 95 % interval, the verdict),
     McNemar p under each success row."""
     first = comparisons[0].paired
+    several = len(comparisons) > 1
     names = list(dict.fromkeys(m.name for c in comparisons for m in c.paired.metrics))
     counts = ", ".join(
-        f"{c.paired.n_subtasks} subtasks / {c.paired.n_episodes} episodes" for c in comparisons
+        f"{f'R{i}: ' if several else ''}{c.paired.n_subtasks} subtasks / {c.paired.n_episodes} episodes"
+        for i, c in enumerate(comparisons, start=1)
     )
+    rows: list[tuple[str, list[str]]] = []
+    for name in names:
+        metrics = [c.paired.metric(name) for c in comparisons]
+        rows.append((name, [paired_cell(m) for m in metrics]))
+        if name == "sr":
+            rows.append(("  McNemar", [mcnemar_cell(m) for m in metrics]))
+    headers = (
+        [f"R{i}" for i in range(1, len(comparisons) + 1)] if several else ["B - A [95 % interval] verdict"]
+    )
+    width = max(len(cell) for _, cells in rows + [("", headers)] for cell in cells) + 2
     lines = [
         f"paired over the matched subtasks ({counts}); 95 % interval from an episode bootstrap "
         f"({first.resamples} resamples, seed {first.seed})",
+        f"{'metric':<30}" + "".join(f"{h:<{width}}" for h in headers).rstrip(),
     ]
-    headers = (
-        ["B - A [95 % interval] verdict"]
-        if len(comparisons) == 1
-        else [f"R{i}" for i in range(1, len(comparisons) + 1)]
-    )
-    width = 52
-    lines.append(f"{'metric':<30}" + "".join(f"{h:<{width}}" for h in headers).rstrip())
-    for name in names:
-        metrics = [c.paired.metric(name) for c in comparisons]
-        lines.append(f"{name:<30}" + "".join(f"{paired_cell(m):<{width}}" for m in metrics).rstrip())
-        if name == "sr":
-            cells = [
-                "-"
-                if m is None
-                else f"p = {m.p_mcnemar:.4g} (flips {m.flips[0]} A only, {m.flips[1]} B only)"
-                for m in metrics
-            ]
-            lines.append(f"{'  McNemar':<30}" + "".join(f"{c:<{width}}" for c in cells).rstrip())
+    lines += [f"{name:<30}" + "".join(f"{c:<{width}}" for c in cells).rstrip() for name, cells in rows]
     return lines
+
+
+def mcnemar_cell(metric: PairedMetric | None) -> str:
+    """``p = 0.125 (flips 6 A only, 1 B only)`` (``-`` when not compared)."""
+    if metric is None or metric.flips is None:
+        return "-"
+    return f"p = {metric.p_mcnemar:.4g} (flips {metric.flips[0]} A only, {metric.flips[1]} B only)"
 
 
 def format_runs(comparisons: Sequence[RunComparison], *, max_changes: int = 20) -> str:
     """Several runs, each against the first (BASE): what each varies, the paired table with one column
-    per run, the failure kinds and per-prompt diagnostics of every run, and each run's changed subtasks."""
+    per run, every run's SR, SPL, per-prompt figures and failure kinds, and each run's changed subtasks."""
     runs = [comparisons[0].run_a, *(c.run_b for c in comparisons)]
     lines = [f"BASE: {runs[0]}", *(f"R{i}: {run}" for i, run in enumerate(runs[1:], start=1))]
     for number, comparison in enumerate(comparisons, start=1):
@@ -435,7 +438,12 @@ def format_runs(comparisons: Sequence[RunComparison], *, max_changes: int = 20) 
     lines += varies_lines(comparisons) + [""] + paired_lines(comparisons) + [""]
     headers = ["BASE", *(f"R{i}" for i in range(1, len(comparisons) + 1))]
     lines.append(f"{'figure':<40}" + "".join(f"{h:>12}" for h in headers))
-    for name in [*TEMPLATE_FIGURES, *(f"failures.{kind}" for kind in FAILURE_KINDS)]:
+    for name in [
+        "overall.sr",
+        "overall.spl",
+        *TEMPLATE_FIGURES,
+        *(f"failures.{kind}" for kind in FAILURE_KINDS),
+    ]:
         values = [_metric(comparisons[0], name).a, *(_metric(c, name).b for c in comparisons)]
         lines.append(f"{name:<40}" + "".join(f"{_number(v):>12}" for v in values))
     for number, comparison in enumerate(comparisons, start=1):
