@@ -29,10 +29,10 @@ OLD_FAILURES = {("tiny0-e0", 0): "last_mile", ("tiny0-e0", 1): "wrong_choice", (
 
 def upgraded_summary(old: dict) -> dict:
     """The old summary.json as today's layout holds the same figures (summary format 3): the all-prompts
-    images per query renamed ``images_per_prompt``, the KSS figures the old records cannot give, the rule
-    it was scored by (``stop``, the only one then), no protocol, and each group's SR under both rules:
-    ``sr_stop`` its SR, ``sr_any_stop`` the share of its rows of results.parquet whose distance at the end
-    is below the success distance."""
+    images per query renamed ``images_per_prompt``, the KSS and per-prompt figures the old records cannot
+    give, the failure kinds, the rule it was scored by (``stop``, the only one then), no protocol, and each
+    group's SR under both rules: ``sr_stop`` its SR, ``sr_any_stop`` the share of its rows of
+    results.parquet whose distance at the end is below the success distance."""
     vlm = dict(old["vlm"])
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)

@@ -29,8 +29,8 @@ SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
 
 SUMMARY_FORMAT = 3
 """Version of the ``summary.json`` layout (2: ``vlm.images_per_query`` became ``vlm.images_per_prompt``,
-and the ``kss`` figures came; 3: ``success_rule``, ``protocol`` and each group's ``sr_stop`` /
-``sr_any_stop``)."""
+and the ``kss`` figures came; 3: ``success_rule``, ``protocol``, each group's ``sr_stop`` /
+``sr_any_stop``, the ``failures`` counts and the per-prompt ``templates`` figures)."""
 
 _TOLERANCE = 1e-9
 _LENGTH_TOLERANCE = 1e-6
