@@ -41,6 +41,8 @@ class Scripted:
     """Default: "scripted status <status>"."""
     headers: tuple[tuple[str, str], ...] = ()
     """Extra response headers, e.g. (("Retry-After", "2"),)."""
+    held_for_retry: bool = False
+    """Answer only once the next request has arrived: the client gave up on this one (its timeout)."""
 
 
 def reply(text: str, *, delay_s: float = 0.0) -> Scripted:
@@ -56,8 +58,9 @@ def server_error() -> Scripted:
     return Scripted(status=500)
 
 
-def slow(text: str, delay_s: float) -> Scripted:
-    return Scripted(text=text, delay_s=delay_s)
+def slower_than_timeout(text: str) -> Scripted:
+    """A reply that comes only after the client's retry has arrived, however long its timeout took."""
+    return Scripted(text=text, held_for_retry=True)
 
 
 def dropped() -> Scripted:
@@ -100,6 +103,10 @@ def usage_for(body: dict[str, Any], text: str | None) -> dict[str, int]:
     }
 
 
+HELD_REPLY_SAFETY_NET_S = 600.0
+"""The longest a reply is held for the next request (a test that never sends one has failed already)."""
+
+
 def free_port() -> int:
     """A port nothing listens on (bound then released): connecting to it is refused."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
@@ -116,6 +123,8 @@ class OpenAIServer:
         self._script: deque[Scripted] = deque(script)
         self._default = default if default is not None else Scripted()
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        """Notified whenever a request arrives."""
         self.bodies: list[dict[str, Any]] = []
         self.models_status = 200
         self.model_list_requests = 0
@@ -157,12 +166,19 @@ class OpenAIServer:
     def _next_action(self, body: dict[str, Any]) -> Scripted:
         with self._lock:
             self.bodies.append(body)
+            self._arrived.notify_all()
             self.in_flight += 1
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
             if self._script:
                 return self._script.popleft()
             default = self._default
         return default(body) if callable(default) else default
+
+    def _hold_until_request(self, count: int) -> None:
+        """Block until more than ``count`` requests have arrived (a test that never sends one fails at the
+        client's end, not here: the wait gives up after HELD_REPLY_SAFETY_NET_S)."""
+        with self._arrived:
+            self._arrived.wait_for(lambda: len(self.bodies) > count, timeout=HELD_REPLY_SAFETY_NET_S)
 
     def _done(self) -> None:
         with self._lock:
@@ -208,6 +224,8 @@ class OpenAIServer:
                 body = json.loads(self.rfile.read(length) or b"{}")
                 action = server._next_action(body)
                 try:
+                    if action.held_for_retry:
+                        server._hold_until_request(server.request_count)
                     self._answer(body, action)
                 except (BrokenPipeError, ConnectionResetError):
                     pass  # the client gave up (timeout) before the reply

@@ -21,7 +21,7 @@ from _openai_server import (
     rate_limited,
     reply,
     server_error,
-    slow,
+    slower_than_timeout,
     usage_for,
 )
 
@@ -95,12 +95,12 @@ OBJECT_5 = TargetDecision("object", object_id=5)
 
 @pytest.mark.parametrize(
     "fault",
-    [rate_limited(), server_error(), dropped(), slow("Object 5", delay_s=1.0)],
+    [rate_limited(), server_error(), dropped(), slower_than_timeout("Object 5")],
     ids=["429-then-success", "500-then-success", "dropped-connection", "slower-than-timeout"],
 )
 def test_transient_faults_are_retried_and_counted(server, tmp_path, fault):
     server.push(fault)
-    client = VLMClient(config_for(server, timeout_s=0.3), cache=ReplyCache(tmp_path))
+    client = VLMClient(config_for(server), cache=ReplyCache(tmp_path))
     answer = client.ask(find_target_prompt(), parse_find_target)
     assert answer.decision == OBJECT_5 and answer.valid
     assert answer.requests_made == 2 and server.request_count == 2
@@ -247,7 +247,7 @@ def test_content_filter_is_a_counted_refusal_that_is_not_cached(server, tmp_path
 
 def test_second_identical_run_sends_no_request(server, tmp_path):
     def run() -> list:
-        client = VLMClient(config_for(server, timeout_s=0.3), cache=ReplyCache(tmp_path))
+        client = VLMClient(config_for(server), cache=ReplyCache(tmp_path))
         return [client.ask(find_target_prompt(goal), parse_find_target) for goal in ("sofa", "tv", "bed")]
 
     server.push(
@@ -288,8 +288,12 @@ def test_read_only_cache_miss_names_the_call(server, tmp_path):
 
 
 def test_concurrency_cap_bounds_requests_in_flight(server, tmp_path):
-    server.reset(default=reply("Yes", delay_s=0.15))
-    client = VLMClient(config_for(server, max_concurrency=2), cache=ReplyCache(tmp_path))
+    # Each reply waits until another request is in flight beside it: the cap of 2 lets them through in
+    # pairs (6 = 3 pairs), so 2 are in flight at once however slowly the threads start, and a third would
+    # show in max_in_flight.
+    together = threading.Barrier(2, timeout=600)
+    server.reset(default=lambda body: (together.wait(), reply("Yes"))[1])
+    client = VLMClient(config_for(server, max_concurrency=2, timeout_s=600), cache=ReplyCache(tmp_path))
     prompts = [find_target_prompt(pixel=value) for value in range(6)]
     threads = [threading.Thread(target=client.ask, args=(p, parse_yes_no)) for p in prompts]
     for thread in threads:

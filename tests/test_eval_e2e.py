@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -273,13 +274,24 @@ def start_eval(*args: str, env: dict) -> subprocess.Popen:
     )
 
 
-def wait_for_episodes(process: subprocess.Popen, run: Path, count: int, timeout_s: float = 60.0) -> None:
-    """Poll until ``run`` holds ``count`` episode files (the run must still be going)."""
-    deadline = time.monotonic() + timeout_s
-    while len(episode_files(run)) < count:
-        assert process.poll() is None, f"eval ended early: {process.communicate()}"
-        assert time.monotonic() < deadline, "no episode finished in time"
+SAFETY_NET_S = 600.0
+"""How long a test waits for an event before it calls the process hung: far beyond any wait on a loaded
+machine, so that only a process that will never get there reaches it (the tests wait on events, never on
+a deadline)."""
+
+
+def wait_while_running(process: subprocess.Popen, happened: Callable[[], bool], event: str) -> None:
+    """Poll until ``happened()``; the process must still be going (else its output is the failure)."""
+    give_up = time.monotonic() + SAFETY_NET_S
+    while not happened():
+        assert process.poll() is None, f"eval ended before {event}: {process.communicate()}"
+        assert time.monotonic() < give_up, f"eval hung: no {event} in {SAFETY_NET_S:.0f} s"
         time.sleep(0.01)
+
+
+def wait_for_episodes(process: subprocess.Popen, run: Path, count: int) -> None:
+    """Wait until ``run`` holds ``count`` episode files (the run must still be going)."""
+    wait_while_running(process, lambda: len(episode_files(run)) >= count, f"{count} episode file(s)")
 
 
 def test_interrupt_kill_and_resume_equal_an_uninterrupted_run(tmp_path):
@@ -299,7 +311,7 @@ def test_interrupt_kill_and_resume_equal_an_uninterrupted_run(tmp_path):
         process = start_eval(*eval_args(dataset, run, tmp_path / "cache", *common), env=env)
         wait_for_episodes(process, run, 1)
         process.send_signal(signal.SIGINT)
-        _, stderr = process.communicate(timeout=60)
+        _, stderr = process.communicate(timeout=SAFETY_NET_S)
         assert process.returncode == 130, stderr
         assert "Traceback" not in stderr and f"--resume {run}" in stderr
         assert manifest(run)["status"] == "interrupted"
@@ -308,7 +320,7 @@ def test_interrupt_kill_and_resume_equal_an_uninterrupted_run(tmp_path):
         after_interrupt = len(episode_files(run))
         wait_for_episodes(process, run, after_interrupt + 1)
         process.send_signal(signal.SIGKILL)
-        process.communicate(timeout=60)
+        process.communicate(timeout=SAFETY_NET_S)
         assert manifest(run)["status"] == "running"  # a killed run could not say otherwise
         done = {p.stem for p in episode_files(run)}
         assert 2 <= len(done) < 6

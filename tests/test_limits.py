@@ -153,8 +153,8 @@ def verify_prompt(pixel: int = 10):
 class SpyLedger(RequestLedger):
     """A RequestLedger that records what the client asked of it."""
 
-    def __init__(self, limits: RequestLimits) -> None:
-        super().__init__(limits)
+    def __init__(self, limits: RequestLimits, **options) -> None:
+        super().__init__(limits, **options)
         self.asked: list[tuple[str, int, float]] = []
         self.pauses: list[tuple[str, float]] = []
         self.settled: list[float] = []
@@ -173,21 +173,30 @@ class SpyLedger(RequestLedger):
 
 
 def test_a_429s_retry_after_pauses_the_endpoint_for_every_client(monkeypatch):
+    # The ledger's clock moves only when a client sleeps, by what it sleeps: waits are exact, whatever the
+    # machine's load.
+    clock, waits = Clock(), []
+
+    def sleep(seconds: float) -> None:
+        waits.append(seconds)
+        clock.now += seconds
+
+    monkeypatch.setattr(limits_module.time, "sleep", sleep)
     with OpenAIServer(script=[rate_limited("0.4")], default=reply("Yes")) as server:
         config = VLMConfig(model="openai/scripted-vlm", api_base=server.base_url, backoff_s=0.001)
-        ledger = SpyLedger(RequestLimits())
+        ledger = SpyLedger(RequestLimits(), clock=clock)
         first = VLMClient(config, ledger=ledger)
         answer = first.ask(verify_prompt(), parse_yes_no)
         assert answer.valid and answer.transient_retries == 1
         assert ledger.pauses == [(server.base_url, 0.4)]
+        assert waits == [0.4]  # the Retry-After (the 1 ms backoff is shorter); then the pause is over
         # Another episode's client, asking at once, is held too: its permit first says wait.
         other = VLMClient(config, ledger=ledger)
         ledger.pause(server.base_url, 60.0)
-        waits = []
         monkeypatch.setattr(limits_module.time, "sleep", lambda s: (waits.append(s), ledger.stop("test")))
         with pytest.raises(CostLimitReached):
             other.ask(verify_prompt(pixel=20), parse_yes_no)
-        assert len(waits) == 1 and 59.0 < waits[0] <= 60.0
+        assert waits == [0.4, pytest.approx(60.0)]
         assert server.request_count == 2  # the 429 and its retry; the held client sent nothing
 
 

@@ -10,7 +10,6 @@ import multiprocessing
 import os
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from _openai_server import OpenAIServer
 from test_eval_e2e import (
     FAKE_KEY,
     MODEL,
+    SAFETY_NET_S,
     assert_clean_exit,
     build_dataset,
     eval_args,
@@ -29,6 +29,7 @@ from test_eval_e2e import (
     scripted_vlm,
     start_eval,
     summary,
+    wait_while_running,
 )
 
 from msgnav_replay import processes
@@ -82,8 +83,8 @@ def test_worker_processes_start_with_the_worker_modules_already_imported():
     names = (WORKER_MODULE, "litellm", "msgnav_replay.vlm")
     process = context.Process(target=exec, args=(probe, {"answers": answers, "names": names}))
     process.start()
-    assert answers.get(timeout=60) == [True, True, True]
-    process.join(timeout=60)
+    assert answers.get(timeout=SAFETY_NET_S) == [True, True, True]
+    process.join(timeout=SAFETY_NET_S)
     assert context.get_start_method() == "forkserver" and process.exitcode == 0
 
 
@@ -253,12 +254,9 @@ def test_a_killed_driver_takes_its_worker_processes_with_it(tmp_path):
         process = start_eval(
             *eval_args(dataset, tmp_path / "run", tmp_path / "cache", *options, *parallel), env=env
         )
-        deadline = time.monotonic() + 60
-        while server.request_count < 12:
-            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
-            time.sleep(0.05)
+        wait_while_running(process, lambda: server.request_count >= 12, "12 requests")
         process.send_signal(signal.SIGKILL)
         try:
-            process.communicate(timeout=30)
+            process.communicate(timeout=SAFETY_NET_S)
         except subprocess.TimeoutExpired:
-            pytest.fail("a worker process outlived its killed driver")
+            pytest.fail(f"a worker process outlived its killed driver by {SAFETY_NET_S:.0f} s")
