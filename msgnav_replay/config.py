@@ -31,6 +31,7 @@ from dataclasses import field
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
+from annotated_types import Ge, Gt, Le, MinLen
 from pydantic import BeforeValidator, ConfigDict, ValidationError
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
@@ -59,6 +60,27 @@ FloatTuple = Annotated[tuple[float, ...], BeforeValidator(_list_as_tuple)]
 """A tuple of floats, also set by a JSON or TOML list."""
 TextTuple = Annotated[tuple[str, ...], BeforeValidator(_list_as_tuple)]
 """A tuple of strings, also set by a JSON or TOML list."""
+
+# The range of every key is part of its type: a value outside it is a ConfigError naming the key, the
+# value and the range (:func:`declared_range`), before a run reads or sends anything.
+Positive = Annotated[float, Gt(0)]
+"""A length, size or time: > 0."""
+NonNegative = Annotated[float, Ge(0)]
+"""A margin, weight or wait that may be 0: >= 0."""
+Fraction = Annotated[float, Ge(0), Le(1)]
+"""A probability, overlap or share: in [0, 1]."""
+Count = Annotated[int, Ge(1)]
+"""A count, size or stride: >= 1."""
+CountOrZero = Annotated[int, Ge(0)]
+"""A count that may be 0 (retries, a cap that may allow none): >= 0."""
+Seed = Annotated[int, Ge(0)]
+"""A random seed (numpy's generators take no negative seed): >= 0."""
+Name = Annotated[str, MinLen(1)]
+"""A name, model id, URL or path: not empty."""
+Lengths = Annotated[tuple[Positive, ...], BeforeValidator(_list_as_tuple), MinLen(1)]
+"""One or more lengths, each > 0, also set by a JSON or TOML list."""
+Names = Annotated[tuple[Name, ...], BeforeValidator(_list_as_tuple), MinLen(1)]
+"""One or more names, also set by a JSON or TOML list."""
 
 GraphVariant = Literal["m3dsg", "node-only", "text"]
 """Scene-graph variants (paper Table 4): image edges, no edges, text relations."""
@@ -92,11 +114,11 @@ DEFAULT_PERCEPTION_PLUGIN = "gt"
 class PerceptionConfig:
     """The core keys of the perception section; a plugin's ``config_class`` subclasses it with its options."""
 
-    plugin: str = DEFAULT_PERCEPTION_PLUGIN
+    plugin: Name = DEFAULT_PERCEPTION_PLUGIN
     """Perception plugin: the name of an entry point of group ``msgnav_replay.perception``."""
-    min_mask_pixels: int = 60
+    min_mask_pixels: Count = 60
     """Detections with fewer mask pixels are dropped."""
-    seed: int = 0
+    seed: Seed = 0
     """Seed of the plugin's noise."""
     rooms: RoomSource | None = None
     """Where the objects' rooms come from (paper supplementary: rooms are recognised per frame):
@@ -105,7 +127,7 @@ class PerceptionConfig:
     ``ground-truth``, the dataset's rooms, as the ``gt`` plugin reads them (for analysis: ground truth);
     ``none``, no rooms in the graph or the prompts. None: :func:`default_room_source` of the model, which
     the run resolves and records (``ground-truth`` only for a model declaring ``sees_ground_truth``)."""
-    room_types: TextTuple = (
+    room_types: Names = (
         "bathroom",
         "bedroom",
         "dining room",
@@ -115,7 +137,7 @@ class PerceptionConfig:
         "office",
     )
     """Room types the ``observed`` recogniser chooses from (HM3D's common room types)."""
-    room_margin: float = 0.01
+    room_margin: NonNegative = 0.01
     """The ``observed`` recogniser names a frame's room only when its score leads the runner-up's by at
     least this much (else None: unsure); on the sample, 0.01 leaves about a fifth of the frames unnamed and
     names 55% of the others right (51% of all at 0)."""
@@ -155,39 +177,39 @@ class GraphConfig:
     variant: GraphVariant = "m3dsg"
     """M3DSG (image edges), node-only (no edges) or text (ConceptGraphs-style text relations); paper
     Table 4."""
-    adjacency_distance: float = 3.5
+    adjacency_distance: Positive = 3.5
     """theta: objects seen together with centres closer than this get an edge (m)."""
-    voxel_size: float = 0.05
+    voxel_size: Positive = 0.05
     """Voxel size of object point clouds and of the overlap test (m)."""
-    depth_min: float = 0.1
-    depth_max: float = 8.0
+    depth_min: NonNegative = 0.1
+    depth_max: Positive = 8.0
     """Depth range kept when lifting masks (m)."""
-    lift_stride: int | None = None
+    lift_stride: Count | None = None
     """Pixel stride when lifting masks; None = per detection, the largest stride whose pixel footprint at the
     detection's median depth is at most half a voxel (voxel down-sampling then loses almost nothing)."""
-    dbscan_eps: float = 0.1
-    dbscan_min_points: int = 10
+    dbscan_eps: Positive = 0.1
+    dbscan_min_points: Count = 10
     """DBSCAN denoising of each detection's points (the largest cluster is kept)."""
-    min_points: int = 10
+    min_points: Count = 10
     """Detections with fewer points after denoising are dropped."""
-    match_overlap: float = 0.25
+    match_overlap: Fraction = 0.25
     """Minimum fraction of a detection's points within one voxel of an object's points to match it."""
-    match_semantic_weight: float = 1.0
+    match_semantic_weight: NonNegative = 1.0
     """Weight of category/feature similarity in the match score (score = overlap + weight * similarity)."""
-    match_threshold: float = 0.8
+    match_threshold: NonNegative = 0.8
     """Minimum match score; with the defaults a same-category detection needs overlap >= match_overlap and one
     labelled with another category needs overlap >= 0.8."""
-    merge_interval: int = 20
+    merge_interval: Count = 20
     """Every this many frames, merge global objects that overlap strongly and agree in category."""
-    merge_overlap: float = 0.5
+    merge_overlap: Fraction = 0.5
     """Periodic merge: minimum overlap (either direction) of two same-category objects."""
-    min_detections: int = 2
+    min_detections: Count = 2
     """Objects detected fewer times are dropped at a periodic merge once they are old enough."""
-    max_object_points: int = 5000
+    max_object_points: Count = 5000
     """Points kept per object (voxel down-sampled further if needed)."""
-    text_contact: float = 0.1
+    text_contact: NonNegative = 0.1
     """Text variant: vertical gap (m) up to which a stacked object is "on" the one below."""
-    text_next_to: float = 0.5
+    text_next_to: NonNegative = 0.5
     """Text variant: footprint gap (m) up to which two objects are "next to" each other (else "near")."""
 
 
@@ -195,9 +217,9 @@ class GraphConfig:
 class KSSConfig:
     enabled: bool = True
     """Key Subgraph Selection; off sends the full graph (``--no-kss``)."""
-    top_k: int = 20
+    top_k: Count = 20
     """|O_rel|: related objects the focus step selects."""
-    max_images: int | None = None
+    max_images: CountOrZero | None = None
     """Cap on key images per query; None (the paper: Algorithm 1 runs until every key edge is covered) sets
     none. With a cap Algorithm 1 stops after this many images and the rest of U keeps no image, though
     Prompt 1 says every neighbour is shown with its images: the summary counts the queries it cut
@@ -209,11 +231,11 @@ class KSSConfig:
 
 @config_section
 class PromptConfig:
-    templates_dir: str | None = None
+    templates_dir: Name | None = None
     """A folder of templates that replaces or overrides the bundled ones (by file name)."""
-    image_size: int = 512
+    image_size: Count = 512
     """Image prompt resolution (square, pixels)."""
-    jpeg_quality: int = 90
+    jpeg_quality: Annotated[int, Ge(0), Le(100)] = 90
     """JPEG quality (0-100) of prompt images."""
     overlay_ids: bool = False
     """Draw object ids on prompt images."""
@@ -221,35 +243,35 @@ class PromptConfig:
 
 @config_section
 class VLMConfig:
-    model: str = "local/semantic"
+    model: Name = "local/semantic"
     """Any model id litellm accepts (``openai/gpt-4o-2024-08-06``, ``dashscope/qwen-vl-max``,
     ``openai/<name>`` with ``api_base``), or an embedded local provider ``local/<name>``."""
-    api_base: str | None = None
+    api_base: Name | None = None
     """Base URL of an OpenAI-compatible server (e.g. ``http://127.0.0.1:8000/v1`` for vLLM or llama.cpp)."""
-    api_key_env: str | None = None
+    api_key_env: Name | None = None
     """Environment variable holding the API key; default: the provider's usual one (e.g. OPENAI_API_KEY).
     A server at ``api_base`` needs none."""
-    temperature: float = 0.0
-    top_p: float = 1.0
-    max_tokens: int = 256
-    seed: int | None = 0
+    temperature: Annotated[float, Ge(0), Le(2)] = 0.0
+    top_p: Fraction = 1.0
+    max_tokens: Count = 256
+    seed: Seed | None = 0
     """Generation parameters: they change the output, so they are part of the reply cache key."""
-    timeout_s: float = 60.0
+    timeout_s: Positive = 60.0
     """Per-request timeout (s); not part of the cache key."""
-    max_retries: int = 4
+    max_retries: CountOrZero = 4
     """Retries after rate limits, 5xx, timeouts and dropped connections."""
-    backoff_s: float = 1.0
+    backoff_s: NonNegative = 1.0
     """First backoff; doubled each retry, with jitter."""
-    max_retry_after_s: float = 60.0
+    max_retry_after_s: NonNegative = 60.0
     """A server's ``Retry-After`` (or ``retry-after-ms``) lengthens the wait before a retry up to this (s)."""
-    max_concurrency: int = 4
+    max_concurrency: Count = 4
     """Requests in flight at once per client."""
-    repair_retries: int = 1
+    repair_retries: CountOrZero = 1
     """Re-asks that tell the model what was wrong with an invalid answer."""
     cache_policy: CachePolicy = "read-write"
     """read-write; read-only (a miss is an error: deterministic tests and CI); refresh (ignore hits, store
     replies); off."""
-    cache_dir: str | None = None
+    cache_dir: Name | None = None
     """Default: $MSGNAV_CACHE_DIR, else the per-user cache folder (``cache stats`` prints which)."""
 
 
@@ -261,16 +283,16 @@ class ReasoningConfig:
     """Closed-Loop Reasoning: decision memory in later prompts."""
     verify: bool = True
     """Task-completion verification before a target ends the subtask."""
-    verify_steps: int = 3
+    verify_steps: Count = 3
     """Views of this many last steps go into the verification prompt (``verify_views="recent"``)."""
     verify_views: Literal["candidate", "recent"] = "candidate"
     """What verification looks at. MSGNav verifies after walking to the target, over its last steps'
     observations; a replay records no views on the way there, so ``candidate`` shows the latest recorded
     views in which the candidate was detected (what the agent saw of it, at most verify_steps *
     max_current_views), and ``recent`` the views of the last verify_steps steps wherever the agent stands."""
-    max_frontier_images: int = 8
+    max_frontier_images: Count = 8
     """Frontier images in the explore_frontier prompt (frontiers in the loop's order, nearest first)."""
-    max_current_views: int = 7
+    max_current_views: Count = 7
     """Current views in the find_target prompt (MSGNav takes 7 views per step)."""
     verify_names_category: bool = False
     """The verify prompt names the candidate ("The agent went to Object N (category)"). Off, as Prompt 4 of
@@ -280,33 +302,33 @@ class ReasoningConfig:
 
 @config_section
 class NavigationConfig:
-    occupancy_resolution: float = 0.1
+    occupancy_resolution: Positive = 0.1
     """Cell size of the explored-area grid (m)."""
-    obstacle_height_min: float = 0.15
-    obstacle_height_max: float = 1.8
+    obstacle_height_min: NonNegative = 0.15
+    obstacle_height_max: Positive = 1.8
     """Points in this height band above the floor are obstacles (m)."""
-    frontier_min_cells: int = 5
+    frontier_min_cells: Count = 5
     """Frontier clusters smaller than this are dropped."""
-    scene_voxel_size: float = 0.05
+    scene_voxel_size: Positive = 0.05
     """Voxel of the explored scene point cloud (m); at 0.05 a wall's voxel centres leave no gap a ray can
     pass through at the VVD's tau = 0.05."""
-    depth_stride: int = 4
+    depth_stride: Count = 4
     """Every this many pixels (rows and columns) of a depth image is back-projected into the explored map."""
-    depth_min: float = 0.1
-    depth_max: float = 5.0
+    depth_min: NonNegative = 0.1
+    depth_max: Positive = 5.0
     """Depth range (m) integrated into the explored map; farther readings are left unknown."""
-    explore_step_budget: int | None = None
+    explore_step_budget: Count | None = None
     """Steps per subtask in explore mode; None = max(50, 2 * sqrt(scene area))."""
-    walk_step_length: float = 1.0
+    walk_step_length: Positive = 1.0
     """Metres the agent walks in one step off the nav graph (the final leg to a viewpoint, the way back onto
     the nav graph in explore mode): each such step costs one step of the budget, as MSGNav's agent steps
     about a metre at a time."""
-    surface_fill_spacing: float = 0.05
+    surface_fill_spacing: Positive = 0.05
     """The scene surfaces are filled between neighbouring depth samples (every ``depth_stride`` pixels) that
     lie on one surface, with points at most this far apart (m), so a wall leaves no gap between its samples
     for a VVD ray to pass through; one scene voxel by default (neighbouring points fall in the same or
     adjacent voxels)."""
-    surface_max_stretch: float = 6.0
+    surface_max_stretch: Positive = 6.0
     """Three neighbouring depth samples lie on one surface (and are joined) when they are at most this many
     times farther apart than on a surface facing the camera (stride * depth / focal length): 6 joins
     surfaces tilted up to 80 degrees away from the camera and leaves a depth edge (an object's silhouette
@@ -317,17 +339,17 @@ class NavigationConfig:
 class VVDConfig:
     enabled: bool = True
     """Visibility-based Viewpoint Decision; off stops at the nearest traversable point (``--no-vvd``)."""
-    radii: FloatTuple = (0.5, 0.75)
+    radii: Lengths = (0.5, 0.75)
     """R: candidate circle radii around the target centroid (m)."""
-    num_angles: int = 20
+    num_angles: Count = 20
     """K: candidates per circle."""
-    camera_height: float | None = None
+    camera_height: Positive | None = None
     """h: camera height of the candidates above the floor (m); None = the dataset's ``camera_height``
     (dataset.json: the height its views were recorded at, the agent's camera; the sample's is the paper's
     1.5 m, an imported GOAT-Bench scene's 1.31 m)."""
-    obstruction_distance: float = 0.05
+    obstruction_distance: NonNegative = 0.05
     """tau: a ray is blocked where it passes closer than this to a scene point (m)."""
-    ray_end_margin: float | None = None
+    ray_end_margin: NonNegative | None = None
     """m: each ray is tested from m after the viewpoint to m before the target point (m); None = tau, as the
     paper writes it. The public code trims 3 tau (0.15 m), which keeps a ray that meets the target's surface
     at a grazing angle from being blocked by the target's own neighbouring points."""
@@ -347,9 +369,9 @@ class VVDConfig:
     """Where to go when no candidate scores: ``nearest``, the traversable point nearest the target's
     centroid (the paper); ``bbox-corner``, the traversable point nearest the middle of the target's
     bounding-box bottom edge closest to the agent, as the public code does."""
-    max_target_points: int = 1000
+    max_target_points: Count = 1000
     """Target points scored (seeded sub-sample)."""
-    seed: int = 0
+    seed: Seed = 0
 
 
 @config_section
@@ -362,7 +384,7 @@ class MSGNavConfig:
     reasoning: ReasoningConfig = field(default_factory=ReasoningConfig)
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     vvd: VVDConfig = field(default_factory=VVDConfig)
-    seed: int = 0
+    seed: Seed = 0
 
     def to_dict(self) -> dict[str, Any]:
         """{section: {key: value}} and the top-level keys, as :func:`config_from_dict` reads them back."""
@@ -408,6 +430,45 @@ def _merge_layer(layer: Mapping[str, Any], source: str, raw: dict[str, Any], sou
             sources[name] = source
 
 
+RANGE_PROBLEMS = frozenset(
+    {"greater_than", "greater_than_equal", "less_than", "less_than_equal", "too_short", "string_too_short"}
+)
+"""pydantic's error types for a value outside its key's declared range."""
+
+
+def _constraints(annotation: Any) -> list[Any]:
+    """The annotated_types constraints anywhere in ``annotation`` (inside Annotated, unions and tuples)."""
+    found = []
+    if typing.get_origin(annotation) is Annotated:
+        found += [item for item in annotation.__metadata__ if isinstance(item, Gt | Ge | Le | MinLen)]
+    for argument in typing.get_args(annotation):
+        if argument is not Ellipsis:
+            found += _constraints(argument)
+    return found
+
+
+def declared_range(kind: type, key: str) -> str:
+    """The range the type of ``kind``'s field ``key`` declares, in words: ``a value > 0``, ``a value in [0,
+    1]``, ``a non-empty text``, ``1 or more values, each > 0``."""
+    info = kind.__pydantic_fields__[key]
+    constraints = [*info.metadata, *_constraints(info.annotation)]
+    lower = next((c for c in constraints if isinstance(c, Gt | Ge)), None)
+    upper = next((c for c in constraints if isinstance(c, Le)), None)
+    if lower is not None and upper is not None:
+        opening, low = ("(", lower.gt) if isinstance(lower, Gt) else ("[", lower.ge)
+        numbers = f"in {opening}{low:g}, {upper.le:g}]"
+    elif lower is not None:
+        numbers = f"> {lower.gt:g}" if isinstance(lower, Gt) else f">= {lower.ge:g}"
+    else:
+        numbers = ""
+    length = next((c.min_length for c in constraints if isinstance(c, MinLen)), None)
+    if length is not None and not numbers:
+        return "a non-empty text"
+    if length is not None:
+        return f"{length} or more values, each {numbers}"
+    return f"a value {numbers}"
+
+
 def _describe(
     error: ValidationError, section: str, title: str, kind: type, sources: dict[str, str], source: str
 ) -> list[str]:
@@ -423,6 +484,10 @@ def _describe(
         if problem["type"] == "unexpected_keyword_argument":
             valid = ", ".join(kind.__pydantic_fields__)
             lines.append(f"{where}: unknown config key '{dotted}' (valid keys of {title}: {valid})")
+        elif problem["type"] in RANGE_PROBLEMS and key in kind.__pydantic_fields__:
+            lines.append(
+                f"{where}: '{path}' = {value!r} is out of range: expected {declared_range(kind, key)}"
+            )
         elif problem["type"] == "tuple_type":
             lines.append(f"{where}: '{path}' expects a list, {got}")
         elif problem["msg"].startswith("Input should be "):

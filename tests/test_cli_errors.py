@@ -30,13 +30,21 @@ def run_fresh(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=300)
 
 
-@pytest.mark.parametrize("mistake", ["missing dataset", "unknown key"])
+@pytest.mark.parametrize("mistake", ["missing dataset", "unknown key", "negative length", "zero length"])
 def test_a_command_line_mistake_exits_2_with_one_line_before_the_heavy_imports(tmp_path, mistake):
     dataset = write_tiny_dataset(tmp_path / "ds")
     if mistake == "missing dataset":
         missing = tmp_path / "nonexistent"
         done = run_fresh("eval", str(missing), "--out", str(tmp_path / "run"))
         expected = f"error: {missing}: dataset folder not found"
+    elif mistake.endswith("length"):
+        value = "-1" if mistake == "negative length" else "0"
+        setting = f"navigation.walk_step_length={value}"
+        done = run_fresh("eval", str(dataset), "--out", str(tmp_path / "run"), "--set", setting)
+        expected = (
+            f"error: --set {setting}: 'navigation.walk_step_length' = {value} is out of range: "
+            "expected a value > 0"
+        )
     else:
         done = run_fresh("eval", str(dataset), "--out", str(tmp_path / "run"), "--set", "vvd.nope=1")
         keys = ", ".join(f.name for f in dataclasses.fields(VVDConfig))

@@ -4,6 +4,8 @@ pydantic, with the perception section's options declared by the plugin."""
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 
 import pytest
 from msgnav_plugins.perception.gt import GroundTruthConfig
@@ -17,6 +19,7 @@ from msgnav_replay.config import (
     MSGNavConfig,
     VVDConfig,
     config_from_dict,
+    declared_range,
     load_config,
 )
 
@@ -152,3 +155,54 @@ def test_a_manifest_from_before_plugin_options_rebuilds_dropping_the_other_plugi
     written["perception"]["no_such_option"] = 1  # anything else is still refused
     with pytest.raises(ConfigError, match="unknown config key 'perception.no_such_option'"):
         config_from_dict(written)
+
+
+def declares_range_or_choices(info) -> bool:
+    """A bool, a Literal (with or without None), or a type with annotated_types bounds (a range)."""
+    union = typing.get_origin(info.annotation) in (typing.Union, types.UnionType)
+    kinds = (
+        [a for a in typing.get_args(info.annotation) if a is not type(None)] if union else [info.annotation]
+    )
+    if all(kind is bool or typing.get_origin(kind) is typing.Literal for kind in kinds):
+        return True
+    return bool(info.metadata) or any(typing.get_origin(kind) is typing.Annotated for kind in kinds)
+
+
+@pytest.mark.parametrize("section", [*SECTIONS.values(), GroundTruthConfig, YoloWorldConfig, MSGNavConfig])
+def test_every_key_declares_its_range_or_its_choices(section):
+    fields = {
+        name: info
+        for name, info in section.__pydantic_fields__.items()
+        if not dataclasses.is_dataclass(info.annotation)
+    }
+    assert fields
+    assert [name for name, info in fields.items() if not declares_range_or_choices(info)] == []
+
+
+@pytest.mark.parametrize(
+    ("override", "key", "value", "expected"),
+    [
+        ("navigation.walk_step_length=-1", "navigation.walk_step_length", "-1", "a value > 0"),
+        ("navigation.walk_step_length=0", "navigation.walk_step_length", "0", "a value > 0"),
+        ("graph.match_overlap=1.5", "graph.match_overlap", "1.5", "a value in [0, 1]"),
+        ("perception.miss_rate=-0.1", "perception.miss_rate", "-0.1", "a value in [0, 1]"),
+        ("kss.top_k=0", "kss.top_k", "0", "a value >= 1"),
+        ("kss.max_images=-1", "kss.max_images", "-1", "a value >= 0"),  # 0: no key image
+        ("vlm.max_retries=-1", "vlm.max_retries", "-1", "a value >= 0"),
+        ("prompts.jpeg_quality=101", "prompts.jpeg_quality", "101", "a value in [0, 100]"),
+        ("vvd.radii=[0.5, -1]", "vvd.radii[1]", "-1", "1 or more values, each > 0"),
+        ("vvd.radii=[]", "vvd.radii", "[]", "1 or more values, each > 0"),
+        ('vlm.model=""', "vlm.model", "''", "a non-empty text"),
+        ("seed=-3", "seed", "-3", "a value >= 0"),
+    ],
+)
+def test_a_value_out_of_range_names_the_key_the_value_and_the_range(override, key, value, expected):
+    with pytest.raises(ConfigError) as raised:
+        load_config(None, [override])
+    assert str(raised.value) == f"--set {override}: '{key}' = {value} is out of range: expected {expected}"
+
+
+def test_the_declared_ranges_read_as_words():
+    assert declared_range(VVDConfig, "num_angles") == "a value >= 1"
+    assert declared_range(VVDConfig, "camera_height") == "a value > 0"  # Positive | None
+    assert declared_range(GroundTruthConfig, "label_similarity") == "a value in [-1, 1]"

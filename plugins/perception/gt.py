@@ -21,11 +21,13 @@ from __future__ import annotations
 import dataclasses
 from collections import Counter
 from collections.abc import Sequence
+from typing import Annotated
 
 import cv2
 import numpy as np
+from annotated_types import Ge, Le
 
-from msgnav_replay.config import PerceptionConfig, config_section
+from msgnav_replay.config import Fraction, NonNegative, PerceptionConfig, config_section
 from msgnav_replay.dataset import Frame, Scene
 from msgnav_replay.perception import Detection, initial_vocabulary
 
@@ -58,17 +60,18 @@ def label_meanings(
 class GroundTruthConfig(PerceptionConfig):
     """The perception section of the gt plugin: the core keys and the plugin's seeded noise."""
 
-    miss_rate: float = 0.0
+    miss_rate: Fraction = 0.0
     """Probability that a visible instance is not detected in a frame."""
-    confusion_rate: float = 0.0
+    confusion_rate: Fraction = 0.0
     """Probability that a detection gets a similar category's label."""
-    mask_morphology_px: int = 0
-    """Erode (negative) or dilate (positive) masks by this many pixels."""
-    depth_noise_std: float = 0.0
+    mask_morphology_px: Annotated[int, Ge(-32), Le(32)] = 0
+    """Erode (negative) or dilate (positive) masks by this many pixels (at most 32 either way: a mask grown
+    or shrunk further no longer resembles a detector's)."""
+    depth_noise_std: NonNegative = 0.0
     """Std of multiplicative depth noise (fraction of depth)."""
-    pose_drift_std: float = 0.0
+    pose_drift_std: NonNegative = 0.0
     """Std of the per-frame translation drift added to poses (m)."""
-    label_similarity: float | None = 0.65
+    label_similarity: Annotated[float, Ge(-1), Le(1)] | None = 0.65
     """A label the Adaptive Vocabulary Update added (outside ScanNet-200) also names the instances whose
     category it means, as an open-vocabulary detector would ("fish tank" finds the aquarium): sentence-
     embedding cosine >= this (all-MiniLM-L6-v2: "fish tank"/"aquarium" 0.82, "bird cage"/"birdcage" 0.67,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from msgnav_replay.config import PerceptionConfig, config_section
+from msgnav_replay.config import Fraction, Name, PerceptionConfig, config_section
 from msgnav_replay.dataset import Frame, Scene
 from msgnav_replay.perception import Detection, PerceptionError
 
@@ -28,21 +28,21 @@ CROP_PADDING_PX = 20
 class YoloWorldConfig(PerceptionConfig):
     """The perception section of the yolo-world plugin: the core keys, the weight files and the device."""
 
-    weights_dir: str | None = None
+    weights_dir: Name | None = None
     """Folder holding the YOLO-World, SAM and CLIP weights."""
-    yolo_world_weights: str = "yolov8l-worldv2.pt"
+    yolo_world_weights: Name = "yolov8l-worldv2.pt"
     """YOLO-World checkpoint file name inside ``weights_dir``."""
-    sam_weights: str = "sam_vit_h_4b8939.pth"
+    sam_weights: Name = "sam_vit_h_4b8939.pth"
     """Segment Anything checkpoint file name inside ``weights_dir``."""
-    sam_model_type: str = "vit_h"
+    sam_model_type: Name = "vit_h"
     """SAM architecture of ``sam_weights`` (vit_h, vit_l, vit_b)."""
-    clip_model: str = "ViT-H-14"
+    clip_model: Name = "ViT-H-14"
     """open_clip architecture of ``clip_weights``."""
-    clip_weights: str = "open_clip_vit_h_14_laion2b.bin"
+    clip_weights: Name = "open_clip_vit_h_14_laion2b.bin"
     """open_clip checkpoint file name inside ``weights_dir``."""
-    detection_confidence: float = 0.1
+    detection_confidence: Fraction = 0.1
     """Boxes scoring below this are dropped."""
-    device: str = "cpu"
+    device: Name = "cpu"
     """Torch device of the models."""
 
 
