@@ -1,9 +1,9 @@
 """Cost of the checks ``eval`` runs before its first episode, on a dataset (default the sample).
 
-``Dataset.check_files_exist`` (every file the episodes reference exists: tables and nav maps read, frame
-and goal images by existence alone) is timed on a freshly opened dataset, as ``eval`` meets it, and
-compared in the same run with ``validate_dataset(quick=True)``, which reads every image's header and
-chunk structure. The target is well under a second for the sample.
+``Dataset.check_files_exist`` (the tables and nav maps read) and ``check_replay_images`` (every frame and
+goal image the episodes can read, by its header and chunk structure, as ``datasets validate --quick``) are
+timed on a freshly opened dataset, as ``eval`` meets them, and compared in the same run with
+``validate_dataset(quick=True)``, which checks the whole dataset.
 
 Usage: python benchmarks/eval_checks.py [DATASET] [--repeats N]
 The last line is ``RESULT check_s=<f> files=<n> validate_quick_s=<f> ratio=<f>`` (ratio: validate / check;
@@ -16,13 +16,14 @@ import argparse
 import time
 from pathlib import Path
 
-from msgnav_replay.dataset import Dataset, validate_dataset
+from msgnav_replay.dataset import Dataset, check_replay_images, validate_dataset
 
 
 def timed_check(root: Path) -> float:
     started = time.perf_counter()
     dataset = Dataset(root)
     dataset.check_files_exist(dataset.episodes)
+    check_replay_images(dataset, dataset.episodes)
     return time.perf_counter() - started
 
 

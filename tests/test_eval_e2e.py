@@ -10,13 +10,17 @@ import logging
 import os
 import re
 import signal
+import struct
 import subprocess
 import sys
 import time
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from _openai_server import OpenAIServer, Scripted, free_port, rate_limited, reply, server_error
@@ -595,13 +599,73 @@ def test_a_missing_image_fails_before_the_run_naming_the_file(tmp_path):
     assert_clean_exit(result, 2)
     line = one_line_error(result)
     assert "frames.parquet row 3 field 'depth': 'depth/000003.png': image file missing" in line, line
-    assert "and 1 more missing files" in line
+    assert "(and 1 more problems), in 2 episode(s)" in line and "--skip-broken" in line
     assert not (tmp_path / "run").exists()
+
+
+def truncated_jpeg_frame(dataset: Path, frame_row: int) -> str:
+    """Frame ``frame_row``'s colour image re-encoded as a JPEG cut off half-way (a copy interrupted), and
+    frames.parquet pointed at it; its path in the scene."""
+    scene = dataset / "scenes" / "tiny0"
+    table = pq.read_table(scene / "frames.parquet")
+    names = table.column("rgb").to_pylist()
+    rgb = cv2.imread(str(scene / names[frame_row]))
+    names[frame_row] = names[frame_row].replace(".png", ".jpg")
+    encoded = cv2.imencode(".jpg", rgb)[1].tobytes()
+    (scene / names[frame_row]).write_bytes(encoded[: len(encoded) // 2])
+    column = table.schema.get_field_index("rgb")
+    pq.write_table(table.set_column(column, table.field(column), pa.array(names, table.field(column).type)),
+                   scene / "frames.parquet")  # fmt: skip
+    return names[frame_row]
+
+
+def test_a_truncated_jpeg_fails_before_any_request_naming_the_file(tmp_path):
+    dataset = build_dataset(tmp_path / "ds")
+    broken = truncated_jpeg_frame(dataset, 3)
+    with OpenAIServer(default=scripted_vlm) as server:
+        args = ("--model", MODEL, "--api-base", server.base_url)
+        result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache", *args))
+        assert server.request_count == 0
+    assert_clean_exit(result, 2)
+    line = one_line_error(result)
+    assert f"frames.parquet row 3 field 'rgb': '{broken}': truncated JPEG (no end-of-image marker)" in line
+    assert "in 2 episode(s): nothing was replayed" in line  # one scene: every episode may see the frame
+    assert not (tmp_path / "run").exists()
+
+
+def test_skip_broken_replays_the_other_episodes_and_reports_the_skipped_apart_from_sr(tmp_path):
+    dataset = build_dataset(tmp_path / "ds")
+    goal = dataset / "goals" / "tiny0-e1-0.png"
+    goal.write_bytes(goal.read_bytes()[:-20])  # tiny0-e1's goal image, cut short: no IEND
+    result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache"), "--skip-broken")
+    assert_clean_exit(result, 0)
+    reason = "'goals/tiny0-e1-0.png': truncated PNG"
+    assert "skipped episodes (a broken image; not in SR): tiny0-e1" in result.stderr
+    assert re.search(r"^  tiny0-e1: .*episodes\.jsonl.*" + re.escape(reason), result.stderr, re.M)
+    run = tmp_path / "run"
+    assert {r["episode_id"] for r in results(run)} == {"tiny0-e0"}
+    assert summary(run)["overall"]["subtasks"] == 2  # tiny0-e0's two; tiny0-e1's one is in no figure
+    assert list(summary(run)["skipped_episodes"]) == ["tiny0-e1"]
+    assert reason in summary(run)["skipped_episodes"]["tiny0-e1"]
+    assert manifest(run)["episode_ids"] == ["tiny0-e0"]
+
+
+def corrupt_png_pixels(path: Path) -> None:
+    """Replace the compressed pixels (IDAT) of a PNG by bytes zlib cannot inflate, with a correct CRC: the
+    file is sound by its structure and fails only when decoded."""
+    data = path.read_bytes()
+    start = data.index(b"IDAT") - 4
+    (length,) = struct.unpack(">I", data[start : start + 4])
+    garbage = bytes(range(256)) * (length // 256 + 1)
+    chunk = b"IDAT" + garbage[:length]
+    path.write_bytes(
+        data[: start + 4] + chunk + struct.pack(">I", zlib.crc32(chunk)) + data[start + 12 + length :]
+    )
 
 
 def test_an_image_that_cannot_be_decoded_fails_its_episodes_naming_the_file(tmp_path):
     dataset = build_dataset(tmp_path / "ds")
-    (dataset / "scenes" / "tiny0" / "depth" / "000003.png").write_bytes(b"not a png")  # station 1's view 1
+    corrupt_png_pixels(dataset / "scenes" / "tiny0" / "depth" / "000003.png")  # station 1's view 1
     result = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache"))
     assert_clean_exit(result, 1)
     # The subtasks that reach station 1 fail there, named: e0's first (it finds the chair at station 0 and

@@ -139,6 +139,12 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 @click.option("--no-kss", is_flag=True, help="Send the full graph instead of the key subgraph.")
 @click.option("--fail-fast", is_flag=True, help="Stop at the first failure instead of recording it.")
 @click.option(
+    "--skip-broken",
+    is_flag=True,
+    help="Replay the episodes whose images are sound; those with a missing or broken image are skipped "
+    "and reported apart from SR (default: exit 2 before the run, naming the file).",
+)
+@click.option(
     "--stop-after-errors",
     type=click.IntRange(min=1),
     default=None,
@@ -175,6 +181,7 @@ def eval_command(
     no_clr: bool,
     no_kss: bool,
     fail_fast: bool,
+    skip_broken: bool,
     stop_after_errors: int | None,
     overwrite: bool,
     quiet: bool,
@@ -230,6 +237,7 @@ def eval_command(
         ray_address=ray_address,
         limits=RequestLimits(rpm=rpm, tpm=tpm, max_cost_usd=max_cost),
         fail_fast=fail_fast,
+        skip_broken=skip_broken,
         overwrite=overwrite,
         progress=not quiet,
         **({} if stop_after_errors is None else {"stop_after_errors": stop_after_errors}),
@@ -293,6 +301,12 @@ def eval_command(
 
     click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
+    if outcome.skipped_episodes:
+        click.echo(
+            f"skipped episodes (a broken image; not in SR): {', '.join(outcome.skipped_episodes)}", err=True
+        )
+        for episode_id, problem in outcome.skipped_episodes.items():
+            click.echo(f"  {episode_id}: {problem}", err=True)
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)
         for episode_id, error in first_errors(outcome.run_dir, outcome.failed_episodes).items():

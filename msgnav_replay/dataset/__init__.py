@@ -15,7 +15,7 @@ from ._types import (
     Station,
     Subtask,
 )
-from ._validate import ValidationReport, validate_dataset
+from ._validate import ValidationReport, check_replay_images, count_replay_images, validate_dataset
 
 __all__ = [
     "GOAL_TYPES",
@@ -37,5 +37,7 @@ __all__ = [
     "read_image",
     "resolve_inside",
     "ValidationReport",
+    "check_replay_images",
+    "count_replay_images",
     "validate_dataset",
 ]

@@ -448,23 +448,6 @@ class Scene:
             self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
         )
 
-    def missing_images(self) -> list[DatasetError]:
-        """Every frame image file (rgb; depth unless depth_scale is 0; instances if named) that does not
-        exist, by existence alone (no decoding: ``validate_dataset`` reads them)."""
-        path = self.root / schema.FRAMES_PARQUET
-        missing = []
-        for row, record in enumerate(self.frames.values()):  # in row order
-            for kind, relative in (
-                ("rgb", record.rgb),
-                ("depth", record.depth if record.depth_scale > 0 else None),
-                ("instances", record.instances or None),
-            ):
-                if relative is not None and not self.path_of(relative, field=kind, row=row).is_file():
-                    missing.append(
-                        DatasetError(path, f"'{relative}': image file missing", row=row, field=kind)
-                    )
-        return missing
-
     def load_frame(self, record: FrameRecord | int) -> Frame:
         """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
         if not isinstance(record, FrameRecord):
@@ -502,41 +485,15 @@ class Dataset:
         return self._scenes[scene_id]
 
     def check_files_exist(self, episodes: Sequence[Episode]) -> None:
-        """Every file ``episodes`` reference exists: their scenes' tables and nav maps (read), every frame
-        image of those scenes (an explore-mode agent may observe any station) and every goal image.
-        Existence only, no decoding, so that it takes a fraction of a second.
+        """The tables and nav maps of the scenes ``episodes`` play in exist and read (their images are
+        checked by ``check_replay_images``, with ``datasets validate``'s code).
 
         Raises:
-            DatasetError: the first missing (or unreadable) file, with how many more are missing.
+            DatasetError: the first missing (or unreadable) table.
         """
-        missing: list[DatasetError] = []
         for scene_id in dict.fromkeys(episode.scene for episode in episodes):
             scene = self.scene(scene_id)
-            _ = scene.stations, scene.navmap, scene.objects  # read now: a missing table fails here
-            missing += scene.missing_images()
-        path = self.root / schema.EPISODES_JSONL
-        line_of = {episode.episode_id: line for line, episode in enumerate(self.episodes, start=1)}
-        for episode in episodes:
-            for index, subtask in enumerate(episode.subtasks):
-                goal = subtask.goal
-                if goal.type == "image" and not self.goal_image_path(goal).is_file():
-                    missing.append(
-                        DatasetError(
-                            path,
-                            f"'{goal.image}': image file missing",
-                            row=line_of[episode.episode_id],
-                            field=f"subtasks[{index}].goal.image",
-                        )
-                    )
-        if missing:
-            more = f" (and {len(missing) - 1} more missing files)" if len(missing) > 1 else ""
-            first = missing[0]
-            raise DatasetError(
-                first.file,
-                f"{first.message}{more}; msgnav-replay datasets validate lists every problem",
-                row=first.row,
-                field=first.field,
-            )
+            _ = scene.stations, scene.navmap, scene.objects, scene.frames  # read now: a missing table fails
 
     def goal_image_path(self, goal: Goal) -> Path:
         """The image of an image goal, inside the dataset folder."""

@@ -20,7 +20,7 @@ import struct
 import time
 import zlib
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +30,7 @@ import numpy as np
 
 from . import _schema as schema
 from ._reader import (
+    Dataset,
     frame_errors,
     parse_episode_line,
     parse_frame,
@@ -207,6 +208,59 @@ def validate_dataset(root: str | Path, *, quick: bool = False, workers: int = 4)
     report.problems = problems.items
     report.seconds = time.perf_counter() - started
     return report
+
+
+def count_replay_images(dataset: Dataset, episodes: Sequence[Episode]) -> int:
+    """How many image files :func:`check_replay_images` checks for ``episodes``."""
+    frames = sum(
+        _frame_image_count(record)
+        for scene_id in dict.fromkeys(e.scene for e in episodes)
+        for record in dataset.scene(scene_id).frames.values()
+    )
+    return frames + sum(s.goal.type == "image" for e in episodes for s in e.subtasks)
+
+
+def check_replay_images(
+    dataset: Dataset,
+    episodes: Sequence[Episode],
+    *,
+    workers: int = 4,
+    checked: Callable[[int], object] | None = None,
+) -> dict[str, list[DatasetError]]:
+    """Every image file ``episodes`` can read, checked as ``validate_dataset(quick=True)`` checks it (same
+    code): the frame images of their scenes (an explore-mode agent may observe any station, and every step
+    walked off the nav graph sees the station nearest it) and their goal images, each from its header and
+    structure: present, a PNG with every chunk's CRC and IEND, a JPEG ending in its end-of-image marker (a
+    truncated file has none), of the frame's size. Headers only: a fraction of the time decoding takes.
+
+    Args:
+        checked: called with 1 as each image file is checked (a progress bar).
+
+    Returns:
+        {episode_id: its problems}, only for episodes with any (in ``episodes``' order).
+    """
+    per_scene: dict[str, list[DatasetError]] = {}
+    for scene_id in dict.fromkeys(e.scene for e in episodes):
+        scene = dataset.scene(scene_id)
+        problems = _Problems()
+        frames = {frame_id: (row, record) for row, (frame_id, record) in enumerate(scene.frames.items())}
+        _check_frame_images(scene.root, frames, None, problems, quick=True, workers=workers, checked=checked)
+        per_scene[scene_id] = problems.items
+    path = dataset.root / schema.EPISODES_JSONL
+    line_of = {episode.episode_id: line for line, episode in enumerate(dataset.episodes, start=1)}
+    broken: dict[str, list[DatasetError]] = {}
+    for episode in episodes:
+        problems = _Problems()
+        for index, subtask in enumerate(episode.subtasks):
+            if subtask.goal.type == "image":
+                row, field_name = line_of[episode.episode_id], f"subtasks[{index}].goal.image"
+                image = subtask.goal.image
+                _check_goal_image(dataset.root, path, row, field_name, image, problems, quick=True)
+                if checked is not None:
+                    checked(1)
+        if per_scene[episode.scene] or problems.items:
+            broken[episode.episode_id] = per_scene[episode.scene] + problems.items
+    return broken
 
 
 # ---------------------------------------------------------------- scenes
@@ -471,6 +525,11 @@ def _check_image(
     return [], header
 
 
+def _frame_image_count(record: FrameRecord) -> int:
+    """The image files of a frame: rgb, depth unless depth_scale is 0, instances if named."""
+    return 1 + (record.depth_scale > 0) + bool(record.instances)
+
+
 def _check_frame_images(
     scene_dir: Path,
     frames: dict[int, tuple[int, FrameRecord]],
@@ -479,8 +538,10 @@ def _check_frame_images(
     *,
     quick: bool,
     workers: int,
+    checked: Callable[[int], object] | None = None,
 ) -> int:
-    """Check every image of every frame (in frame row order); returns the number of image files checked."""
+    """Check every image of every frame (in frame row order); returns the number of image files checked.
+    ``checked`` (if given) is called with 1 after each file."""
     frames_path = scene_dir / schema.FRAMES_PARQUET
     valid_ids = None if not objects else np.array([0, *sorted(objects)], dtype=np.int64)
     per_frame: list[tuple[int, FrameRecord, list[_ImageCheck]]] = []
@@ -504,8 +565,15 @@ def _check_frame_images(
         for _, _, checks in per_frame
         for check in checks
     ]
+
+    def check(job: tuple[_ImageCheck, np.ndarray | None]) -> tuple[list[DatasetError], ImageHeader | None]:
+        outcome = _check_image(job[0], quick=quick, valid_ids=job[1])
+        if checked is not None:
+            checked(1)
+        return outcome
+
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        results = iter(list(pool.map(lambda job: _check_image(job[0], quick=quick, valid_ids=job[1]), flat)))
+        results = iter(list(pool.map(check, flat)))
     for row, record, checks in per_frame:
         sizes = {}
         for check in checks:

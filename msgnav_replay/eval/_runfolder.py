@@ -487,6 +487,9 @@ class RunFolder:
         summary = summarize(
             rescored, distance, decisions=decisions, thresholds=thresholds, failed_episodes=failed
         )
+        skipped = self.read_manifest().get("skipped_episodes")
+        if skipped:  # not replayed (a broken image, ``eval --skip-broken``): outside every figure
+            summary["skipped_episodes"] = skipped
         return rescored, decisions, summary
 
     def finalize(

@@ -19,7 +19,7 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -28,7 +28,7 @@ from typing import Literal
 from tqdm import tqdm
 
 from ..config import MSGNavConfig, ReplayMode, config_from_dict
-from ..dataset import Dataset, Episode
+from ..dataset import Dataset, DatasetError, Episode, check_replay_images
 from ..eval import EpisodeRecord, RunFolder, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
@@ -97,6 +97,9 @@ class EvalOptions:
     stop_after_errors: int = DEFAULT_STOP_AFTER
     """Stop the run after this many VLM requests in a row failed in a way retrying cannot mend
     (authentication, permission, unknown model, connection refused); ``--resume`` finishes it."""
+    skip_broken: bool = False
+    """Replay the episodes whose images are sound and record the others as skipped (outside SR), instead
+    of refusing to start when an image is missing or broken."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,8 @@ class RunOutcome:
     """Why the run stopped before its end (the cost limit); ``--resume`` finishes it."""
     paid_usd: float = 0.0
     """What the run's requests cost so far, earlier invocations of a resumed run included."""
+    skipped_episodes: dict[str, str] = field(default_factory=dict)
+    """{episode_id: why} of the episodes not replayed for a broken image (``skip_broken``), not in SR."""
 
 
 def dataset_content_hash(root: Path) -> str:
@@ -261,19 +266,44 @@ def build_manifest(
     }
 
 
-def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig) -> None:
+def check_before_run(
+    dataset: Dataset,
+    episodes: Sequence[Episode],
+    config: MSGNavConfig,
+    *,
+    skip_broken: bool = False,
+    checked: Callable[[int], object] | None = None,
+) -> dict[str, str]:
     """What can be checked before anything is spent or written: every file the episodes reference exists
-    (``Dataset.check_files_exist``) and the model can be asked (``vlm.check_model``).
+    (``Dataset.check_files_exist``), every image they can read is sound by its header and structure
+    (``dataset.check_replay_images``, as ``datasets validate --quick``; ``checked`` counts them) and the
+    model can be asked (``vlm.check_model``).
+
+    Returns:
+        {episode_id: its first image problem} of the episodes to skip (only with ``skip_broken``).
 
     Raises:
-        DatasetError: a file is missing.
+        DatasetError: a table is missing, or (without ``skip_broken``) an image is missing or broken.
         EvalInputError: the model cannot be asked (unknown provider, missing key, endpoint refused).
     """
     dataset.check_files_exist(episodes)
+    broken = check_replay_images(dataset, episodes, checked=checked)
+    if broken and not skip_broken:
+        first = next(iter(broken.values()))[0]
+        problems = len({id(problem) for found in broken.values() for problem in found})
+        more = f" (and {problems - 1} more problems)" if problems > 1 else ""
+        raise DatasetError(
+            first.file,
+            f"{first.message}{more}, in {len(broken)} episode(s): nothing was replayed; --skip-broken "
+            "replays the others, msgnav-replay datasets validate lists every problem",
+            row=first.row,
+            field=first.field,
+        )
     try:
         check_model(config.vlm)
     except ModelUnavailableError as error:
         raise EvalInputError(str(error)) from None
+    return {episode_id: str(found[0]) for episode_id, found in broken.items()}
 
 
 def run_evaluation(
@@ -312,7 +342,8 @@ def run_evaluation(
         check_options(config, options)
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
-        check_before_run(dataset, episodes, config)
+        check_before_run(dataset, episodes, config)  # the same dataset (its hash): no new broken image
+        skipped = dict(manifest.get("skipped_episodes") or {})
         folder.clean_temp_files()
         folder.update_manifest({"status": "running", "resumed_at": _now()})
     else:
@@ -327,7 +358,12 @@ def run_evaluation(
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
-        check_before_run(dataset, episodes, config)
+        skipped = check_before_run(dataset, episodes, config, skip_broken=options.skip_broken)
+        episodes = [e for e in episodes if e.episode_id not in skipped]
+        if not episodes:
+            raise EvalInputError(
+                f"--skip-broken: every episode selected in {dataset.root} has a broken image"
+            )
         rooms_explicit = config.perception.rooms is not None
         config = resolve_rooms(config)
         if folder.manifest_path.exists():
@@ -335,6 +371,7 @@ def run_evaluation(
         folder.path.mkdir(parents=True, exist_ok=True)
         folder.write_manifest(
             build_manifest(dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit)
+            | {"skipped_episodes": skipped}
         )
         paid_before = 0.0
 
@@ -415,7 +452,7 @@ def run_evaluation(
         {"status": "done" if not failed else "failed", "ended_at": _now(), "paid_usd": status.paid_usd}
     )
     write_report(folder.path)
-    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd)
+    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, skipped_episodes=skipped)
 
 
 def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
