@@ -221,7 +221,7 @@ def test_routes_chain_over_the_nav_graph_to_a_station_that_sees_a_target(importe
             current = last
 
 
-@pytest.mark.parametrize("mode", ["route", "explore"])
+@pytest.mark.parametrize("mode", ["route", pytest.param("explore", marks=pytest.mark.slow)])
 def test_oracle_finds_every_target_it_can_see(imported, tmp_path, mode):
     out, _ = imported
     results = oracle_results(out, tmp_path / mode, mode)

@@ -456,7 +456,7 @@ def test_truncated_sens_fails_and_writes_nothing(sens_scans, tmp_path, cut, word
 # ---------------------------------------------------------------- evaluation
 
 
-@pytest.mark.parametrize("mode", ["route", "explore"])
+@pytest.mark.parametrize("mode", ["route", pytest.param("explore", marks=pytest.mark.slow)])
 def test_oracle_finds_every_target_of_the_imported_scan(imported, tmp_path, mode):
     out, _ = imported
     results = oracle_results(out, tmp_path / mode, mode, "--limit", "2")  # the first two: 4 + 5 subtasks

@@ -34,6 +34,7 @@ def local_cluster():
     ray.shutdown()
 
 
+@pytest.mark.slow  # the only test of the Ray path: CI runs it after the suite
 def test_a_run_through_a_ray_cluster_matches_the_local_run(local_cluster, tmp_path):
     # Two episodes that ask no question in common: with a cold cache each run sends the same requests
     # (copies of an episode in flight at once could both pay for a reply the other is waiting for).

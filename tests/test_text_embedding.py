@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from msgnav_plugins import _text_embedding
 from msgnav_plugins._text_embedding import bundled_texts, embed, encode_each, read_table
 
@@ -15,6 +16,7 @@ from msgnav_replay.config import PerceptionConfig
 from msgnav_replay.perception import initial_vocabulary
 
 
+@pytest.mark.slow  # loads the model; the only check of the shipped table: CI runs it after the suite
 def test_the_shipped_table_is_the_models_encoding_of_the_vocabulary_and_the_room_types():
     texts, vectors = read_table()
     assert texts == sorted({*initial_vocabulary(), *PerceptionConfig().room_types})
@@ -38,6 +40,7 @@ print(room, _text_embedding._model is None, "sentence_transformers" in sys.modul
     assert output.stdout.split() == ["bathroom", "True", "False"]
 
 
+@pytest.mark.slow  # loads the model, as the only test of a text outside the table: CI runs it
 def test_a_text_outside_the_table_is_encoded_alone_and_kept_for_the_process():
     texts, vectors = read_table()
     new_texts = ["a small red enamel mug", "the long low bookshelf beside the window in the study"]
