@@ -16,7 +16,7 @@ from ._types import (
     Station,
     Subtask,
 )
-from ._validate import ValidationReport, validate_dataset
+from ._validate import ValidationReport, check_replay_images, count_replay_images, validate_dataset
 
 __all__ = [
     "GOAL_TYPES",
@@ -43,5 +43,7 @@ __all__ = [
     "reject_lfs_pointers",
     "resolve_inside",
     "ValidationReport",
+    "check_replay_images",
+    "count_replay_images",
     "validate_dataset",
 ]

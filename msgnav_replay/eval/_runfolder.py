@@ -522,6 +522,9 @@ class RunFolder:
             rule=rule,
             protocol=self.protocol(),
         )
+        skipped = self.read_manifest().get("skipped_episodes")
+        if skipped:  # not replayed (a broken image, ``eval --skip-broken``): outside every figure
+            summary["skipped_episodes"] = skipped
         return rescored, decisions, summary
 
     def finalize(
