@@ -217,6 +217,7 @@ def lfs_pointers(root: Path) -> list[LFSPointerError]:
     """One error per file under ``root`` that is a Git LFS pointer (in path order)."""
     return [error for path in files_under(root) if (error := lfs_pointer_error(path))]
 
+
 def count_replay_images(dataset: Dataset, episodes: Sequence[Episode]) -> int:
     """How many image files :func:`check_replay_images` checks for ``episodes``."""
     frames = sum(
