@@ -321,6 +321,11 @@ class VVDConfig:
     """R: candidate circle radii around the target centroid (m)."""
     num_angles: int = 20
     """K: candidates per circle."""
+    widen_step: float = 0.25
+    """When no candidate of the rings R is traversable (a target amid furniture), the rings R + k * this
+    (k = 1, 2, ...) are tried before the fallback (m)."""
+    max_widenings: int = 4
+    """At most this many widenings (k) before the fallback; 0 falls back at once, as the paper writes it."""
     camera_height: float | None = None
     """h: camera height of the candidates above the floor (m); None = the dataset's ``camera_height``
     (dataset.json: the height its views were recorded at, the agent's camera; the sample's is the paper's

@@ -77,6 +77,26 @@ def test_oracle_find_target_object_avu_and_continue():
     )
 
 
+def test_oracle_find_target_names_the_shown_target_nearest_a_goal_viewpoint():
+    # Two chairs shown: chair 2 stands in a corner no viewpoint reaches (5.12 m from the nearest), chair 7 is
+    # 0.4 m from one; the oracle goes to chair 7 although its id is larger, and on a tie to the smaller id.
+    variables = {
+        "goal": {"type": "object", "text": "chair"},
+        "objects": [{"id": 2, "category": "chair"}, {"id": 7, "category": "chair"}],
+        "images": [],
+        "views": [],
+        "memory": [],
+    }
+    far = {2: 5.12, 7: 0.4}
+    assert oracle("find_target", variables, target_object_ids=(2, 7), target_viewpoint_distances=far) == (
+        "Object 7"
+    )
+    tie = {2: 0.4, 7: 0.4}
+    assert oracle("find_target", variables, target_object_ids=(2, 7), target_viewpoint_distances=tie) == (
+        "Object 2"
+    )
+
+
 def test_oracle_frontier_and_verify():
     variables = {
         "goal": {"type": "object", "text": "bed"},

@@ -18,8 +18,9 @@ from msgnav_replay.eval._runfolder import dumps_json
 from msgnav_replay.replay._run import dataset_content_hash
 
 OLD_RUN = Path(__file__).parent / "data" / "run-a0189cf"
-UNCOUNTED = {"key_images": None, "capped_queries": None}
-"""Result fields the old run did not record: None, not 0 (the key images were not counted then)."""
+UNCOUNTED = {"key_images": None, "capped_queries": None, "vvd_widened": None, "vvd_fallback": None}
+"""Result fields the old run did not record: None, not 0 (the key images and the last miles' widenings
+and fallbacks were not counted then)."""
 
 
 def upgraded_summary(old: dict) -> dict:
@@ -29,7 +30,8 @@ def upgraded_summary(old: dict) -> dict:
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)
     kss = {"find_target_queries": queries, "key_images": None, "key_images_per_query": None}
-    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
+    vvd = {"decisions": 0, "widened": 0, "fallbacks": 0}  # no result records its last mile's decision
+    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}, "vvd": vvd}
 
 
 @pytest.fixture
@@ -40,8 +42,9 @@ def old_run(tmp_path) -> Path:
 
 def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(old_run):
     # Written again, an old episode file is the same bytes with one key more per trace step:
-    # frontier_images, empty (those runs did not keep the numbers), and two per result: key_images and
-    # capped_queries, null (not counted then).
+    # frontier_images, empty (those runs did not keep the numbers), one per VVD trace, widened (0: the
+    # rings never widened then), and four per result: key_images, capped_queries, vvd_widened and
+    # vvd_fallback, null (not counted then).
     folder = RunFolder(old_run)
     for path in sorted(folder.episodes_dir.glob("*.json")):
         old = json.loads(path.read_text())
@@ -49,6 +52,9 @@ def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(ol
         for trace in old["traces"]:
             for step in trace["steps"]:
                 step["frontier_images"] = []
+        for trace in old["traces"]:
+            if trace.get("vvd") is not None:
+                trace["vvd"]["widened"] = 0
         for result in old["results"]:
             result.update(UNCOUNTED)
         rewritten = dumps_json(to_json(folder.read_episode_file(path)), indent=None) + "\n"

@@ -125,6 +125,30 @@ def test_snapped_candidates_are_scored_before_the_fallback_when_asked(scorer):
     assert blocked.fallback_reason == "no traversable candidate" and blocked.best_index is None
 
 
+@pytest.mark.parametrize("scorer", SCORERS)
+def test_rings_widen_step_by_step_when_none_of_their_candidates_is_traversable(scorer):
+    # Furniture all round the stick up to 0.8 m: the ring r = 0.5 lies inside it. The floor is free only in
+    # the cells of x in [1.0, 1.1), z in [-0.1, 0.1) (a strip beyond it). Widened by 0.25 m: r = 0.75, still
+    # inside; by 0.5 m: r = 1.0, whose +x candidate (1.0, 1.0, 0.0) is in that strip and sees the stick.
+    navigable = np.zeros((40, 40), bool)
+    navigable[19:21, 30] = True  # rows 19, 20: z in [-0.1, 0.1); column 30: x in [1.0, 1.1)
+    navmap = NavMap(navigable, np.array([-2.0, -2.0]), 0.1, 0.0)
+    widening = dataclasses.replace(CONFIG, widen_step=0.25, max_widenings=4)
+    decision = choose_viewpoint(TARGET, TARGET, navmap, widening, scorer=scorer)
+    assert decision.widened == 2 and decision.fallback_reason is None and decision.best_index == 0
+    np.testing.assert_allclose(
+        decision.candidates[:, [0, 2]], [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]], atol=1e-12
+    )
+    np.testing.assert_allclose(decision.position, [1.0, 0.0, 0.0], atol=1e-12)
+    # One widening allowed: r = 0.75 is the widest tried, nothing is traversable, VVD falls back.
+    short = choose_viewpoint(TARGET, TARGET, navmap, dataclasses.replace(widening, max_widenings=1))
+    assert short.widened == 1 and short.fallback_reason == "no traversable candidate"
+    # None allowed (the paper): the rings R alone, then the fallback.
+    paper = choose_viewpoint(TARGET, TARGET, navmap, dataclasses.replace(widening, max_widenings=0))
+    assert paper.widened == 0 and paper.fallback_reason == "no traversable candidate"
+    np.testing.assert_allclose(np.linalg.norm(paper.candidates[:, [0, 2]], axis=1), 0.5)
+
+
 def test_vvd_keeps_only_traversable_candidates():
     navigable = np.ones((40, 40), bool)
     navigable[20, 25] = False  # the +x candidate (0.5, z = 0) falls in cell row 20, col 25
@@ -189,6 +213,7 @@ def test_the_public_code_profile_sets_every_difference_from_the_paper():
     assert vvd.radii == (0.75,)
     assert vvd.ray_end_margin == pytest.approx(3 * vvd.obstruction_distance) and vvd.snap_candidates
     assert (vvd.occluders, vvd.traversability, vvd.fallback) == ("objects", "explored", "bbox-corner")
+    assert vvd.max_widenings == 0  # the public code's circle never widens
     paper = VVDConfig()
     assert (paper.radii, paper.ray_end_margin, paper.snap_candidates) == ((0.5, 0.75), None, False)
     assert (paper.occluders, paper.traversability, paper.fallback) == ("scene", "navmap", "nearest")

@@ -240,6 +240,17 @@ def kss_totals(results: Sequence[SubtaskResult]) -> dict[str, Any]:
     }
 
 
+def vvd_totals(results: Sequence[SubtaskResult]) -> dict[str, int]:
+    """The last miles' viewpoint decisions: how many subtasks reached one, in how many its rings had to
+    widen (``vvd.widen_step``) and in how many it fell back to the nearest traversable point."""
+    decided = [r for r in results if r.vvd_fallback is not None]
+    return {
+        "decisions": len(decided),
+        "widened": sum(bool(r.vvd_widened) for r in decided),
+        "fallbacks": sum(bool(r.vvd_fallback) for r in decided),
+    }
+
+
 def timing(results: Sequence[SubtaskResult], decisions: Sequence[DecisionRecord] | None) -> dict[str, Any]:
     """Nondeterministic figures: total and mean subtask wall time, VLM latency mean / p50 / p95 (s)."""
     latencies = np.asarray([d.latency_s for d in decisions or () if not d.cache_hit], dtype=np.float64)
@@ -300,6 +311,7 @@ def summarize(
         },
         "vlm": vlm_totals(results),
         "kss": kss_totals(results),
+        "vvd": vvd_totals(results),
         "failed_episodes": list(failed_episodes),
         "errors": sum(r.error is not None for r in results),
         "timing": timing(results, decisions),

@@ -147,6 +147,13 @@ class SubtaskResult(Record):
     """Moves onto a station already on the subtask's path (explore mode: back-tracking)."""
     unreachable_frontiers: int = 0
     """Frontier choices the nav graph could not reach (e.g. behind a cut); exploration went on elsewhere."""
+    vvd_widened: Count | None = None
+    """k of the last mile's viewpoint decision: how many times its rings widened (``vvd.widen_step``)
+    before a candidate was traversable; None when the subtask reached no last mile, or in runs recorded
+    before it was counted."""
+    vvd_fallback: bool | None = None
+    """The last mile fell back to the nearest traversable point (``VVDTrace.fallback``); None when the
+    subtask reached no last mile, or in runs recorded before it was counted."""
     end_reason: Name = "route-exhausted"
     """Why the subtask ended: ``verified-target``, ``route-exhausted``, ``step-budget``, ``error``, ..."""
     error: str | None = None
@@ -336,6 +343,9 @@ class VVDTrace(Record):
     snapped: int = 0
     """The last ``snapped`` candidates are untraversable ones moved to their nearest navigable points
     (``vvd.snap_candidates``)."""
+    widened: Count = 0
+    """How many times the candidate rings widened by ``vvd.widen_step`` because none of the narrower
+    rings' candidates was traversable."""
 
     @model_validator(mode="after")
     def _one_score_per_candidate(self) -> VVDTrace:

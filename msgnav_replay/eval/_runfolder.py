@@ -232,11 +232,13 @@ def read_results_parquet(path: Path) -> list[SubtaskResult]:
         table = pq.read_table(path)
     except (OSError, pa.ArrowInvalid) as error:
         raise RecordError(path, f"cannot read ({error})") from None
-    missing = [name for name in RESULTS_SCHEMA.names if name not in table.column_names]
+    present = [name for name in RESULTS_SCHEMA.names if name in table.column_names]
+    fields = SubtaskResult.model_fields
+    missing = [name for name in RESULTS_SCHEMA.names if name not in present and fields[name].is_required()]
     if missing:
         raise RecordError(path, "column missing", field=missing[0])
-    results = []
-    for row_number, row in enumerate(table.select(RESULTS_SCHEMA.names).to_pylist(), start=1):
+    results = []  # a column added later, with a default, may be absent from an older table
+    for row_number, row in enumerate(table.select(present).to_pylist(), start=1):
         row["vlm_calls_by_template"] = dict(row["vlm_calls_by_template"] or [])
         results.append(from_json(SubtaskResult, row, file=path, where=f"row {row_number}"))
     return results

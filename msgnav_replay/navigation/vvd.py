@@ -3,7 +3,9 @@
 1. Candidates: around the target centroid c = mean(PC_o), on circles of radii R
    in the xz plane, K angles theta_k = 2 pi k / K each, at camera height h above
    the floor: v = (c_x + r cos theta, floor_y + h, c_z + r sin theta), index
-   j * K + k for radius j. A candidate is kept if its nav-map cell is navigable.
+   j * K + k for radius j. A candidate is kept if its nav-map cell is navigable. When none is (a
+   target amid furniture), the rings widen to R + k * ``widen_step``, k = 1 .. ``max_widenings``, until
+   one is (``ViewpointDecision.widened``), before the fallback below.
 2. Ray: Q(v, p) = {v + t (p - v) / |p - v| : t in [m, |p - v| - m]}, with the end margin m = tau
    as the paper writes it (``VVDConfig.ray_end_margin``; the public code trims 3 tau).
 3. Occlusion: p is visible from v iff min_{s in PC} |q - s| >= tau for every q in Q
@@ -78,6 +80,9 @@ class ViewpointDecision:
     snapped: int = 0
     """The last ``snapped`` candidates are untraversable ones moved to their nearest navigable points
     (``VVDConfig.snap_candidates``)."""
+    widened: int = 0
+    """k: the candidates are on the rings R + k * ``widen_step``, widened k times because none of the
+    narrower rings' candidates was traversable."""
 
 
 def with_camera_height(config: VVDConfig, dataset_camera_height: float) -> VVDConfig:
@@ -96,10 +101,13 @@ def camera_height(config: VVDConfig) -> float:
     return config.camera_height
 
 
-def candidate_viewpoints(centroid: np.ndarray, floor_y: float, config: VVDConfig) -> np.ndarray:
-    """float64 [len(R) * K, 3]: v = (c_x + r cos(2 pi k / K), floor_y + h, c_z + r sin(2 pi k / K))."""
+def candidate_viewpoints(
+    centroid: np.ndarray, floor_y: float, config: VVDConfig, widened: int = 0
+) -> np.ndarray:
+    """float64 [len(R) * K, 3]: v = (c_x + r cos(2 pi k / K), floor_y + h, c_z + r sin(2 pi k / K)) for r in
+    R + widened * ``widen_step``."""
     theta = 2.0 * math.pi * np.arange(config.num_angles) / config.num_angles
-    radii = np.asarray(config.radii, dtype=np.float64)[:, None]
+    radii = np.asarray(config.radii, dtype=np.float64)[:, None] + widened * config.widen_step
     x = centroid[0] + radii * np.cos(theta)
     z = centroid[2] + radii * np.sin(theta)
     return np.stack([x.ravel(), np.full(x.size, floor_y + camera_height(config)), z.ravel()], axis=1)
@@ -385,8 +393,7 @@ def choose_viewpoint(
         centroid = None if fallback_position is None else np.asarray(fallback_position, dtype=np.float64)
         return _fallback("target has no points", centroid, navmap, empty, np.zeros(0, bool), np.zeros(0))
     centroid = targets.mean(axis=0)
-    candidates = candidate_viewpoints(centroid, navmap.floor_y, config)
-    traversable = navmap.is_navigable(candidates[:, [0, 2]])
+    widened, candidates, traversable = widened_candidates(centroid, navmap, config)
     scores = np.full(len(candidates), np.nan)
     scored = subsample_points(targets, config.max_target_points, config.seed)
     scene = np.asarray(scene_points).reshape(-1, 3)
@@ -400,16 +407,30 @@ def choose_viewpoint(
         best = int(np.argmax(np.where(traversable, scores, -1.0)))  # argmax: first (lowest) index on ties
         if scores[best] > 0.0:
             position = np.array([candidates[best, 0], navmap.floor_y, candidates[best, 2]])
-            return ViewpointDecision(position, candidates, traversable, scores, best, None)
+            return ViewpointDecision(position, candidates, traversable, scores, best, None, widened=widened)
         reason = "all candidates score 0"
     if config.snap_candidates:
         decision = _snapped_decision(candidates, traversable, scores, navmap, camera_height(config), score)
         if decision is not None:
-            return decision
+            return dataclasses.replace(decision, widened=widened)
     fallback = centroid
     if config.fallback == "bbox-corner" and agent_position is not None:
         fallback = bbox_corner(targets, agent_position)
-    return _fallback(reason, fallback, navmap, candidates, traversable, scores)
+    decision = _fallback(reason, fallback, navmap, candidates, traversable, scores)
+    return dataclasses.replace(decision, widened=widened)
+
+
+def widened_candidates(
+    centroid: np.ndarray, navmap: NavMap, config: VVDConfig
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """(k, candidates, traversable): the paper's rings R (k = 0), else the first of R + k * widen_step,
+    k = 1 .. max_widenings, with a traversable candidate (the widest when none has one)."""
+    for widened in range(max(config.max_widenings, 0) + 1):
+        candidates = candidate_viewpoints(centroid, navmap.floor_y, config, widened)
+        traversable = navmap.is_navigable(candidates[:, [0, 2]])
+        if traversable.any():
+            break
+    return widened, candidates, traversable
 
 
 def _snapped_decision(

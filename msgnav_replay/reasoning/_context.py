@@ -31,6 +31,9 @@ class OracleTruth:
     """Observed frames whose instance image shows a target instance (for AVU answers)."""
     beside_target_object_ids: tuple[int, ...] = ()
     """Graph objects detected in those frames, those seen in most such frames first."""
+    target_viewpoint_distances: dict[int, float] = field(default_factory=dict)
+    """{target graph object id: horizontal distance (m) from its centre to the subtask's nearest goal
+    viewpoint}: a target no viewpoint is near (in a corner no one reaches) is a poor one to go to."""
 
 
 @dataclass(frozen=True)

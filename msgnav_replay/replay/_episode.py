@@ -117,6 +117,7 @@ class EpisodeReplay:
             self.world.graph,
             self.scene.objects,
             subtask.target_ids,
+            subtask.viewpoints,
             subtask.goal.category,
             frontiers,
             distances,

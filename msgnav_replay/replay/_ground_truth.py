@@ -28,10 +28,25 @@ def target_object_ids(
     return sorted(object_id for object_id, instance in matched.items() if instance in targets)
 
 
+def viewpoint_distances(
+    graph: SceneGraph, object_ids: Sequence[int], viewpoints: np.ndarray
+) -> dict[int, float]:
+    """{object id: min over the viewpoints v of |(c - v)_xz|} for each object's centre c (none without
+    viewpoints)."""
+    points = np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3)[:, [0, 2]]
+    if len(points) == 0:
+        return {}
+    return {
+        object_id: float(np.linalg.norm(points - graph.objects[object_id].center[[0, 2]], axis=1).min())
+        for object_id in object_ids
+    }
+
+
 def oracle_truth(
     graph: SceneGraph,
     scene_objects: Mapping[int, ObjectRecord],
     target_ids: Collection[int],
+    viewpoints: np.ndarray,
     target_category: str,
     frontiers: Sequence[Frontier],
     frontier_goal_distances: Sequence[float],
@@ -39,11 +54,13 @@ def oracle_truth(
 ) -> OracleTruth:
     """What ``local/oracle`` is told at one question: the target objects in the graph now, the target's
     category, each frontier's geodesic distance to the goal, the frames that show a target and the objects
-    seen beside it there."""
+    seen beside it there, and how far each target object is from the nearest goal viewpoint."""
+    targets = target_object_ids(graph, scene_objects, target_ids)
     return OracleTruth(
-        target_object_ids=tuple(target_object_ids(graph, scene_objects, target_ids)),
+        target_object_ids=tuple(targets),
         target_category=target_category,
         frontier_goal_distances={f.index: d for f, d in zip(frontiers, frontier_goal_distances, strict=True)},
         target_frame_ids=tuple(target_frames),
         beside_target_object_ids=tuple(graph.objects_seen_in(set(target_frames))),
+        target_viewpoint_distances=viewpoint_distances(graph, targets, viewpoints),
     )

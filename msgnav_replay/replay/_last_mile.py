@@ -92,6 +92,7 @@ def last_mile(
         target_position=None if fallback is None else [float(v) for v in fallback],
         fallback=decision.fallback_reason,
         snapped=decision.snapped,
+        widened=decision.widened,
     )
     if decision.position is None:
         return LastMile(trace, np.zeros((0, 3)))

@@ -181,6 +181,8 @@ def subtask_outcome(
         frontier_choices=len(state.regrets),
         revisits=state.revisits,
         unreachable_frontiers=state.unreachable_frontiers,
+        vvd_widened=None if state.vvd is None else state.vvd.widened,
+        vvd_fallback=None if state.vvd is None else state.vvd.fallback is not None,
         end_reason=state.end_reason,
         error=state.error,
         wall_time_s=wall_time_s,

@@ -6,12 +6,13 @@ is the one provider the decision step hands ground truth to, as ``QuestionContex
 frontier's geodesic distance to the goal, the frames that show a target, the objects seen beside it).
 
 Answers: ``kss_select`` names the fewest informative objects, as Prompt 1 asks (:func:`focus_answer`: the
-targets when they are in the graph), at most top-k; ``find_target`` names a shown target object (smallest
-id), else, when AVU applies (a shown image shows the target but its category is not in the vocabulary),
-``Image <i>, <category>``, else ``Continue Exploration``; ``explore_frontier`` picks the frontier nearest to
-the goal; ``verify`` says ``Yes`` iff the candidate is a target object when the prompt names it, else (Prompt
-4 as the paper has it: no identity, the views alone) iff a view shows a target object (its box is in the
-view).
+targets when they are in the graph), at most top-k; ``find_target`` names a shown target object, the one
+nearest a goal viewpoint (ties: smallest id; an instance of the category no viewpoint reaches is never
+preferred to one that is reachable), else, when AVU applies (a shown image shows the target but its category
+is not in the vocabulary), ``Image <i>, <category>``, else ``Continue Exploration``; ``explore_frontier``
+picks the frontier nearest to the goal; ``verify`` says ``Yes`` iff the candidate is a target object when the
+prompt names it, else (Prompt 4 as the paper has it: no identity, the views alone) iff a view shows a target
+object (its box is in the view).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ class OracleProvider:
     """Perfect answers from ``QuestionContext.ground_truth``; an error when it is missing."""
 
     label = LABEL
-    version = "4"
+    version = "5"
     """Part of the reply cache key: bump when the answer rules change."""
     sees_ground_truth = True
     """The decision step gives this provider the subtask's ground truth."""
@@ -88,7 +89,11 @@ class OracleProvider:
 
     @staticmethod
     def _find_target(variables: dict, targets: set[int], truth: OracleTruth, context: QuestionContext) -> str:
-        shown = sorted({o["id"] for o in variables["objects"]} & targets)
+        distances = truth.target_viewpoint_distances
+        shown = sorted(
+            {o["id"] for o in variables["objects"]} & targets,
+            key=lambda i: (distances.get(i, math.inf), i),
+        )
         if shown:
             return f"Object {shown[0]}"
         category = truth.target_category
