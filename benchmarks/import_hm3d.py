@@ -1,13 +1,21 @@
-"""Converting one HM3D-scale scene with GOAT-Bench episodes: wall time, frames per second, peak memory.
+"""Converting HM3D-scale scenes with GOAT-Bench episodes: wall time, frames per second, peak memory, and the
+speed-up of converting them in parallel.
 
 Writes the render benchmark's apartment (``render_hm3d.build_meshes`` with doorways: 3 x 4 rooms of 4 m,
 about 640k triangles, eight 2048x2048 textures) in HM3D's layout (``<hash>.glb`` with its textures,
 ``<hash>.semantic.glb`` with the palette, ``<hash>.semantic.txt``; the tests' glTF writer) and a GOAT-Bench
 content file with one episode per room (object, description and image subtasks on its boxes, view points
-laid out as OVON's), then runs ``msgnav-replay datasets import goat-hm3d`` on it in a child process and
-reports the conversion's wall time, the frames it wrote per second and the child's peak resident memory.
+laid out as OVON's), ``--scenes`` copies of it under other hashes, then runs ``msgnav-replay datasets
+import goat-hm3d`` on them in a child process once per worker count of ``--workers`` (into a fresh folder
+each) and reports each conversion's wall time, the frames it wrote per second and the child's peak resident
+memory, the speed-up of the last worker count over the first (t_first / t_last), and how long the same
+import run again takes (it keeps the converted scenes). ``--size``, ``--cell`` and ``--station-spacing``
+make the scenes smaller for a busy machine (the issue's HM3D-sized run: 640x480, cell 0.05, spacing 1.0).
 
-    python benchmarks/import_hm3d.py [--size 640x480] [--cell 0.05]
+    python benchmarks/import_hm3d.py [--size 640x480] [--cell 0.05] [--scenes 1] [--workers 1]
+
+Last line: RESULT convert_s=<f> frames=<n> frames_per_s=<f> peak_rss_mb=<f> triangles=<n> [speedup=<f>
+resumed_s=<f>] (convert_s, frames_per_s of the first worker count)
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ import argparse
 import gzip
 import json
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -75,7 +84,7 @@ def camera_rotation(yaw_deg: float, pitch_deg: float) -> list[float]:
     return Rotation.from_euler("YX", [yaw_deg, pitch_deg], degrees=True).as_quat().tolist()
 
 
-def goat_content(boxes: dict, scene_id: str) -> dict:
+def goat_content(boxes: dict, scene_id: str, scene_hash: str = HASH) -> dict:
     """Goals for every box and one episode per room: object (the box's category), description and image
     goals on the room's two boxes."""
     goals: dict[str, list] = {}
@@ -88,7 +97,7 @@ def goat_content(boxes: dict, scene_id: str) -> dict:
         near = view_points[len(view_points) // 2]["agent_state"]["position"] if view_points else box.center
         offset = box.center[[0, 2]] - np.asarray(near)[[0, 2]]
         yaw = float(np.degrees(np.arctan2(-offset[0], -offset[1])))
-        goals.setdefault(f"{HASH}.basis.glb_{name}", []).append(
+        goals.setdefault(f"{scene_hash}.basis.glb_{name}", []).append(
             {
                 "object_category": name,
                 "object_id": f"{name}_{instance_id}",
@@ -127,25 +136,47 @@ def goat_content(boxes: dict, scene_id: str) -> dict:
     return {"episodes": episodes, "goals": goals}
 
 
-def write_inputs(root: Path, cell: float) -> tuple[Path, Path, int]:
-    """The scene and episode folders; and the render mesh's triangle count."""
+def scene_hashes(count: int) -> list[str]:
+    """HASH, then ``BenchHM3D02``, ``BenchHM3D03``, ... (11 characters, as HM3D's)."""
+    return [HASH] + [f"{HASH[:-2]}{k:02d}" for k in range(2, count + 1)]
+
+
+def write_inputs(root: Path, cell: float, scenes: int = 1) -> tuple[Path, Path, int]:
+    """The scene and episode folders (``scenes`` copies of the scene, each under its own hash); and the
+    render mesh's triangle count."""
     render, semantic, table = build_meshes(cell, doorways=True)
-    folder = root / "scene_datasets" / "hm3d" / "val" / f"00900-{HASH}"
-    folder.mkdir(parents=True)
-    write_glb(folder / f"{HASH}.glb", render, palette=False)
-    write_glb(folder / f"{HASH}.semantic.glb", semantic, palette=True)
+    first = root / "scene_datasets" / "hm3d" / "val" / f"00900-{HASH}"
+    first.mkdir(parents=True)
+    write_glb(first / f"{HASH}.glb", render, palette=False)
+    write_glb(first / f"{HASH}.semantic.glb", semantic, palette=True)
     lines = ["HM3D Semantic Annotations"] + [
         f'{i},{r:02X}{g:02X}{b:02X},"{category(i)}",{i // 2}'
         for i, (r, g, b) in ((i, instance.colour) for i, instance in table.instances.items())
     ]
-    (folder / f"{HASH}.semantic.txt").write_text("\n".join(lines) + "\n")
     ids = render_triangle_ids(render, semantic_mesh(semantic, table))
     boxes = instance_boxes(render.vertices, render.triangles, ids)
     content = root / "goat" / "val_unseen" / "content"
     content.mkdir(parents=True)
-    with gzip.open(content / f"{HASH}.json.gz", "wt") as handle:
-        json.dump(goat_content(boxes, f"hm3d/val/00900-{HASH}/{HASH}.basis.glb"), handle)
+    for index, name in enumerate(scene_hashes(scenes)):
+        folder = first.with_name(f"{900 + index:05d}-{name}")
+        folder.mkdir(exist_ok=True)
+        for suffix in (".glb", ".semantic.glb"):
+            if name != HASH:
+                shutil.copyfile(first / f"{HASH}{suffix}", folder / f"{name}{suffix}")
+        (folder / f"{name}.semantic.txt").write_text("\n".join(lines) + "\n")
+        with gzip.open(content / f"{name}.json.gz", "wt") as handle:
+            json.dump(goat_content(boxes, f"hm3d/val/{folder.name}/{name}.basis.glb", name), handle)
     return root / "scene_datasets", root / "goat", len(render.triangles)
+
+
+def convert(command: list[str]) -> tuple[float, str]:
+    """Run an import; its wall time (s) and output."""
+    start = time.perf_counter()
+    completed = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if completed.returncode != 0:
+        raise SystemExit(completed.stderr or completed.stdout)
+    return seconds, completed.stdout
 
 
 def main() -> None:
@@ -154,33 +185,48 @@ def main() -> None:
     parser.add_argument(
         "--cell", type=float, default=0.05, help="grid cell size (m); smaller = more triangles"
     )
+    parser.add_argument("--station-spacing", type=float, default=1.0, help="station grid spacing (m)")
+    parser.add_argument("--scenes", type=int, default=1, help="copies of the scene to convert")
+    parser.add_argument("--workers", default="1", help="comma-separated worker counts, each run afresh")
     args = parser.parse_args()
+    worker_counts = [int(w) for w in args.workers.split(",")]
     with tempfile.TemporaryDirectory(prefix="import_hm3d_") as folder:
         start = time.perf_counter()
-        scenes, episodes, triangles = write_inputs(Path(folder), args.cell)
+        scenes, episodes, triangles = write_inputs(Path(folder), args.cell, args.scenes)
         write_s = time.perf_counter() - start
-        out = Path(folder) / "dataset"
-        command = [
-            str(Path(sys.executable).with_name("msgnav-replay")),
-            "datasets", "import", "goat-hm3d", "--scenes", str(scenes), "--episodes", str(episodes),
-            str(out), "--size", args.size,
-        ]  # fmt: skip
-        start = time.perf_counter()
-        completed = subprocess.run(command, capture_output=True, text=True)
-        convert_s = time.perf_counter() - start
-        if completed.returncode != 0:
-            raise SystemExit(completed.stderr or completed.stdout)
+        print(
+            f"inputs: {args.scenes} x {triangles} triangles, {TEXTURES} textures, written in {write_s:.1f} s"
+        )
+        runs = {}
+        for workers in worker_counts:
+            out = Path(folder) / f"dataset-{workers}"
+            command = [
+                str(Path(sys.executable).with_name("msgnav-replay")),
+                "datasets", "import", "goat-hm3d", "--scenes", str(scenes), "--episodes", str(episodes),
+                str(out), "--size", args.size, "--station-spacing", str(args.station_spacing),
+                "--workers", str(workers),
+            ]  # fmt: skip
+            seconds, output = convert(command)
+            peaks = [line for line in output.splitlines() if line.strip().startswith("memory")]
+            dataset = Dataset(out)
+            frames = sum(len(dataset.scene(s).frames) for s in dataset.info.scenes)
+            subtasks = sum(len(e.subtasks) for e in dataset.episodes)
+            runs[workers] = (seconds, frames)
+            print(
+                f"{workers} worker(s): {seconds:.1f} s, {frames} frames at {args.size} "
+                f"({frames / seconds:.2f} frames/s), {subtasks} subtasks; {' '.join(peaks).strip()}"
+            )
+        resumed_s, _ = convert(command)
+        print(f"the last import run again (keeps its {args.scenes} scenes): {resumed_s:.1f} s")
         peak_rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-        dataset = Dataset(out)
-        frames = sum(len(dataset.scene(s).frames) for s in dataset.info.scenes)
-        subtasks = sum(len(e.subtasks) for e in dataset.episodes)
-    print(f"inputs: {triangles} triangles, {TEXTURES} textures, written in {write_s:.1f} s")
-    print(completed.stdout.strip())
-    print(f"converted in {convert_s:.1f} s: {frames} frames at {args.size}, {subtasks} subtasks")
-    print(
+    convert_s, frames = runs[worker_counts[0]]
+    line = (
         f"RESULT convert_s={convert_s:.1f} frames={frames} frames_per_s={frames / convert_s:.2f} "
         f"peak_rss_mb={peak_rss_mb:.0f} triangles={triangles}"
     )
+    if len(worker_counts) > 1:
+        line += f" speedup={convert_s / runs[worker_counts[-1]][0]:.2f} resumed_s={resumed_s:.1f}"
+    print(line)
 
 
 if __name__ == "__main__":

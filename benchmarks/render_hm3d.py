@@ -9,8 +9,9 @@ rows on threads, ``TextureShading``'s texture lookup) as an MSGNav station takes
 apart, pitch -30, camera 1.31 m above the floor), in turn with the previous renderer kept here as the
 baseline (one ray cast of the whole view, the exact numpy texture lookup ``shade_rgb``), which must give the
 same instance images. Prints the id transfer's time, the time of one ray cast of a view against the
-renderer's, and the shading's speed-up over the exact lookup on the same hits, and ends with one RESULT
-line.
+renderer's, and the shading's speed-up over the exact lookup on the same hits; then renders and writes the
+stations' views (JPEG and two PNGs each) as the pipeline does, in turn with the writing on the render
+thread and on ``ImageWriter``'s threads while the next views render; and ends with one RESULT line.
 
     python benchmarks/render_hm3d.py [--stations 3] [--cell 0.05]
 """
@@ -19,14 +20,18 @@ from __future__ import annotations
 
 import argparse
 import resource
+import tempfile
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import open3d as o3d
 
 from msgnav_replay.dataset.build import Camera, SceneMesh, intrinsics_from_hfov, look_pose, render
+from msgnav_replay.dataset.build._frames import ImageWriter
 from msgnav_replay.dataset.build._render import camera_rays
+from msgnav_replay.dataset.build._writer import write_jpeg, write_png
 from msgnav_replay.dataset.sources.hm3d import (
     HM3DScene,
     SemanticTable,
@@ -202,6 +207,34 @@ def station_cameras(stations: int) -> list[Camera]:
     return cameras
 
 
+def write_view(submit, folder: Path, index: int, view) -> None:
+    """The view's images as the pipeline writes them, each handed to ``submit(write, *args)``."""
+    submit(write_jpeg, folder / f"{index}.jpg", view.rgb, 88)
+    submit(write_png, folder / f"{index}-depth.png", view.depth_mm)
+    submit(write_png, folder / f"{index}-instances.png", view.instances)
+
+
+def write_station_views(mesh: SceneMesh, cameras: list[Camera]) -> tuple[float, float]:
+    """Seconds to render and write every view, station by station, in turn: the writing on the render
+    thread, then by ImageWriter (encoders on threads of their own) while the next views render."""
+    serial_s, overlapped_s = 0.0, 0.0
+    with tempfile.TemporaryDirectory(prefix="render_hm3d_") as name:
+        folder = Path(name)
+        for station in range(0, len(cameras), 7):
+            views = cameras[station : station + 7]
+            start = time.perf_counter()
+            for index, camera in enumerate(views):
+                write_view(lambda write, *args: write(*args), folder, index, render(mesh, camera, MAX_DEPTH))
+            serial_s += time.perf_counter() - start
+            start = time.perf_counter()
+            writer = ImageWriter()
+            for index, camera in enumerate(views):
+                write_view(writer.submit, folder, index, render(mesh, camera, MAX_DEPTH))
+            writer.finish()
+            overlapped_s += time.perf_counter() - start
+    return serial_s, overlapped_s
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stations", type=int, default=3)
@@ -251,6 +284,7 @@ def main() -> None:
         shade_rgb(render_mesh, primitive, barycentric)
         exact_s += time.perf_counter() - start
     assert same_instances, "instance images differ from the baseline's"
+    serial_s, overlapped_s = write_station_views(mesh, cameras)
 
     frames = len(cameras)
     ms_per_frame = 1000.0 * render_s / frames
@@ -272,8 +306,14 @@ def main() -> None:
         f"{1000.0 * exact_s / frames:.1f} ms ({exact_s / shading_s:.1f}x)"
     )
     print(
+        f"views rendered and written (JPEG, two PNGs): {frames / serial_s:.2f} frames/s with the writing "
+        f"on the render thread, {frames / overlapped_s:.2f} with ImageWriter's threads "
+        f"({serial_s / overlapped_s:.2f}x)"
+    )
+    print(
         f"RESULT render_fps_640={frames / render_s:.2f} baseline_fps_640={frames / baseline_s:.2f} "
         f"speedup={baseline_s / render_s:.2f} triangles={triangles} ms_per_frame={ms_per_frame:.1f} "
+        f"written_fps_640={frames / overlapped_s:.2f} written_serial_fps_640={frames / serial_s:.2f} "
         f"peak_rss_mb={peak_rss_mb:.0f}"
     )
 

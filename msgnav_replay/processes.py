@@ -65,3 +65,21 @@ def start_worker_server(concurrency: int | None, workers: int | None) -> None:
     context = worker_context()
     if processes > 1 and context.get_start_method() == "forkserver":
         forkserver.ensure_running()
+
+
+BUILD_WORKER_MODULES = (
+    "msgnav_replay.dataset.build._units",
+    "msgnav_replay.dataset.sources.hm3d._import",
+    "msgnav_replay.dataset.sources.scannet._import",
+)
+"""What a dataset build's worker process needs, preloaded by the forkserver (open3d, the readers)."""
+
+
+def build_worker_context() -> BaseContext:
+    """The multiprocessing context a dataset build's unit processes start in: the forkserver, preloading
+    BUILD_WORKER_MODULES, where the platform has one, else spawn."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(BUILD_WORKER_MODULES))
+    return context

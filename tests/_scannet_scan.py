@@ -123,11 +123,13 @@ def box_mesh(lo, hi) -> tuple[np.ndarray, np.ndarray]:
     return corners, faces
 
 
-def room_mesh():
-    """y-up vertices [V, 3], colours [V, 3] uint8, faces [F, 3], segment id [V], instance id per face."""
+def room_mesh(objects=OBJECTS, unannotated=UNANNOTATED_BOX):
+    """y-up vertices [V, 3], colours [V, 3] uint8, faces [F, 3], segment id [V], instance id per face, of
+    the ``objects`` (OBJECTS' layout) and an ``unannotated`` box (none when None)."""
     vertices, colours, faces, segments, face_instance = [], [], [], [], []
-    parts = [(label, oid, box, rgb) for label, oid, boxes, rgb in OBJECTS for box in boxes]
-    parts.append(("", None, UNANNOTATED_BOX, (90, 90, 90)))
+    parts = [(label, oid, box, rgb) for label, oid, boxes, rgb in objects for box in boxes]
+    if unannotated is not None:
+        parts.append(("", None, unannotated, (90, 90, 90)))
     for k, (_, object_id, (lo, hi), rgb) in enumerate(parts):
         corners, box_faces = box_mesh(lo, hi)
         faces.append(box_faces + sum(len(v) for v in vertices))
@@ -144,9 +146,9 @@ def room_mesh():
     )
 
 
-def _groups(segments_of_part: list[int]) -> list[dict]:
+def _groups(segments_of_part: list[int], objects=OBJECTS) -> list[dict]:
     groups, k = [], 0
-    for label, object_id, boxes, _ in OBJECTS:
+    for label, object_id, boxes, _ in objects:
         ids = segments_of_part[k : k + len(boxes)]
         k += len(boxes)
         groups.append({"id": object_id, "objectId": object_id, "segments": ids, "label": label})
@@ -200,12 +202,17 @@ def write_scan(
     alignment: bool = True,
     label_map: bool = True,
     inside_out: bool = False,
+    objects=OBJECTS,
+    unannotated=UNANNOTATED_BOX,
+    poses: list[np.ndarray] | None = None,
 ) -> Path:
     """Write scan ``SCAN_ID`` under ``root`` (the folder ``root/SCAN_ID``); returns the scan folder.
-    ``inside_out`` reverses the mesh's winding (its normals point into the objects)."""
+    ``inside_out`` reverses the mesh's winding (its normals point into the objects); ``objects``,
+    ``unannotated`` and ``poses`` (camera-to-world, y-up; default :func:`trajectory`) make another room."""
     scan = root / SCAN_ID
     scan.mkdir(parents=True)
-    world_vertices, colours, faces, segments, face_instance = room_mesh()
+    poses = trajectory() if poses is None else poses
+    world_vertices, colours, faces, segments, face_instance = room_mesh(objects, unannotated)
     to_raw = WORLD_TO_RAW if alignment else _Y_UP_TO_Z_UP
     raw = world_vertices @ to_raw[:3, :3].T + to_raw[:3, 3]
     write_ply(scan / f"{SCAN_ID}_vh_clean_2.ply", raw, colours, faces[:, [0, 2, 1]] if inside_out else faces)
@@ -216,7 +223,7 @@ def write_scan(
     )  # fmt: skip
     (scan / f"{SCAN_ID}.aggregation.json").write_text(
         json.dumps({"sceneId": f"scannet.{SCAN_ID}", "appId": "Aggregator.v2",
-                    "segGroups": _groups(part_segments),
+                    "segGroups": _groups(part_segments, objects),
                     "segmentsFile": f"scannet.{SCAN_ID}_vh_clean_2.0.010000.segs.json"})
     )  # fmt: skip
     meta = {
@@ -226,8 +233,8 @@ def write_scan(
         "depthWidth": DEPTH_SIZE[0],
         "fx_color": COLOUR_K[0],
         "fx_depth": DEPTH_K[0],
-        "numColorFrames": FRAMES,
-        "numDepthFrames": FRAMES,
+        "numColorFrames": len(poses),
+        "numDepthFrames": len(poses),
         "sceneType": SCENE_TYPE,
     }
     if alignment:
@@ -245,7 +252,7 @@ def write_scan(
     for name in ("color", "depth", "pose", "intrinsic", "instance-filt") if layout == "python" else ("",):
         (folder / name).mkdir(parents=True, exist_ok=True)
     sens_frames = []
-    for index, pose in enumerate(trajectory()):
+    for index, pose in enumerate(poses):
         colour = render(mesh, Camera(pose, *COLOUR_K, *COLOUR_SIZE), 20.0)
         depth = render(mesh, Camera(pose, *DEPTH_K, *DEPTH_SIZE), 20.0).depth_mm
         raw_pose = to_raw @ pose
@@ -295,7 +302,7 @@ def write_scan(
             "m_calibrationDepthIntrinsic": " ".join(f"{v:g}" for v in _intrinsic_matrix(DEPTH_K).ravel())
             + " ",
             "m_calibrationDepthExtrinsic": " ".join(f"{v:g}" for v in np.eye(4).ravel()) + " ",
-            "m_frames.size": FRAMES,
+            "m_frames.size": len(poses),
         }
         (folder / "_info.txt").write_text("".join(f"{k} = {v}\n" for k, v in info.items()))
     return scan

@@ -5,6 +5,7 @@ nothing left behind, and ``local/oracle`` finds its targets in route and explore
 
 from __future__ import annotations
 
+import json
 import shutil
 import struct
 import zipfile
@@ -13,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from _cluttered_scan import REACHABLE_CHAIR, UNREACHABLE_CHAIR, write_cluttered_scan
 from _import_checks import assert_fails_cleanly, oracle_results, run
 from _scannet_scan import (
     CABINET_CENTRE,
@@ -466,6 +468,49 @@ def test_oracle_finds_every_target_of_the_imported_scan(imported, tmp_path, mode
     assert len(results) == 9
     assert [r["goal_category"] for r in results if not r["success"]] == []
     assert all(r["target_chosen"] and r["stopped"] for r in results)
+
+
+# ---------------------------------------------------------------- a cluttered room
+
+
+@pytest.fixture(scope="module")
+def cluttered(tmp_path_factory) -> tuple[Path, str]:
+    """The cluttered scan (``_cluttered_scan``) imported with 6 episodes (24 subtasks at seed 0)."""
+    scans = write_cluttered_scan(tmp_path_factory.mktemp("cluttered") / "scans").parent
+    out = scans.parent / "dataset"
+    label_map = scans / "scannetv2-labels.combined.tsv"
+    result = import_scannet(scans, out, "--label-map", label_map, "--episodes-per-scene", "6")
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_object_goals_of_a_cluttered_room_target_only_reachable_instances(cluttered):
+    # Chair B stands in a corner closed off by a bookshelf and a dresser: no goal viewpoint reaches it, so
+    # the object goals for 'chair' target chair A alone, and the summary counts the one instance dropped.
+    out, output = cluttered
+    assert "  dropped   1 object-goal instances without a reachable goal viewpoint" in output.splitlines()
+    chair_goals = [
+        s
+        for e in Dataset(out).episodes
+        for s in e.subtasks
+        if s.goal.type == "object" and s.goal.category == "chair"
+    ]
+    assert chair_goals and all(s.target_ids == (REACHABLE_CHAIR,) for s in chair_goals)
+    assert all(UNREACHABLE_CHAIR not in s.target_ids for e in Dataset(out).episodes for s in e.subtasks)
+
+
+def test_oracle_navigates_a_cluttered_room(cluttered, tmp_path):
+    # Around the table, the kitchen cabinets and the couch VVD's rings r = 0.5, 0.75 lie in furniture: they
+    # widen until a candidate is on the aisle's free strip. Goal: SR >= 0.9 and at most 1 fallback in 8.
+    out, _ = cluttered
+    results = oracle_results(out, tmp_path / "run", "route")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert len(results) == 24 and summary["vvd"]["decisions"] == 24
+    assert summary["overall"]["sr"] >= 0.9
+    assert summary["vvd"]["fallbacks"] <= len(results) / 8
+    assert summary["vvd"]["widened"] >= 1
+    assert summary["vvd"]["widened"] == sum(bool(r["vvd_widened"]) for r in results)
+    assert summary["vvd"]["fallbacks"] == sum(r["vvd_fallback"] for r in results)
 
 
 # ---------------------------------------------------------------- the reader's parts

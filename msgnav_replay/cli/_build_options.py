@@ -13,7 +13,7 @@ import click
 from tqdm import tqdm
 
 if TYPE_CHECKING:
-    from ..dataset.build import BuildConfig, BuildSummary, SceneSummary
+    from ..dataset.build import BuildConfig, BuildSummary, SceneSummary, UnitResult
 
 
 def parse_range(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
@@ -45,26 +45,48 @@ def echo_summary(summary: BuildSummary) -> None:
     click.echo("\n".join(summary.lines()))
 
 
-class FrameBar:
-    """A progress bar of the frames written, one per scene (on stderr, shown on a terminal only)."""
+class BuildBar:
+    """One progress bar over a build's units (scans, HM3D scenes) and their frames (on stderr, shown on a
+    terminal only): the frames written of those reported so far, and the units done of all. Its methods
+    are ``progress`` and ``frame_events`` of ``build_units``; each unit done is printed
+    (:func:`echo_unit`)."""
 
-    def __init__(self) -> None:
-        self.scene_id: str | None = None
-        self.bar: tqdm | None = None
+    def __init__(self, units: int) -> None:
+        self.units = units
+        self.done_units = 0
+        self.frames: dict[tuple[str, str], tuple[int, int]] = {}
+        self.bar = tqdm(total=0, unit="frame", disable=None, file=sys.stderr, desc=self._description())
 
-    def __call__(self, scene_id: str, done: int, total: int) -> None:
-        if scene_id != self.scene_id or self.bar is None:
-            self.close()
-            self.scene_id = scene_id
-            self.bar = tqdm(total=total, desc=scene_id, unit="frame", disable=None, file=sys.stderr)
-        self.bar.update(done - self.bar.n)
-        if done >= total:
-            self.close()
+    def _description(self) -> str:
+        return f"{self.done_units}/{self.units} scenes"
+
+    def frame_events(self, unit: str, scene_id: str, done: int, total: int) -> None:
+        self.frames[(unit, scene_id)] = (done, total)
+        self.bar.total = sum(t for _, t in self.frames.values())
+        self.bar.update(sum(d for d, _ in self.frames.values()) - self.bar.n)
+
+    def progress(self, result: UnitResult) -> None:
+        self.done_units += 1
+        self.bar.set_description(self._description())
+        self.bar.clear()
+        echo_unit(result)
+        self.bar.refresh()
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        self.bar.close()
+
+
+def echo_unit(result: UnitResult) -> None:
+    """One line per scene of a unit as it is done: kept from before, or converted now and its worker's peak
+    memory."""
+    for scene in result.scenes:
+        if result.kept:
+            how = " (kept: converted before)"
+        elif result.peak_memory_mb is not None:
+            how = f" (peak memory of its worker {result.peak_memory_mb:.0f} MB)"
+        else:
+            how = ""
+        click.echo(scene.line() + how)
 
 
 def build_options(

@@ -1,7 +1,8 @@
 """``msgnav-replay datasets import SOURCE ...``: convert recorded scenes of another layout into format v1.
 
 Every importer prints the build summary, or, for bad or partial input, one line naming the file and what
-is wrong, and exits 2 with nothing left in OUT.
+is wrong, and exits 2 with nothing left in OUT (the scans or scenes converted before the error stay in
+``.OUT.partial`` beside it, kept by the next run).
 """
 
 from __future__ import annotations
@@ -17,9 +18,14 @@ from ..dataset import DatasetError, files_under, reject_lfs_pointers
 from ..dataset.build import BuildError
 from ..dataset.sources.hm3d import GoatHM3DConfig
 from ..dataset.sources.scannet import ScanNetConfig
-from ._build_options import FrameBar, build_options, echo_scene, echo_summary, parse_size
+from ._build_options import BuildBar, build_options, echo_summary, parse_size
 
 EXIT_BAD_INPUT = 2
+WORKERS_HELP = (
+    "How many {0} are converted at once, each in a process of its own. Run again with the same settings, "
+    "the command keeps the {0} it converted before (in OUT, or in the .OUT.partial folder a stopped run "
+    "left beside it)."
+)
 
 
 @contextmanager
@@ -100,6 +106,9 @@ def _scan_ids(_ctx: click.Context, _param: click.Parameter, value: str | None) -
     help="Success threshold to the nearest goal viewpoint (m).",
 )
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in OUT.")
+@click.option(
+    "--workers", default=1, show_default=True, type=click.IntRange(min=1), help=WORKERS_HELP.format("scans")
+)
 def scannet(
     scans: Path,
     out: Path,
@@ -112,6 +121,7 @@ def scannet(
     goal_images: str,
     success_distance: float,
     overwrite: bool,
+    workers: int,
 ) -> None:
     """Import ScanNet v2 scans: SCANS is a scan folder (sceneXXXX_YY/ with its .sens or its SensReader
     export, mesh, segs.json and aggregation.json) or a folder of them; OUT the dataset folder to write.
@@ -139,10 +149,20 @@ def scannet(
         )
     except ValueError as error:
         raise click.BadParameter(str(error)) from None
-    with one_line_errors(scans):
-        summary = import_scannet(
-            opened, out, config, label_map=label_map, overwrite=overwrite, progress=echo_scene
-        )
+    bar = BuildBar(len(opened))
+    try:
+        with one_line_errors(scans):
+            summary = import_scannet(
+                opened,
+                out,
+                config,
+                label_map=label_map,
+                overwrite=overwrite,
+                workers=workers,
+                progress=bar.progress,
+            )
+    finally:
+        bar.close()
     echo_summary(summary)
 
 
@@ -231,6 +251,9 @@ def scannet(
     help="How the render mesh's textures are sampled.",
 )
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in OUT.")
+@click.option(
+    "--workers", default=1, show_default=True, type=click.IntRange(min=1), help=WORKERS_HELP.format("scenes")
+)
 def goat_hm3d(
     scenes_root: Path,
     goat_dir: Path,
@@ -247,6 +270,7 @@ def goat_hm3d(
     success_distance: float,
     texture_filter: str,
     overwrite: bool,
+    workers: int,
 ) -> None:
     """Import GOAT-Bench episodes on HM3D scenes into OUT, the dataset folder to write.
 
@@ -278,11 +302,17 @@ def goat_hm3d(
         raise click.BadParameter(str(error)) from None
     with one_line_errors(scenes_root, goat_dir):
         opened = open_goat_hm3d(scenes_root, goat_dir, split, scene_ids)
-    bar = FrameBar()
+    bar = BuildBar(len(opened))
     try:
         with one_line_errors(scenes_root, goat_dir):
             summary = import_goat_hm3d(
-                opened, out, config, overwrite=overwrite, progress=echo_scene, frame_progress=bar
+                opened,
+                out,
+                config,
+                overwrite=overwrite,
+                workers=workers,
+                progress=bar.progress,
+                frame_events=bar.frame_events,
             )
     finally:
         bar.close()

@@ -35,6 +35,10 @@ class DatasetError(ValueError):
         self.message = message
         super().__init__(self.describe())
 
+    def __reduce__(self):
+        """Pickled by its attributes (an error raised in a worker process reaches the driver whole)."""
+        return _rebuilt_error, (type(self), self.__dict__)
+
     def describe(self) -> str:
         """``file[ row N | line N][ field F]: message`` — one line, no traceback."""
         where = self.file
@@ -43,6 +47,14 @@ class DatasetError(ValueError):
         if self.field is not None:
             where += f" field '{self.field}'"
         return f"{where}: {self.message}"
+
+
+def _rebuilt_error(kind: type[DatasetError], attributes: dict) -> DatasetError:
+    """A :class:`DatasetError` (or subclass) with ``attributes``, as pickled by ``__reduce__``."""
+    error = kind.__new__(kind)
+    error.__dict__.update(attributes)
+    Exception.__init__(error, error.describe())
+    return error
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,10 @@ The stages, one copy each, in the order :func:`build_dataset` runs them per scen
    viewpoints a fraction of a cell off the nav map snapped;
 6. the writer (``_writer``): deterministic files in a staging folder moved into place at the end, and a
    :class:`BuildSummary`.
+
+The importers build through ``_units`` (:func:`build_units`): each scan or HM3D scene a unit, converted
+in a process of its own when there are several workers, recorded as done in the dataset's ``.build/`` so
+that a build run again keeps what it converted before.
 """
 
 from typing import TYPE_CHECKING
@@ -57,6 +61,7 @@ if TYPE_CHECKING:
         is_structure,
     )
     from ._stations import StationGraph
+    from ._units import BuildUnit, FrameEvents, UnitResult, build_units
 
 __all__ = [
     "BuildConfig",
@@ -89,6 +94,10 @@ __all__ = [
     "SourceError",
     "is_structure",
     "StationGraph",
+    "BuildUnit",
+    "FrameEvents",
+    "UnitResult",
+    "build_units",
 ]
 
 _LAZY = {
@@ -120,6 +129,10 @@ _LAZY = {
     "SourceError": "_source",
     "is_structure": "_source",
     "StationGraph": "_stations",
+    "BuildUnit": "_units",
+    "FrameEvents": "_units",
+    "UnitResult": "_units",
+    "build_units": "_units",
 }
 """Public name -> the module defining it, imported on first use."""
 

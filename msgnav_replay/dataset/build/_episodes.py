@@ -69,7 +69,8 @@ class SceneTargets:
     objects: Sequence[ObjectAnnotation]
     stations: StationGraph
     viewpoints: dict[int, np.ndarray]
-    """instance id -> [N, 3] goal viewpoints (objects with none are absent)."""
+    """instance id -> [N, 3] goal viewpoints the stations can reach (objects with none are absent: never a
+    target)."""
     fractions: dict[int, np.ndarray]
     """instance id -> [N] visible fraction of each viewpoint."""
     seen_from: dict[int, set[int]]
@@ -174,6 +175,9 @@ class PlannedSubtask:
     text: str | None = None
     image_target: int | None = None
     """For image goals: the instance the picture shows."""
+    left_out: tuple[int, ...] = ()
+    """For object goals: the instances of the category left out of the targets, having no reachable goal
+    viewpoint (GOAT-Bench keeps only instances with view points)."""
 
 
 def _goal_types(count: int, rng: np.random.Generator) -> list[str]:
@@ -224,13 +228,14 @@ def plan_episode(
                 fresh = ambiguous
         pick = fresh[int(rng.integers(len(fresh)))]
         category = by_id[pick].category
+        left_out: tuple[int, ...] = ()
         if goal_type == "object":
-            targets = tuple(sorted(by_category[category]))
+            targets = tuple(sorted(t for t in by_category[category] if t in scene.viewpoints))
+            left_out = tuple(sorted(t for t in by_category[category] if t not in scene.viewpoints))
         else:
             targets = (pick,)
-        with_views = [t for t in targets if t in scene.viewpoints]
-        viewpoints = np.concatenate([scene.viewpoints[t] for t in with_views])
-        goal_stations = set().union(*(scene.seen_from.get(t, set()) for t in with_views))
+        viewpoints = np.concatenate([scene.viewpoints[t] for t in targets])
+        goal_stations = set().union(*(scene.seen_from.get(t, set()) for t in targets))
         route = planner.route(current, goal_stations, viewpoints, rng)
         subtasks.append(
             PlannedSubtask(
@@ -241,6 +246,7 @@ def plan_episode(
                 route=route,
                 text=describe(by_id[pick], scene.objects) if goal_type == "description" else None,
                 image_target=pick if goal_type == "image" else None,
+                left_out=left_out,
             )
         )
         used.update(targets)

@@ -6,12 +6,16 @@ station's heading, for a station placed at an episode's start), at
 Recorded frames: the source's images at the output size; instance images the source lacks are rendered
 from the mesh with the frame's camera. Either way every frame's instance pixels are counted: a station
 sees an instance well when one of its frames shows it on at least ``station_sight_fraction`` of its
-pixels, and the frame showing each instance best is kept for cropped image goals.
+pixels, and the frame showing each instance best is kept for cropped image goals. Images are encoded and
+written on threads of their own (:class:`ImageWriter`; OpenCV's encoders release the GIL), so that the
+next views render meanwhile.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -64,7 +68,30 @@ def frame_paths(frame_id: int) -> dict[str, str]:
     }
 
 
+class ImageWriter:
+    """Writes images on ``threads`` threads while the caller goes on; at most ``limit`` wait (their arrays
+    are held until written). :meth:`finish` waits for all and raises the first error of any."""
+
+    def __init__(self, threads: int = 2, limit: int = 24):
+        self.pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="image-writer")
+        self.limit = limit
+        self.pending: deque[Future] = deque()
+
+    def submit(self, write: Callable[..., None], *args) -> None:
+        while len(self.pending) >= self.limit:
+            self.pending.popleft().result()
+        self.pending.append(self.pool.submit(write, *args))
+
+    def finish(self) -> None:
+        try:
+            while self.pending:
+                self.pending.popleft().result()
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _write_frame(
+    writer: ImageWriter,
     scene_dir: Path,
     log: FrameLog,
     station_id: int,
@@ -77,9 +104,9 @@ def _write_frame(
 ) -> None:
     rgb, depth, instances = images
     names = frame_paths(frame_id)
-    write_jpeg(scene_dir / names[schema.RGB_DIR], rgb, config.jpeg_quality)
-    write_png(scene_dir / names[schema.DEPTH_DIR], depth)
-    write_png(scene_dir / names[schema.INSTANCES_DIR], instances)
+    writer.submit(write_jpeg, scene_dir / names[schema.RGB_DIR], rgb, config.jpeg_quality)
+    writer.submit(write_png, scene_dir / names[schema.DEPTH_DIR], depth)
+    writer.submit(write_png, scene_dir / names[schema.INSTANCES_DIR], instances)
     counts = np.bincount(instances.ravel(), minlength=instance_count + 1)
     previous = log.station_counts.get(station_id)
     log.station_counts[station_id] = counts if previous is None else np.maximum(previous, counts)
@@ -120,21 +147,25 @@ def write_rendered_views(
     telling ``progress`` (frames written, frames in all) after each station."""
     fx, fy, cx, cy = intrinsics_from_hfov(config.width, config.height, config.hfov_deg)
     _make_folders(scene_dir)
-    log = FrameLog()
-    for station_id, position in enumerate(stations.positions):
-        eye = position + np.array([0.0, config.camera_height, 0.0])
-        yaws = view_yaws(config)
-        if stations.headings is not None:
-            yaws = yaws + stations.headings[station_id]
-        for view, yaw in enumerate(yaws):
-            pose = look_pose(eye, float(yaw), config.pitch_deg)
-            camera = Camera(pose, fx, fy, cx, cy, config.width, config.height)
-            image = render(mesh, camera, config.max_depth)
-            frame_id = station_id * config.views_per_station + view
-            images = (image.rgb, image.depth_mm, image.instances)
-            _write_frame(scene_dir, log, station_id, camera, frame_id, images, 1000.0, config, instance_count)
-        if progress is not None:
-            progress(len(log.rows), len(stations.positions) * config.views_per_station)
+    log, writer = FrameLog(), ImageWriter()
+    try:
+        for station_id, position in enumerate(stations.positions):
+            eye = position + np.array([0.0, config.camera_height, 0.0])
+            yaws = view_yaws(config)
+            if stations.headings is not None:
+                yaws = yaws + stations.headings[station_id]
+            for view, yaw in enumerate(yaws):
+                pose = look_pose(eye, float(yaw), config.pitch_deg)
+                camera = Camera(pose, fx, fy, cx, cy, config.width, config.height)
+                image = render(mesh, camera, config.max_depth)
+                frame_id = station_id * config.views_per_station + view
+                images = (image.rgb, image.depth_mm, image.instances)
+                frame = (station_id, camera, frame_id, images, 1000.0)
+                _write_frame(writer, scene_dir, log, *frame, config, instance_count)
+            if progress is not None:
+                progress(len(log.rows), len(stations.positions) * config.views_per_station)
+    finally:
+        writer.finish()
     return log
 
 
@@ -148,23 +179,29 @@ def write_recorded_frames(
 ) -> FrameLog:
     """Convert and write every recorded frame, at its station; instance images rendered where missing."""
     _make_folders(scene_dir)
-    log = FrameLog()
-    for frame, station_id in zip(recording.frames, frame_station, strict=True):
-        camera = Camera(frame.pose, frame.fx, frame.fy, frame.cx, frame.cy, recording.width, recording.height)
-        images = recording.load(frame)
-        instances = images.instances
-        if instances is None:
-            instances = render(mesh, camera, np.inf).instances
-            log.rendered_instances += 1
-        _write_frame(
-            scene_dir,
-            log,
-            int(station_id),
-            camera,
-            frame.frame_id,
-            (images.rgb, images.depth, instances),
-            recording.depth_scale,
-            config,
-            instance_count,
-        )
+    log, writer = FrameLog(), ImageWriter()
+    try:
+        for frame, station_id in zip(recording.frames, frame_station, strict=True):
+            camera = Camera(
+                frame.pose, frame.fx, frame.fy, frame.cx, frame.cy, recording.width, recording.height
+            )
+            images = recording.load(frame)
+            instances = images.instances
+            if instances is None:
+                instances = render(mesh, camera, np.inf).instances
+                log.rendered_instances += 1
+            _write_frame(
+                writer,
+                scene_dir,
+                log,
+                int(station_id),
+                camera,
+                frame.frame_id,
+                (images.rgb, images.depth, instances),
+                recording.depth_scale,
+                config,
+                instance_count,
+            )
+    finally:
+        writer.finish()
     return log

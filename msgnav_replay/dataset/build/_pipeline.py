@@ -65,6 +65,9 @@ class SceneSummary:
     """Recorded frames not imported, by reason."""
     notes: tuple[str, ...] = ()
     """Missing optional input, fallbacks and positions moved onto the nav map."""
+    dropped_targets: int = 0
+    """Instances of object goals' categories that are no target of those goals: no goal viewpoint the
+    stations reach (or, from a source's episodes, none on the episode's floor)."""
 
     def line(self) -> str:
         return (
@@ -79,6 +82,10 @@ class BuildSummary:
 
     path: Path
     scenes: tuple[SceneSummary, ...]
+    kept: tuple[str, ...] = ()
+    """Units (scans, HM3D scenes) a resumed build kept from before."""
+    peak_memory_mb: dict[str, float] = field(default_factory=dict)
+    """Peak resident memory (MB) of the process that converted each unit converted now."""
 
     def lines(self) -> list[str]:
         """Totals, subtasks by goal type, frames skipped and why, and the notes of every scene."""
@@ -98,6 +105,14 @@ class BuildSummary:
             f"  episodes  {sum(s.episodes for s in self.scenes)}",
             f"  subtasks  {sum(subtasks.values())} ({by_type})",
         ]
+        dropped = sum(s.dropped_targets for s in self.scenes)
+        if dropped:
+            lines.append(f"  dropped   {dropped} object-goal instances without a reachable goal viewpoint")
+        if self.kept:
+            lines.append(f"  kept      {len(self.kept)} converted before: {', '.join(self.kept)}")
+        if self.peak_memory_mb:
+            peaks = ", ".join(f"{name} {mb:.0f} MB" for name, mb in self.peak_memory_mb.items())
+            lines.append(f"  memory    peak per worker: {peaks}")
         lines += [f"  note: {scene.scene_id}: {note}" for scene in self.scenes for note in scene.notes]
         return lines
 
@@ -293,14 +308,15 @@ def _episodes(
     frames: FrameLog,
     navmap: NavMap,
     config: BuildConfig,
-) -> tuple[list[dict], Counter, _Snapped]:
-    """Plan the scene's episodes and write their image goals; the episode lines, subtasks by goal type and
-    the goal viewpoints moved onto the nav map."""
+) -> tuple[list[dict], Counter, _Snapped, set[int]]:
+    """Plan the scene's episodes and write their image goals; the episode lines, subtasks by goal type,
+    the goal viewpoints moved onto the nav map and the instances left out of object goals (no reachable
+    goal viewpoint)."""
     episode_rng = np.random.default_rng([config.seed, source.stream, STAGE_EPISODES])
     by_id = {o.instance_id: o for o in source.objects}
     crop = source.recording is not None and config.recorded_goal_images == "crop"
     (out_dir / schema.GOALS_DIR).mkdir(exist_ok=True)
-    lines, subtasks, snapped = [], Counter(), _Snapped()
+    lines, subtasks, snapped, left_out = [], Counter(), _Snapped(), set()
     for episode_index in range(config.episodes_per_scene):
         episode_id = f"{source.scene_id}-e{episode_index}"
         start = planner.start(episode_rng)
@@ -335,9 +351,10 @@ def _episodes(
             points = _rounded_on_map(planned.viewpoints, navmap, snapped)
             episode_subtasks.append(_subtask_json(planned, image, points))
             subtasks[planned.goal_type] += 1
+            left_out.update(planned.left_out)
         episode = {"episode_id": episode_id, "scene": source.scene_id, "start_station": start}
         lines.append({**episode, "subtasks": episode_subtasks})
-    return lines, subtasks, snapped
+    return lines, subtasks, snapped, left_out
 
 
 def _given_episodes(
@@ -413,6 +430,7 @@ def build_scene(
     frames, notes = stations.frames, stations.notes
     write_table(scene_dir / schema.FRAMES_PARQUET, frames.rows, schema.FRAMES_SCHEMA)
     seen_from = frames.seen_from(config.station_sight_fraction * config.width * config.height)
+    left_out: set[int] = set()
     if source.episodes is not None:
         lines, subtasks, snapped, episode_notes = _given_episodes(
             out_dir, source, source.episodes, stations, seen_from, navmap, config
@@ -425,11 +443,17 @@ def build_scene(
                 f"scene {source.scene_id}: no object has both viewpoints and a station that sees it"
             )
         targets = SceneTargets(list(source.objects), stations.graph, viewpoints, fractions, seen_from)
-        lines, subtasks, snapped = _episodes(
+        lines, subtasks, snapped, left_out = _episodes(
             out_dir, scene_dir, source, targets, stations.planner, frames, navmap, config
         )
     if snapped.count:
         notes.append(snapped.note())
+    if left_out:
+        listed = ", ".join(str(i) for i in sorted(left_out)[:8]) + (" ..." if len(left_out) > 8 else "")
+        notes.append(
+            f"{len(left_out)} instances of object-goal categories are no target: no reachable goal "
+            f"viewpoint (instance {listed})"
+        )
     summary = SceneSummary(
         scene_id=source.scene_id,
         objects=len(source.objects),
@@ -440,6 +464,7 @@ def build_scene(
         subtasks=dict(subtasks),
         skipped_frames=dict(source.skipped_frames),
         notes=(*source.notes, *notes),
+        dropped_targets=len(left_out) + source.dropped_targets,
     )
     return lines, summary
 

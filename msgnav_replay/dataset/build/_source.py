@@ -169,3 +169,5 @@ class SceneSource:
     """Recorded frames not imported, by reason."""
     episodes: tuple[GivenEpisode, ...] | None = None
     """The source's own episodes (no recording then); None: planned from the annotations."""
+    dropped_targets: int = 0
+    """Instances the source left out of its episodes' object goals (no goal view point on the floor)."""

@@ -10,7 +10,9 @@ n . (c - p) > 0, and it is *seen* when the segment c -> p is unoccluded and p
 lies in the vertical field of view the agent can reach by turning (between
 looking straight down and pitch + vfov / 2). The visible fraction is
 seen / facing; a candidate is a viewpoint when it reaches ``visible_fraction``
-(relaxed to 0.35 if no candidate does). This is independent of VVD.
+(relaxed to 0.35 if no candidate does). This is independent of VVD. The nav map is one connected
+region (``navigable_floor``), so every viewpoint is reachable: an object in a corner cut off by furniture
+has none, and is no target of a goal.
 """
 
 from __future__ import annotations

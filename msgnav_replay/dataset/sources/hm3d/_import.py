@@ -12,18 +12,20 @@ before anything is converted. Then, one scene at a time (:func:`scene_sources`):
   scene (``<hash>``, or ``<hash>-floor<k>`` counted from the lowest when there are several) whose nav map
   is built from the mesh at the floor found near its starts;
 - episodes (id ``<hash>-<index>``: goat-bench replaces ``episode_id`` by the index in its file) keep their
-  subtasks in order: object goals target every instance of their category, description and image goals
-  their instance; goal viewpoints are the goals' view points (children categories' too, as goat-bench
-  measures success to them) on the storey's floor, at its height; image goals are rendered from the goal's
-  own camera. Dropped and counted: episodes goat-bench drops on load (a description over 55 words), and
-  subtasks whose description is null, whose goals have no view points, whose view points all lie on
-  another floor or whose targets are painted nowhere on the mesh; episodes left with no subtask.
+  subtasks in order: object goals target the instances of their category (and children categories) that have
+  view points on the storey's floor, as GOAT-Bench keeps only instances with view points (the others counted),
+  description and image goals their instance; goal viewpoints are the goals' view points (children categories'
+  too, as goat-bench measures success to them) on the storey's floor, at its height; image goals are rendered
+  from the goal's own camera. Dropped and counted: episodes goat-bench drops on load (a description over 55
+  words), and subtasks whose description is null, whose goals have no view points, whose view points all lie
+  on another floor or whose targets are painted nowhere on the mesh; episodes left with no subtask.
 """
 
 from __future__ import annotations
 
+import functools
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from zlib import crc32
@@ -33,13 +35,15 @@ import numpy as np
 from ...build import (
     BuildError,
     BuildSummary,
+    BuildUnit,
+    FrameEvents,
     GivenEpisode,
     GivenSubtask,
     ObjectAnnotation,
     SceneSource,
-    SceneSummary,
     SourceError,
-    build_dataset,
+    UnitResult,
+    build_units,
     is_structure,
     navmap_from_mesh,
 )
@@ -150,11 +154,22 @@ class _Dropped:
 
     episodes: Counter
     subtasks: Counter
+    instances: set[int]
+    """Instances of object goals' categories painted on the mesh but no target: no view point on the
+    floor."""
 
     def notes(self) -> list[str]:
-        return [f"{n} episodes dropped: {why}" for why, n in sorted(self.episodes.items())] + [
+        notes = [f"{n} episodes dropped: {why}" for why, n in sorted(self.episodes.items())] + [
             f"{n} subtasks dropped: {why}" for why, n in sorted(self.subtasks.items())
         ]
+        if self.instances:
+            listed = ", ".join(str(i) for i in sorted(self.instances)[:_LISTED])
+            more = " ..." if len(self.instances) > _LISTED else ""
+            notes.append(
+                f"{len(self.instances)} instances of object goals' categories are no target: no view point "
+                f"on the episode's floor (instance {listed}{more})"
+            )
+        return notes
 
 
 def given_subtask(
@@ -164,18 +179,26 @@ def given_subtask(
     scene: HM3DScene,
     objects: dict[int, ObjectAnnotation],
     floor_y: float,
+    dropped: _Dropped,
 ) -> GivenSubtask | str:
-    """Subtask ``index`` of the episode on a storey whose floor is at ``floor_y``, or why it is dropped."""
+    """Subtask ``index`` of the episode on a storey whose floor is at ``floor_y``, or why it is dropped.
+    An object goal targets the instances with a view point on the floor (as GOAT-Bench keeps only
+    instances with view points); the category's other instances are counted in ``dropped``."""
     resolved = resolve_subtask(goat.content, episode, index, scene.table)
     if resolved.goal_type == "description" and resolved.text is None:
         return "its description text is null"
     if len(resolved.viewpoints) == 0:
         return "its goals have no view points"
-    on_floor = resolved.viewpoints[np.abs(resolved.viewpoints[:, 1] - floor_y) <= STOREY_TOLERANCE]
+    kept = np.abs(resolved.viewpoints[:, 1] - floor_y) <= STOREY_TOLERANCE
+    on_floor = resolved.viewpoints[kept]
     if len(on_floor) == 0:
         return "its view points are on another floor than the episode's start"
     if resolved.goal_type == "object":
-        targets = tuple(i for i, o in objects.items() if o.category == resolved.category)
+        viewed = {int(i) for i in resolved.viewpoint_targets[kept]}
+        targets = tuple(i for i in sorted(viewed) if i in objects)
+        dropped.instances.update(
+            i for i, o in objects.items() if o.category == resolved.category and i not in viewed
+        )
     else:
         targets = tuple(i for i in resolved.target_ids if i in objects)
     if not targets:
@@ -206,7 +229,7 @@ def _storey_episodes(
             continue
         subtasks = []
         for k in range(len(episode.tasks)):
-            subtask = given_subtask(goat, episode, k, scene, objects, floor_y)
+            subtask = given_subtask(goat, episode, k, scene, objects, floor_y, dropped)
             if isinstance(subtask, str):
                 dropped.subtasks[subtask] += 1
             else:
@@ -228,7 +251,7 @@ def scene_sources(goat: GoatScene, config: GoatHM3DConfig) -> list[SceneSource]:
     objects = scene_objects(scene, goat)
     by_id = {o.instance_id: o for o in objects}
     kept = [e for e in goat.episodes if not exceeds_description_limit(goat.content, e)]
-    dropped = _Dropped(Counter(), Counter())
+    dropped = _Dropped(Counter(), Counter(), set())
     if len(kept) < len(goat.episodes):
         dropped.episodes["a description has more than 55 words (goat-bench drops them)"] = len(
             goat.episodes
@@ -257,6 +280,7 @@ def scene_sources(goat: GoatScene, config: GoatHM3DConfig) -> list[SceneSource]:
             navmap=navmap,
             notes=(*(notes if k == 0 else ()), f"floor at height {navmap.floor_y:.2f} m"),
             episodes=tuple(episodes),
+            dropped_targets=len(dropped.instances) if k == 0 else 0,
         )
         for k, (scene_id, navmap, episodes) in enumerate(storey_scenes)
     ]
@@ -279,23 +303,23 @@ def import_goat_hm3d(
     config: GoatHM3DConfig,
     *,
     overwrite: bool = False,
-    progress: Callable[[SceneSummary], None] | None = None,
-    frame_progress: Callable[[str, int, int], None] | None = None,
+    workers: int = 1,
+    progress: Callable[[UnitResult], None] | None = None,
+    frame_events: FrameEvents | None = None,
 ) -> BuildSummary:
-    """Convert opened scenes (:func:`open_goat_hm3d`) into a dataset at ``out_dir``, one scene at a time."""
-
-    def sources() -> Iterator[SceneSource]:
-        for goat in scenes:
-            yield from scene_sources(goat, config)
-
+    """Convert opened scenes (:func:`open_goat_hm3d`) into a dataset at ``out_dir``, each scene a unit of a
+    resumable build (``build_units``: ``workers`` scenes at once, each in its own process when more than
+    one; a scene converted before with the same settings is kept)."""
+    units = [BuildUnit(goat.scene_hash, functools.partial(scene_sources, goat, config)) for goat in scenes]
     names = ", ".join(goat.scene_hash for goat in scenes)
-    return build_dataset(
+    return build_units(
         out_dir,
-        sources(),
+        units,
         config,
         license="HM3D and GOAT-Bench terms of use (the scenes' and episodes' licences apply to this dataset)",
         origin=f"GOAT-Bench {config.split} episodes on HM3D scenes {names}, imported by msgnav-replay",
         overwrite=overwrite,
+        workers=workers,
         progress=progress,
-        frame_progress=frame_progress,
+        frame_events=frame_events,
     )

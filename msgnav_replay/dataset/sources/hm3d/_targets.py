@@ -40,6 +40,8 @@ class ResolvedSubtask:
     """semantic.txt ids of the instances that satisfy the goal, ascending."""
     viewpoints: np.ndarray
     """float64 [N, 3] every target goal's view-point positions (agent base on the floor, world frame)."""
+    viewpoint_targets: np.ndarray
+    """int64 [N] the target instance each view point is of."""
     text: str | None
     """The description (description goals; None when the file's ``lang_desc`` is null)."""
     image_goal: ImageGoal | None
@@ -73,11 +75,13 @@ def resolve_subtask(
                     field=f"goals[{goal_key(episode.scene_id, goal.object_category)!r}]",
                 )
     viewpoints = [vp.position for goal in goals for vp in goal.view_points]
+    viewpoint_targets = [goal.semantic_id for goal in goals for _ in goal.view_points]
     return ResolvedSubtask(
         goal_type=task.goal_type,
         category=task.category,
         target_ids=tuple(sorted({goal.semantic_id for goal in goals})),
         viewpoints=np.array(viewpoints, dtype=np.float64).reshape(-1, 3),
+        viewpoint_targets=np.array(viewpoint_targets, dtype=np.int64),
         text=goals[0].lang_desc if task.goal_type == "description" else None,
         image_goal=goals[0].image_goals[task.image_index] if task.image_index is not None else None,
     )

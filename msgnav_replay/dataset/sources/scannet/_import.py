@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Iterator, Sequence
+import functools
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from ...build import BuildSummary, SceneSource, SceneSummary, SourceError, build_dataset
+from ...build import BuildSummary, BuildUnit, SceneSource, SourceError, UnitResult, build_units
 from ._annotation import read_label_map
 from ._config import ScanNetConfig
 from ._scan import ScanNetScan, open_scan, scan_id_of
@@ -43,28 +44,35 @@ def import_scannet(
     *,
     label_map: Path | None = None,
     overwrite: bool = False,
-    progress: Callable[[SceneSummary], None] | None = None,
+    workers: int = 1,
+    progress: Callable[[UnitResult], None] | None = None,
 ) -> BuildSummary:
-    """Convert checked scans (:func:`open_scans`) into a dataset at ``out_dir`` at the config's image size;
-    categories through the label map TSV when given."""
+    """Convert checked scans (:func:`open_scans`) into a dataset at ``out_dir`` at the config's image size,
+    categories through the label map TSV when given; each scan a unit of a resumable build
+    (``build_units``: ``workers`` scans at once; a scan converted before with the same settings is kept)."""
     mapping = read_label_map(label_map) if label_map is not None else None
-    size = (config.width, config.height)
-
-    def sources() -> Iterator[SceneSource]:
-        for scan in scans:
-            source = scan.scene_source(size, mapping, config.station_window)
-            if mapping is None:
-                note = "no label map (--label-map): categories are the raw annotation labels"
-                source = dataclasses.replace(source, notes=(note, *source.notes))
-            yield source
-
+    units = [
+        BuildUnit(scan.scan_id, functools.partial(scan_sources, scan, config, mapping)) for scan in scans
+    ]
     names = ", ".join(scan.scan_id for scan in scans)
-    return build_dataset(
+    return build_units(
         out_dir,
-        sources(),
+        units,
         config,
         license="ScanNet Terms of Use (the scans' licence applies to this dataset)",
         origin=f"ScanNet v2 scans {names}, imported by msgnav-replay, seed {config.seed}",
         overwrite=overwrite,
+        workers=workers,
         progress=progress,
     )
+
+
+def scan_sources(
+    scan: ScanNetScan, config: ScanNetConfig, mapping: dict[str, str] | None
+) -> list[SceneSource]:
+    """The scan as the pipeline takes it, at the config's image size (a note when there is no label map)."""
+    source = scan.scene_source((config.width, config.height), mapping, config.station_window)
+    if mapping is None:
+        note = "no label map (--label-map): categories are the raw annotation labels"
+        source = dataclasses.replace(source, notes=(note, *source.notes))
+    return [source]
