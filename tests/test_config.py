@@ -183,6 +183,7 @@ def test_a_protocol_profile_is_a_shipped_file_under_its_name_or_a_path(tmp_path)
     with pytest.raises(ConfigError, match="no such profile .*shipped: .*msgnav-code"):
         load_config(protocol="nonesuch")
 
+
 def declares_range_or_choices(info) -> bool:
     """A bool, a Literal (with or without None), or a type with annotated_types bounds (a range)."""
     union = typing.get_origin(info.annotation) in (typing.Union, types.UnionType)
