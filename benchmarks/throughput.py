@@ -1,11 +1,19 @@
 """Throughput against a slow VLM: a whole ``eval`` run's wall time against its latency floor.
 
 A latency server started here on 127.0.0.1 (an OpenAI-compatible chat-completions endpoint) answers every
-request after ``--latency`` seconds, by a fixed policy read from the prompt's text: kss_select the first
-listed object id; find_target "Object <id>" for the first listed object whose category the target line
-names, else "Continue Exploration"; explore_frontier the first frontier shown; verify "Yes". For each
-concurrency N, ``msgnav-replay eval DATASET --model openai/latency-vlm --api-base URL --concurrency N
---cache off`` runs in a subprocess (the model goes through litellm's HTTP path, as a hosted one would), and:
+request after ``--latency`` seconds, by a policy read from the prompt's text (``--policy``, both by default):
+
+- ``fixed``: kss_select the first listed object id; find_target "Object <id>" for the first listed object
+  whose category the target line names, else "Continue Exploration"; explore_frontier the first frontier
+  shown; verify "Yes" (a competent model: episodes end soon);
+- ``hash``: every choice drawn from the sha256 of the prompt text, as an unpredictable model answers:
+  kss_select each listed id kept by one bit; find_target one of the listed objects or "Continue
+  Exploration"; explore_frontier one of the frontiers shown; verify "Yes" or "No".
+
+Each run has a reply cache folder of its own (``--cache off`` asks every reply; the replay cache starts
+empty). For each policy and concurrency N, ``msgnav-replay eval DATASET --model openai/latency-vlm
+--api-base URL --concurrency N --cache off`` runs in a subprocess (the model goes through litellm's HTTP
+path, as a hosted one would), and:
 
     floor_s = max(requests * latency / N, longest episode's requests * latency)
     efficiency = floor_s / wall_s
@@ -14,15 +22,18 @@ concurrency N, ``msgnav-replay eval DATASET --model openai/latency-vlm --api-bas
 where ``requests`` are counted by the server (and must equal the run's ``vlm_requests``), and ``wall_s``
 is the subprocess's wall time, start-up and report included. The target is efficiency >= 0.8.
 
-    python benchmarks/throughput.py [DATASET] [--latency 2] [--concurrency 8 16 32] [-- EXTRA EVAL OPTIONS]
-    RESULT latency_s=<f> concurrency=<n> requests=<n> wall_s=<f> floor_s=<f> efficiency=<f>
-           rss_mb_per_episode=<f>          (one line per concurrency)
+    python benchmarks/throughput.py [DATASET] [--latency 2] [--concurrency 8 16 32] [--policy fixed hash]
+        [-- EXTRA EVAL OPTIONS, e.g. --limit 8 for a shorter run]
+    RESULT policy=<name> latency_s=<f> concurrency=<n> requests=<n> wall_s=<f> floor_s=<f> efficiency=<f>
+           rss_mb_per_episode=<f>          (one line per policy and concurrency)
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import re
 import subprocess
 import sys
@@ -63,11 +74,33 @@ def fixed_policy_answer(text: str) -> str:
     return f"Frontier {frontiers[0] if frontiers else 1}"
 
 
-class LatencyServer:
-    """``with LatencyServer(2.0) as server: ... server.base_url ... server.requests``"""
+def hash_policy_answer(text: str) -> str:
+    """The answer to a prompt drawn from its sha256 (see the module docstring): the same prompt, the same
+    answer; any two prompts, unrelated ones."""
+    digest = int.from_bytes(hashlib.sha256(text.encode()).digest(), "big")
+    if "Select the objects that are most informative" in text:
+        listed = re.findall(r"^(\d+): ", text, re.M)
+        kept = [object_id for bit, object_id in enumerate(listed) if digest >> (bit % 256) & 1]
+        return "\n".join(kept) or "none"
+    if "has the target been found" in text:
+        listed = re.findall(r"^Object (\d+): ", text, re.M)
+        choice = digest % (len(listed) + 1)
+        return f"Object {listed[choice - 1]}" if choice else "Continue Exploration"
+    if "do these observations show the target" in text:
+        return "Yes" if digest & 1 else "No"
+    frontiers = re.findall(r"^Image \d+: Frontier (\d+)", text, re.M)
+    return f"Frontier {frontiers[digest % len(frontiers)] if frontiers else 1}"
 
-    def __init__(self, latency_s: float) -> None:
+
+POLICIES = {"fixed": fixed_policy_answer, "hash": hash_policy_answer}
+
+
+class LatencyServer:
+    """``with LatencyServer(2.0, policy) as server: ... server.base_url ... server.requests``"""
+
+    def __init__(self, latency_s: float, policy=fixed_policy_answer) -> None:
         self.latency_s = latency_s
+        self.policy = policy
         self.requests = 0
         self._lock = threading.Lock()
         self._server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler_class())
@@ -92,7 +125,7 @@ class LatencyServer:
                 with server._lock:
                     server.requests += 1
                 time.sleep(server.latency_s)
-                text = fixed_policy_answer(prompt_text(body))
+                text = server.policy(prompt_text(body))
                 payload = json.dumps(
                     {
                         "id": "chatcmpl-latency",
@@ -146,12 +179,13 @@ def tree_rss_mb(pid: int) -> float:
     return total / 1024.0
 
 
-def run_eval(command: list[str], log: Path) -> tuple[float, float]:
-    """Run ``command``, its output into ``log``; (wall seconds, peak RSS MB of its process tree). Raises on
-    a non-zero exit."""
+def run_eval(command: list[str], log: Path, *, cache_dir: Path) -> tuple[float, float]:
+    """Run ``command`` with ``cache_dir`` as its cache folder, its output into ``log``; (wall seconds, peak
+    RSS MB of its process tree). Raises on a non-zero exit."""
+    env = {**os.environ, "MSGNAV_CACHE_DIR": str(cache_dir)}
     with log.open("w") as output:
         started = time.perf_counter()
-        process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT, env=env)
         peak = 0.0
         while process.poll() is None:
             peak = max(peak, tree_rss_mb(process.pid))
@@ -176,44 +210,45 @@ def main() -> None:
     parser.add_argument("dataset", nargs="?", default=str(ROOT / "datasets" / "sample"))
     parser.add_argument("--latency", type=float, default=2.0, help="seconds before every answer")
     parser.add_argument("--concurrency", type=int, nargs="+", default=[8, 16, 32])
+    parser.add_argument("--policy", nargs="+", choices=sorted(POLICIES), default=["fixed", "hash"])
     parser.add_argument("extra", nargs="*", help="more eval options, after --")
     args = parser.parse_args()
     eval_bin = str(Path(sys.executable).parent / "msgnav-replay")
-    with LatencyServer(args.latency) as server, tempfile.TemporaryDirectory() as folder:
-        for concurrency in args.concurrency:
-            run = Path(folder) / f"c{concurrency}"
-            before = server.requests
-            command = [
-                eval_bin,
-                "eval",
-                args.dataset,
-                "--model",
-                MODEL,
-                "--api-base",
-                server.base_url,
-                "--cache",
-                "off",
-                "--out",
-                str(run),
-                "--quiet",
-                "--concurrency",
-                str(concurrency),
-                *args.extra,
-            ]
-            wall, peak_mb = run_eval(command, Path(folder) / f"c{concurrency}.log")
-            per_episode = episode_requests(run)
-            requests = sum(per_episode.values())
-            if requests != server.requests - before:
-                raise RuntimeError(
-                    f"the run counts {requests} requests, the server {server.requests - before}"
-                )
-            floor = max(requests * args.latency / concurrency, max(per_episode.values()) * args.latency)
-            print(
-                f"RESULT latency_s={args.latency:g} concurrency={concurrency} requests={requests} "
-                f"wall_s={wall:.1f} floor_s={floor:.1f} efficiency={floor / wall:.3f} "
-                f"rss_mb_per_episode={peak_mb / concurrency:.0f}",
-                flush=True,
-            )
+    with tempfile.TemporaryDirectory() as folder:
+        for policy in args.policy:
+            with LatencyServer(args.latency, POLICIES[policy]) as server:
+                for concurrency in args.concurrency:
+                    measure(
+                        server, policy, concurrency, args, eval_bin, Path(folder) / f"{policy}-c{concurrency}"
+                    )
+
+
+def measure(server: LatencyServer, policy: str, concurrency: int, args, eval_bin: str, run: Path) -> None:
+    """One run at ``concurrency`` in flight against ``server``; prints its RESULT line."""
+    before = server.requests
+    command = [eval_bin, "eval", args.dataset, "--model", MODEL, "--api-base", server.base_url]
+    command += [
+        "--cache",
+        "off",
+        "--out",
+        str(run),
+        "--quiet",
+        "--concurrency",
+        str(concurrency),
+        *args.extra,
+    ]
+    wall, peak_mb = run_eval(command, run.with_suffix(".log"), cache_dir=run.with_suffix(".cache"))
+    per_episode = episode_requests(run)
+    requests = sum(per_episode.values())
+    if requests != server.requests - before:
+        raise RuntimeError(f"the run counts {requests} requests, the server {server.requests - before}")
+    floor = max(requests * args.latency / concurrency, max(per_episode.values()) * args.latency)
+    print(
+        f"RESULT policy={policy} latency_s={args.latency:g} concurrency={concurrency} requests={requests} "
+        f"wall_s={wall:.1f} floor_s={floor:.1f} efficiency={floor / wall:.3f} "
+        f"rss_mb_per_episode={peak_mb / concurrency:.0f}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

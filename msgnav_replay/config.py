@@ -363,6 +363,11 @@ class MSGNavConfig:
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     vvd: VVDConfig = field(default_factory=VVDConfig)
     seed: int = 0
+    replay_cache: bool = True
+    """Reuse the work that does not depend on the VLM's replies (a frame's lifted detections, its part of the
+    explored map, the ground truth it shows): computed once per run in memory and kept on disk beside the
+    reply cache for later runs (``replay/`` in its folder; ``cache stats``, ``cache prune --replay``).
+    Results are identical either way; false computes everything every time."""
 
     def to_dict(self) -> dict[str, Any]:
         """{section: {key: value}} and the top-level keys, as :func:`config_from_dict` reads them back."""

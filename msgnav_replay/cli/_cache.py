@@ -4,7 +4,8 @@ The folder is ``--cache-dir``, else $MSGNAV_CACHE_DIR, else the per-user cache f
 (``~/.cache/msgnav-replay`` on Linux): the same whichever folder a command runs from.
 ``prune`` removes entries by age (``--older-than DAYS``), template and/or model (all given filters must
 match), never those a run folder's calls used (``--keep-run RUN``, alone: everything else); ``clear``
-removes everything.
+removes everything. The replay cache (per-frame work, ``replay/`` in the same folder) is shown by
+``stats``, pruned by ``prune --replay`` (by age, or all of it) and emptied by ``clear`` too.
 """
 
 from __future__ import annotations
@@ -55,8 +56,9 @@ def stats(cache_dir: str | None, as_json: bool) -> None:
 
     with _open(cache_dir) as reply_cache:
         summary = reply_cache.stats()
+    replay = _replay_stats(cache_dir)
     if as_json:
-        click.echo(json.dumps(asdict(summary), indent=2, sort_keys=True))
+        click.echo(json.dumps({**asdict(summary), "replay": replay}, indent=2, sort_keys=True))
         return
     click.echo(f"cache       {summary.directory}  ({cache_dir_origin(cache_dir)[1]})")
     click.echo(f"entries     {summary.entries}  ({summary.size_bytes / 1e6:.2f} MB)")
@@ -69,6 +71,23 @@ def stats(cache_dir: str | None, as_json: bool) -> None:
     for title, counts in (("template", summary.by_template), ("model", summary.by_model)):
         for name, count in counts.items():
             click.echo(f"{title:<11} {name}: {count}")
+    click.echo(f"replay      {replay['entries']} frame entries  ({replay['size_bytes'] / 1e6:.2f} MB)")
+
+
+def _replay_cache(cache_dir: str | None):
+    """The replay cache beside the reply cache in ``cache_dir`` (see ``_open`` for the folder)."""
+    from ..replay import ReplayCache, replay_cache_folder
+    from ..vlm import cache_dir_origin
+
+    return ReplayCache(replay_cache_folder(cache_dir_origin(cache_dir)[0]))
+
+
+def _replay_stats(cache_dir: str | None) -> dict:
+    replay_cache = _replay_cache(cache_dir)
+    try:
+        return asdict(replay_cache.stats())
+    finally:
+        replay_cache.close()
 
 
 @cache.command()
@@ -80,7 +99,10 @@ def clear(cache_dir: str | None, yes: bool) -> None:
         if not yes:
             click.confirm(f"Remove every entry of {reply_cache.directory}?", abort=True)
         removed = reply_cache.clear()
-    click.echo(f"removed {removed} entries")
+    replay_cache = _replay_cache(cache_dir)
+    replay_removed = replay_cache.prune()
+    replay_cache.close()
+    click.echo(f"removed {removed} entries and {replay_removed} replay entries")
 
 
 @cache.command()
@@ -95,14 +117,30 @@ def clear(cache_dir: str | None, yes: bool) -> None:
     type=click.Path(exists=True, file_okay=False),
     help="Keep every entry this run folder's calls used (repeatable; alone: remove all others).",
 )
+@click.option(
+    "--replay",
+    is_flag=True,
+    help="Prune the replay cache (per-frame work) instead: entries stored more than --older-than DAYS ago, "
+    "or all of them.",
+)
 def prune(
     cache_dir: str | None,
     older_than: float | None,
     template: str | None,
     model: str | None,
     keep_runs: tuple[str, ...],
+    replay: bool,
 ) -> None:
     """Remove the entries matching every given filter (at least one filter or --keep-run is needed)."""
+    if replay:
+        if template is not None or model is not None or keep_runs:
+            raise click.UsageError("--replay takes only --older-than (its entries have no template or model)")
+        replay_cache = _replay_cache(cache_dir)
+        older_than_s = None if older_than is None else older_than * SECONDS_PER_DAY
+        removed = replay_cache.prune(older_than_s=older_than_s)
+        replay_cache.close()
+        click.echo(f"removed {removed} replay entries")
+        return
     if older_than is None and template is None and model is None and not keep_runs:
         raise click.UsageError("give at least one of --older-than, --template, --model, --keep-run")
     keep = _run_cache_keys(keep_runs) if keep_runs else None

@@ -3,12 +3,13 @@
 from ._association import majority, point_overlap, point_overlap_reference, semantic_similarity
 from ._builder import GraphBuilder
 from ._io import GraphFileError, load_graph, save_graph
-from ._lifting import LiftedDetection, automatic_stride, crop_intrinsics, frame_problem
+from ._lifting import LiftedDetection, LiftedFrame, automatic_stride, crop_intrinsics, frame_problem
 from ._m3dsg import Pair, SceneGraph, ordered_pair
 from ._objects import GraphObject
 from ._picture import render_top_down, save_top_down
 from ._stats import (
     AssociationQuality,
+    GroundTruthMatcher,
     association_quality,
     count_instance_views,
     graph_statistics,
@@ -22,7 +23,9 @@ __all__ = [
     "GraphBuilder",
     "GraphFileError",
     "GraphObject",
+    "GroundTruthMatcher",
     "LiftedDetection",
+    "LiftedFrame",
     "Pair",
     "SceneGraph",
     "association_quality",

@@ -18,14 +18,14 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ..config import GraphConfig, PerceptionConfig, RoomSource
 from ..dataset import Frame
 from ..perception import Detection, Perception, RoomRecogniser, extend_vocabulary, frame_room, with_rooms
 from ._association import match_detections, merge_detection, merge_overlapping, stale_objects
 from ._edges import add_frame_edges
-from ._lifting import LiftedDetection, frame_problem, lift_detection
+from ._lifting import LiftedDetection, LiftedFrame, frame_problem, lift_detections
 from ._m3dsg import SceneGraph
 
 logger = logging.getLogger(__name__)
@@ -76,15 +76,30 @@ class GraphBuilder:
         association).
 
         A frame already integrated is not integrated again (its objects are returned)."""
+        return self.add_lifted(frame.frame_id, lambda: self.lift_frame(frame))
+
+    def lift_frame(self, frame: Frame) -> LiftedFrame:
+        """What a frame brings before association: its detections of the current vocabulary, with rooms,
+        lifted to world points. A function of the frame, the perception and graph configuration and the
+        vocabulary alone (not of the graph), so a replay may reuse it (``replay._replay_cache``)."""
+        problem = frame_problem(frame)
+        if problem is not None:
+            return LiftedFrame(problem=problem)
+        return lift_detections(frame, self._detect(frame), self.config)
+
+    def add_lifted(self, frame_id: int, lift: Callable[[], LiftedFrame]) -> list[int]:
+        """:meth:`add_frame` of a frame whose :meth:`lift_frame` ``lift`` gives (asked only when the frame
+        is not yet integrated)."""
         self.steps += 1
-        if frame.frame_id in self._integrated:
-            return self.objects_in_frame(frame.frame_id)
-        observed = self._observed(frame)
-        if observed is None:
+        if frame_id in self._integrated:
+            return self.objects_in_frame(frame_id)
+        lifted = lift()
+        if lifted.problem is not None:
+            self._warn(lifted.problem, frame_id)
             return []
-        detections = self._detect(observed)
-        object_ids = self._integrate(observed, detections, already_detected=set())
-        self._mark_integrated(frame.frame_id)
+        self._count(lifted, frame_id)
+        object_ids = self._associate(frame_id, lifted.detections, already_detected=set())
+        self._mark_integrated(frame_id)
         if self.config.merge_interval > 0 and self.steps % self.config.merge_interval == 0:
             remap = self.consolidate()
             object_ids = sorted({remap.get(i, i) for i in object_ids} & set(self.graph.objects))
@@ -96,12 +111,15 @@ class GraphBuilder:
         ids of the objects of those categories detected in the frame."""
         extend_vocabulary(self.graph.vocabulary, list(categories))
         wanted = {category.strip() for category in categories}
-        observed = self._observed(frame)
-        if observed is None:
+        problem = frame_problem(frame)
+        if problem is not None:
+            self._warn(problem, frame.frame_id)
             return []
-        detections = [d for d in self._detect(observed) if d.category in wanted]
+        detections = [d for d in self._detect(frame) if d.category in wanted]
+        lifted = lift_detections(frame, detections, self.config)
+        self._count(lifted, frame.frame_id)
         already = set(self.objects_in_frame(frame.frame_id))
-        object_ids = self._integrate(observed, detections, already_detected=already)
+        object_ids = self._associate(frame.frame_id, lifted.detections, already_detected=already)
         self._mark_integrated(frame.frame_id)
         return object_ids
 
@@ -129,11 +147,10 @@ class GraphBuilder:
             self.graph.remove_object(object_id)
         return merge_overlapping(self.graph, self.config)
 
-    def _integrate(
-        self, frame: Frame, detections: Sequence[Detection], already_detected: set[int]
+    def _associate(
+        self, frame_id: int, lifted: Sequence[LiftedDetection], already_detected: set[int]
     ) -> list[int]:
-        """Lift, associate and merge a frame's detections, then add the frame's edges; the ids detected."""
-        lifted = self._lift_all(frame, detections)
+        """Associate and merge a frame's lifted detections, then add the frame's edges; the ids detected."""
         targets = match_detections(lifted, self.graph.objects, self.config, reference=self.reference_overlap)
         detected: set[int] = set()
         for detection, target in zip(lifted, targets, strict=True):
@@ -141,37 +158,20 @@ class GraphBuilder:
                 self.graph,
                 detection,
                 target,
-                frame_id=frame.frame_id,
+                frame_id=frame_id,
                 step=self.steps,
                 already_detected=already_detected,
                 config=self.config,
             )
             detected.add(object_id)
-        add_frame_edges(self.graph, sorted(detected | already_detected), frame.frame_id, self.config)
+        add_frame_edges(self.graph, sorted(detected | already_detected), frame_id, self.config)
         return sorted(detected)
 
-    def _lift_all(self, frame: Frame, detections: Sequence[Detection]) -> list[LiftedDetection]:
-        """The detections that lift; the others counted (bad input in ``warnings``, by design in
-        ``filtered``)."""
-        lifted = []
-        for detection in detections:
-            result = lift_detection(frame, detection, self.config)
-            if isinstance(result, LiftedDetection):
-                lifted.append(result)
-            elif result.bad_input:
-                self._warn(result.reason, frame.frame_id)
-            else:
-                self.filtered[result.reason] += 1
-        return lifted
-
-    def _observed(self, frame: Frame) -> Frame | None:
-        """The frame, or None (counted) when it cannot be lifted. Frames come already observed (the sensor
-        model, ``perception.observe``, is applied once where a frame enters: the replay's world)."""
-        problem = frame_problem(frame)
-        if problem is not None:
-            self._warn(problem, frame.frame_id)
-            return None
-        return frame
+    def _count(self, lifted: LiftedFrame, frame_id: int) -> None:
+        """Count the detections that did not lift: bad input in ``warnings``, by design in ``filtered``."""
+        for reason in lifted.bad_input:
+            self._warn(reason, frame_id)
+        self.filtered.update(lifted.filtered)
 
     def _mark_integrated(self, frame_id: int) -> None:
         if frame_id not in self._integrated:

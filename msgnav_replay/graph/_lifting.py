@@ -11,6 +11,7 @@ raised; too few points after denoising is a rejection by design.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,19 @@ class Rejection:
     reason: str
     bad_input: bool
     """True for bad input (counted as a warning), False for a rejection by design (too few points)."""
+
+
+@dataclass(frozen=True)
+class LiftedFrame:
+    """A frame's detections lifted (:func:`lift_detections`), or why the frame cannot be lifted."""
+
+    problem: str | None = None
+    """Why the frame cannot be lifted (:func:`frame_problem`); then nothing else is set."""
+    detections: tuple[LiftedDetection, ...] = ()
+    bad_input: tuple[str, ...] = ()
+    """The reasons of the detections rejected as bad input, in detection order (counted as warnings)."""
+    filtered: tuple[str, ...] = ()
+    """The reasons of the detections rejected by design (too few points), in detection order."""
 
 
 def frame_problem(frame: Frame) -> str | None:
@@ -136,3 +150,16 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     return LiftedDetection(
         points, detection.category, float(detection.confidence), feature, detection.room, box
     )
+
+
+def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
+    """:func:`lift_detection` of each detection (frame already checked by :func:`frame_problem`): those
+    that lift, in order, and the reasons of those that do not."""
+    lifted, bad_input, filtered = [], [], []
+    for detection in detections:
+        result = lift_detection(frame, detection, config)
+        if isinstance(result, LiftedDetection):
+            lifted.append(result)
+        else:
+            (bad_input if result.bad_input else filtered).append(result.reason)
+    return LiftedFrame(detections=tuple(lifted), bad_input=tuple(bad_input), filtered=tuple(filtered))

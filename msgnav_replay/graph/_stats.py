@@ -7,7 +7,7 @@ never feeds back into association.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,18 +22,42 @@ def match_to_ground_truth(
     """Graph object -> the ground-truth instance whose box (padded by ``padding`` m) holds more than half of
     the object's points; when several do (a pillow inside a bed's box), the smallest box; None when none
     does."""
-    if not scene_objects:
-        return {object_id: None for object_id in sorted(graph.objects)}
-    instance_ids = np.array(sorted(scene_objects))
-    mins = np.stack([scene_objects[i].bbox_min for i in instance_ids]) - padding
-    maxs = np.stack([scene_objects[i].bbox_max for i in instance_ids]) + padding
-    volumes = np.prod(maxs - mins, axis=1)
-    matches: dict[int, int | None] = {}
-    for object_id in sorted(graph.objects):
-        points = graph.objects[object_id].points.astype(np.float64)
-        if len(points) == 0:
-            matches[object_id] = None
-            continue
+    return GroundTruthMatcher(scene_objects, padding=padding).match(graph)
+
+
+class GroundTruthMatcher:
+    """:func:`match_to_ground_truth` over a graph that grows: an object's match is worked out again only
+    when its points change (``GraphObject.set_points`` gives it a new array; they are never changed in
+    place), so asking at every step costs the objects that changed since the last time."""
+
+    def __init__(self, scene_objects: Mapping[int, ObjectRecord], *, padding: float = 0.05):
+        self._empty = not scene_objects
+        self._instance_ids = np.array(sorted(scene_objects))
+        if not self._empty:
+            self._mins = np.stack([scene_objects[i].bbox_min for i in self._instance_ids]) - padding
+            self._maxs = np.stack([scene_objects[i].bbox_max for i in self._instance_ids]) + padding
+            self._volumes = np.prod(self._maxs - self._mins, axis=1)
+        self._known: dict[int, tuple[np.ndarray, int | None]] = {}
+        """Object id -> (the points it was matched with, its match)."""
+
+    def match(self, graph: SceneGraph) -> dict[int, int | None]:
+        matches: dict[int, int | None] = {}
+        for object_id in sorted(graph.objects):
+            points = graph.objects[object_id].points
+            known = self._known.get(object_id)
+            if known is None or known[0] is not points:
+                known = (points, self._match_points(points))
+                self._known[object_id] = known
+            matches[object_id] = known[1]
+        for gone in self._known.keys() - matches.keys():
+            del self._known[gone]
+        return matches
+
+    def _match_points(self, points: np.ndarray) -> int | None:
+        if self._empty or len(points) == 0:
+            return None
+        points = points.astype(np.float64)
+        mins, maxs = self._mins, self._maxs
         # Only boxes that intersect the object's own bounding box can hold most of its points.
         touching = np.flatnonzero(np.all((mins <= points.max(axis=0)) & (maxs >= points.min(axis=0)), axis=1))
         inside = np.all(
@@ -42,10 +66,8 @@ def match_to_ground_truth(
         )
         majority = touching[inside.mean(axis=0) > 0.5]
         if len(majority) == 0:
-            matches[object_id] = None
-            continue
-        matches[object_id] = int(instance_ids[majority[np.argmin(volumes[majority])]])
-    return matches
+            return None
+        return int(self._instance_ids[majority[np.argmin(self._volumes[majority])]])
 
 
 def count_instance_views(instance_images: Iterable[np.ndarray], min_pixels: int) -> Counter[int]:

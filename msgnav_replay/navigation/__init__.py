@@ -2,7 +2,7 @@
 the nav map, shortest paths over the station graph, and the Visibility-based Viewpoint Decision (VVD)."""
 
 from ._any_angle import GoalDistance, geodesic_distance, polyline_length, shortest_path
-from ._explored import ExploredMap, depth_points, snap_to_voxels
+from ._explored import ExploredMap, FrameContribution, depth_points, snap_to_voxels
 from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, frontier_clusters, frontier_mask
 from ._geodesic import (
     DistanceField,
@@ -28,6 +28,7 @@ __all__ = [
     "UNKNOWN",
     "DistanceField",
     "ExploredMap",
+    "FrameContribution",
     "Frontier",
     "GoalDistance",
     "NoNavigableCellError",

@@ -26,12 +26,13 @@ from __future__ import annotations
 import logging
 from collections import Counter
 from collections.abc import Collection
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..config import NavigationConfig
 from ..dataset import Frame, FrameRecord, NavMap
-from ..perception import backproject, voxel_centres, voxel_keys
+from ..perception import backproject, index_centres, voxel_centres, voxel_indices, voxel_keys
 from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, best_view, frontier_clusters
 
 logger = logging.getLogger(__name__)
@@ -128,6 +129,75 @@ def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: floa
     return np.floor(samples[:, ::-1] / cell_size).astype(np.int64)
 
 
+class VoxelSet:
+    """A set of voxels given by packed keys (``perception.voxel_keys``), held as a boolean grid over the box
+    of those added so far, grown (by ``GROWTH`` voxels more on a side that grows) when a key falls outside
+    it: adding costs one pass over the keys, no sort, and :meth:`indices` come in key order, the order of
+    ``np.unique`` of the keys."""
+
+    GROWTH = 32
+
+    def __init__(self) -> None:
+        self._grid = np.zeros((0, 0, 0), dtype=bool)
+        self._low = np.zeros(3, dtype=np.int64)
+
+    def add(self, keys: np.ndarray) -> None:
+        if len(keys) == 0:
+            return
+        index = voxel_indices(keys)
+        low, high = index.min(axis=0), index.max(axis=0) + 1
+        grid_high = self._low + self._grid.shape
+        if self._grid.size == 0 or (low < self._low).any() or (high > grid_high).any():
+            self._grow(low, high)
+        self._grid[tuple((index - self._low).T)] = True
+
+    def _grow(self, low: np.ndarray, high: np.ndarray) -> None:
+        if self._grid.size == 0:
+            new_low, new_high = low, high
+        else:
+            grid_high = self._low + self._grid.shape
+            new_low = np.where(low < self._low, low - self.GROWTH, self._low)
+            new_high = np.where(high > grid_high, high + self.GROWTH, grid_high)
+        grid = np.zeros(tuple(int(n) for n in new_high - new_low), dtype=bool)
+        if self._grid.size:
+            start = self._low - new_low
+            stop = start + self._grid.shape
+            grid[start[0] : stop[0], start[1] : stop[1], start[2] : stop[2]] = self._grid
+        self._grid, self._low = grid, new_low
+
+    def indices(self) -> np.ndarray:
+        """int64 [N, 3] voxel indices (``perception.voxel_indices``) of the set, in key order."""
+        return np.argwhere(self._grid) + self._low
+
+    def __len__(self) -> int:
+        return int(np.count_nonzero(self._grid))
+
+
+@dataclass(frozen=True)
+class FrameContribution:
+    """What one frame adds to the explored map (:meth:`ExploredMap.contribution`)."""
+
+    skipped: str | None = None
+    """Why the frame adds nothing (no depth, a non-finite pose, a non-positive focal length), or None."""
+    voxel_keys: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Sorted unique packed keys of the scene voxels its surfaces fill."""
+    free_cells: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Sorted unique flat indices (row * cols + col) of the grid cells it marks free."""
+    occupied_cells: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """Sorted unique flat indices of the grid cells it marks occupied."""
+
+
+def unique_rows(cells: np.ndarray) -> np.ndarray:
+    """``np.unique(cells, axis=0)`` of int64 [n, 2] cells, by one sort of the keys (row - r0) * w +
+    (col - c0), w the columns' span: the keys order the cells as that does (by row, then column)."""
+    if len(cells) == 0:
+        return cells.reshape(0, 2)
+    low = cells.min(axis=0)
+    width = int(cells[:, 1].max() - low[1]) + 1
+    keys = np.unique((cells[:, 0] - low[0]) * width + (cells[:, 1] - low[1]))
+    return np.column_stack([keys // width + low[0], keys % width + low[1]])
+
+
 class ExploredMap:
     """What the agent has seen so far: occupancy on the floor, scene voxels, and the views it stored."""
 
@@ -139,11 +209,10 @@ class ExploredMap:
         self.shape = tuple(int(n) for n in np.ceil(extent / self.resolution - 1e-9))
         """(rows along z, cols along x) of the explored grid; cell [0, 0]'s corner is the nav map's origin."""
         self.origin = np.asarray(navmap.origin, dtype=np.float64)
-        self._free_hits = np.zeros(self.shape, dtype=np.int32)
-        self._occupied_hits = np.zeros(self.shape, dtype=np.int32)
-        self._voxel_keys = np.zeros(0, dtype=np.int64)
-        self._pending_keys: list[np.ndarray] = []
-        """Voxel keys of frames integrated since the last merge (merged on demand, not per frame)."""
+        self._free = np.zeros(self.shape, dtype=bool)
+        """Cells some frame marked free; ``_occupied`` those some frame marked occupied."""
+        self._occupied = np.zeros(self.shape, dtype=bool)
+        self._scene_voxels = VoxelSet()
         self.views: dict[int, StoredView] = {}
         """Integrated frames' viewpoints, by frame id (the candidates for frontier images)."""
         self.skipped: Counter[str] = Counter()
@@ -152,13 +221,15 @@ class ExploredMap:
     # -- integration ---------------------------------------------------------------------------------------
     def integrate(self, frame: Frame) -> bool:
         """Add one frame's depth to the grid and the scene voxels; False (counted, logged) if skipped."""
-        record = frame.record
+        return self.add(frame.record, self.contribution(frame))
+
+    def contribution(self, frame: Frame) -> FrameContribution:
+        """What one frame adds to the map (see the module docstring), or why it cannot add anything: a
+        function of the frame, the navigation configuration and the grid alone, so a replay may reuse it."""
         reason = _unusable(frame)
         if reason is not None:
-            self.skipped[reason] += 1
-            logger.warning("frame %s skipped by the explored map: %s", record.frame_id, reason)
-            return False
-        config = self.config
+            return FrameContribution(skipped=reason)
+        record, config = frame.record, self.config
         samples = sample_grid(
             frame.depth,
             record.intrinsics,
@@ -174,15 +245,28 @@ class ExploredMap:
         surface = surface_points(
             samples, footprint, spacing=config.surface_fill_spacing, max_stretch=config.surface_max_stretch
         )
-        self._pending_keys.append(np.unique(voxel_keys(surface, config.scene_voxel_size)))
-        if sum(len(k) for k in self._pending_keys) > 4 * len(self._voxel_keys) + 200_000:
-            self._merge_keys()
-        self._integrate_floor(record.pose[:3, 3], points)
+        free, occupied = self._floor_cells(record.pose[:3, 3], points)
+        return FrameContribution(
+            voxel_keys=np.unique(voxel_keys(surface, config.scene_voxel_size)),
+            free_cells=free,
+            occupied_cells=occupied,
+        )
+
+    def add(self, record: FrameRecord, contribution: FrameContribution) -> bool:
+        """Add a frame's :meth:`contribution`; False (counted, logged) when it was skipped."""
+        if contribution.skipped is not None:
+            self.skipped[contribution.skipped] += 1
+            logger.warning("frame %s skipped by the explored map: %s", record.frame_id, contribution.skipped)
+            return False
+        self._scene_voxels.add(contribution.voxel_keys)
+        self._free.flat[contribution.free_cells] = True
+        self._occupied.flat[contribution.occupied_cells] = True
         self.views[record.frame_id] = _stored_view(record)
         return True
 
-    def _integrate_floor(self, camera: np.ndarray, points: np.ndarray) -> None:
-        """Mark free and occupied cells from one frame's points (see the module docstring)."""
+    def _floor_cells(self, camera: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The flat indices of the grid cells one frame's points mark free and occupied (see the module
+        docstring), each sorted and unique."""
         height = points[:, 1] - self.navmap.floor_y
         floor = height < self.config.obstacle_height_min
         obstacle = ~floor & (height <= self.config.obstacle_height_max)
@@ -193,25 +277,26 @@ class ExploredMap:
         ends_xz = (ends[:, ::-1] + 0.5) * self.resolution
         passed = floor_cells_along(start_xz, ends_xz, self.resolution)
         camera_cell = np.floor(start_xz[::-1] / self.resolution).astype(np.int64)[None]
-        self._add_hits(self._free_hits, np.concatenate([floor_cells, passed, camera_cell]))
-        self._add_hits(self._occupied_hits, obstacle_cells)
+        free = self._flat_inside(np.concatenate([floor_cells, passed, camera_cell]))
+        return free, self._flat_inside(obstacle_cells)
 
     def _unique_cells(self, xz: np.ndarray) -> np.ndarray:
         """Unique int64 [n, 2] (row, col) grid cells of world (x, z) positions (may lie off the grid)."""
         cells = np.floor((xz - self.origin)[:, ::-1] / self.resolution).astype(np.int64)
-        return np.unique(cells, axis=0) if len(cells) else cells.reshape(0, 2)
+        return unique_rows(cells)
 
-    def _add_hits(self, hits: np.ndarray, cells: np.ndarray) -> None:
+    def _flat_inside(self, cells: np.ndarray) -> np.ndarray:
+        """Sorted unique flat indices (row * cols + col) of the (row, col) cells that lie on the grid."""
         inside = (cells >= 0).all(1) & (cells[:, 0] < self.shape[0]) & (cells[:, 1] < self.shape[1])
-        np.add.at(hits, (cells[inside, 0], cells[inside, 1]), 1)
+        return np.unique(cells[inside, 0] * self.shape[1] + cells[inside, 1])
 
     # -- queries -------------------------------------------------------------------------------------------
     @property
     def states(self) -> np.ndarray:
         """uint8 [rows, cols]: UNKNOWN (0), FREE (1) or OCCUPIED (2); occupied wins over free."""
         states = np.full(self.shape, UNKNOWN, dtype=np.uint8)
-        states[self._free_hits > 0] = FREE
-        states[self._occupied_hits > 0] = OCCUPIED
+        states[self._free] = FREE
+        states[self._occupied] = OCCUPIED
         return states
 
     def cell_to_world(self, cells: np.ndarray) -> np.ndarray:
@@ -220,15 +305,9 @@ class ExploredMap:
         xz = self.origin + (cells[:, ::-1] + 0.5) * self.resolution
         return np.column_stack([xz[:, 0], np.full(len(xz), self.navmap.floor_y), xz[:, 1]])
 
-    def _merge_keys(self) -> None:
-        if self._pending_keys:
-            self._voxel_keys = np.unique(np.concatenate([self._voxel_keys, *self._pending_keys]))
-            self._pending_keys = []
-
     def scene_points(self) -> np.ndarray:
-        """float32 [N, 3] voxel centres of everything seen (the VVD's scene cloud)."""
-        self._merge_keys()
-        return voxel_centres(self._voxel_keys, self.config.scene_voxel_size)
+        """float32 [N, 3] voxel centres of everything seen (the VVD's scene cloud), in key order."""
+        return index_centres(self._scene_voxels.indices(), self.config.scene_voxel_size)
 
     def frontiers(
         self, agent_position: np.ndarray, frames_seen: Collection[int] | None = None

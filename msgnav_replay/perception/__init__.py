@@ -3,11 +3,13 @@
 
 from ._lifting import (
     backproject,
+    index_centres,
     largest_cluster,
     lift_mask,
     mask_box,
     voxel_centres,
     voxel_downsample,
+    voxel_indices,
     voxel_keys,
 )
 from ._registry import (
@@ -42,7 +44,9 @@ __all__ = [
     "perception_source",
     "recognise_room",
     "room_affinity",
+    "index_centres",
     "voxel_centres",
+    "voxel_indices",
     "voxel_downsample",
     "voxel_keys",
     "with_rooms",

@@ -70,12 +70,21 @@ def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return (index[:, 0] << (2 * _KEY_BITS)) | (index[:, 1] << _KEY_BITS) | index[:, 2]
 
 
-def voxel_centres(keys: np.ndarray, voxel_size: float) -> np.ndarray:
-    """float32 [N, 3] centres (index + 0.5) * voxel of packed voxel keys (:func:`voxel_keys`)."""
+def voxel_indices(keys: np.ndarray) -> np.ndarray:
+    """int64 [N, 3] voxel indices floor(p / voxel_size) + offset of packed keys (:func:`voxel_keys`)."""
     keys = np.asarray(keys, dtype=np.int64)
-    index = np.stack(
+    return np.stack(
         [(keys >> (2 * _KEY_BITS)) & _KEY_MASK, (keys >> _KEY_BITS) & _KEY_MASK, keys & _KEY_MASK], 1
     )
+
+
+def voxel_centres(keys: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [N, 3] centres (index + 0.5) * voxel of packed voxel keys (:func:`voxel_keys`)."""
+    return index_centres(voxel_indices(keys), voxel_size)
+
+
+def index_centres(index: np.ndarray, voxel_size: float) -> np.ndarray:
+    """float32 [N, 3] centres of voxels by their :func:`voxel_indices`."""
     return ((index - _KEY_OFFSET + 0.5) * voxel_size).astype(np.float32)
 
 

@@ -7,6 +7,7 @@ run folder that :mod:`msgnav_replay.eval` defines.
 from ._episode import EpisodeReplay, NavGraphError
 from ._ground_truth import target_object_ids
 from ._logs import logs_above_progress_bar
+from ._replay_cache import ReplayCache, open_replay_cache, replay_cache_folder
 from ._route import episode_routes, route_stations, subtask_route
 from ._run import EvalInputError, EvalOptions, RunOutcome, run_evaluation
 from ._workers import EpisodeFailure
@@ -18,11 +19,14 @@ __all__ = [
     "EvalInputError",
     "EvalOptions",
     "NavGraphError",
+    "ReplayCache",
     "ReplayWorld",
     "RunOutcome",
     "episode_routes",
     "graph_builder",
     "logs_above_progress_bar",
+    "open_replay_cache",
+    "replay_cache_folder",
     "resolve_rooms",
     "route_stations",
     "run_evaluation",

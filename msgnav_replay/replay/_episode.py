@@ -34,6 +34,7 @@ import numpy as np
 from ..config import MSGNavConfig, ReplayMode
 from ..dataset import Dataset, Episode, Subtask
 from ..eval import EpisodeRecord, ExploredSnapshot, SubtaskResult, SubtaskTrace
+from ..graph import GroundTruthMatcher
 from ..navigation import (
     DistanceField,
     Frontier,
@@ -48,6 +49,7 @@ from ._explore import explore_step_budget, nearest_unobserved_station, station_n
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
 from ._recording import ImageStore, frontier_regret, record_calls, subtask_outcome, trace_step
+from ._replay_cache import ReplayCache
 from ._route import subtask_route
 from ._state import SubtaskState
 from ._world import ReplayWorld, views_of_last_stations
@@ -72,14 +74,24 @@ class EpisodeReplay:
         cache: ReplyCache | None,
         store_image: ImageStore | None = None,
         ledger: LedgerHandle | None = None,
+        replay_cache: ReplayCache | None = None,
+        dataset_hash: str | None = None,
     ):
+        """``replay_cache`` (with the dataset's content hash ``dataset_hash``): where the world reuses
+        per-frame work from (``ReplayWorld``)."""
         self.dataset = dataset
         self.episode = episode
         self.config = config
         self.mode = mode
         self.scene = dataset.scene(episode.scene)
         self.client = VLMClient(config.vlm, cache=cache, ledger=ledger)
-        self.world = ReplayWorld(self.scene, config, track_visibility=self.client.sees_ground_truth)
+        self.world = ReplayWorld(
+            self.scene,
+            config,
+            track_visibility=self.client.sees_ground_truth,
+            replay_cache=replay_cache,
+            dataset_hash=dataset_hash,
+        )
         self.agent = MSGNavAgent(
             config,
             self.client,
@@ -87,6 +99,8 @@ class EpisodeReplay:
             load_frame=self.world.load_frame,
             follows_frontiers=mode == "explore",  # route mode keeps to the recorded route
         )
+        self.ground_truth = GroundTruthMatcher(self.scene.objects)
+        """The graph's objects matched to the scene's instances (analysis and the oracle only)."""
         self.store_image = store_image
         """Where prompt images go (the run folder's store); None keeps none."""
 
@@ -107,7 +121,9 @@ class EpisodeReplay:
     # -- ground truth -----------------------------------------------------------------------------------
     def target_object_ids(self, subtask: Subtask) -> list[int]:
         """Graph objects matched to the subtask's ground-truth instances (analysis and oracle only)."""
-        return target_object_ids(self.world.graph, self.scene.objects, subtask.target_ids)
+        return target_object_ids(
+            self.world.graph, self.scene.objects, subtask.target_ids, matcher=self.ground_truth
+        )
 
     def oracle_truth(
         self, state: SubtaskState, frontiers: Sequence[Frontier], distances: Sequence[float]
@@ -121,6 +137,7 @@ class EpisodeReplay:
             frontiers,
             distances,
             self.world.frames_showing(set(subtask.target_ids)),
+            matcher=self.ground_truth,
         )
 
     # -- one decision step ---------------------------------------------------------------------------------

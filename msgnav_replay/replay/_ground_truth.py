@@ -8,7 +8,7 @@ from collections.abc import Collection, Mapping, Sequence
 import numpy as np
 
 from ..dataset import ObjectRecord
-from ..graph import SceneGraph, match_to_ground_truth
+from ..graph import GroundTruthMatcher, SceneGraph, match_to_ground_truth
 from ..navigation import Frontier
 from ..reasoning import OracleTruth
 
@@ -20,10 +20,15 @@ def visible_instances(instances: np.ndarray, min_pixels: int) -> frozenset[int]:
 
 
 def target_object_ids(
-    graph: SceneGraph, scene_objects: Mapping[int, ObjectRecord], target_ids: Collection[int]
+    graph: SceneGraph,
+    scene_objects: Mapping[int, ObjectRecord],
+    target_ids: Collection[int],
+    *,
+    matcher: GroundTruthMatcher | None = None,
 ) -> list[int]:
-    """Graph objects matched to the ground-truth instances ``target_ids``, sorted."""
-    matched = match_to_ground_truth(graph, scene_objects)
+    """Graph objects matched to the ground-truth instances ``target_ids``, sorted (``matcher``: one over
+    ``scene_objects`` kept across calls, which reworks only the objects that changed)."""
+    matched = match_to_ground_truth(graph, scene_objects) if matcher is None else matcher.match(graph)
     targets = set(target_ids)
     return sorted(object_id for object_id, instance in matched.items() if instance in targets)
 
@@ -36,12 +41,14 @@ def oracle_truth(
     frontiers: Sequence[Frontier],
     frontier_goal_distances: Sequence[float],
     target_frames: Sequence[int],
+    *,
+    matcher: GroundTruthMatcher | None = None,
 ) -> OracleTruth:
     """What ``local/oracle`` is told at one question: the target objects in the graph now, the target's
     category, each frontier's geodesic distance to the goal, the frames that show a target and the objects
     seen beside it there."""
     return OracleTruth(
-        target_object_ids=tuple(target_object_ids(graph, scene_objects, target_ids)),
+        target_object_ids=tuple(target_object_ids(graph, scene_objects, target_ids, matcher=matcher)),
         target_category=target_category,
         frontier_goal_distances={f.index: d for f, d in zip(frontiers, frontier_goal_distances, strict=True)},
         target_frame_ids=tuple(target_frames),

@@ -359,6 +359,7 @@ def run_evaluation(
         run_dir=str(folder.path.resolve()),
         fail_fast=options.fail_fast,
         stop_after_errors=options.stop_after_errors,
+        dataset_hash=folder.read_manifest()["dataset_hash"],
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
 

@@ -36,10 +36,12 @@ from ..vlm import (
     ReplyStore,
     VLMUnrecoverableError,
     open_reply_cache,
+    resolve_cache_dir,
     stop_after_unrecoverable,
 )
 from ._episode import EpisodeReplay
 from ._recording import ImageStore
+from ._replay_cache import open_replay_cache
 
 logger = logging.getLogger(__name__)
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -74,6 +76,8 @@ class RunSetup:
     fail_fast: bool
     stop_after_errors: int
     """Unrecoverable VLM failures in a row (in one worker) that stop the run."""
+    dataset_hash: str
+    """The dataset's content hash (the manifest's), part of the replay cache's keys."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -145,6 +149,10 @@ class EpisodeWorker:
         self.store_image = store_image or RunFolder(setup.run_dir).store_image
         self._dataset: Dataset | None = None
         self._dataset_lock = threading.Lock()
+        self.replay_cache = open_replay_cache(
+            self.config.replay_cache, resolve_cache_dir(self.config.vlm.cache_dir)
+        )
+        """Per-frame work shared by this worker's episodes and kept for later runs (None: switched off)."""
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -173,6 +181,8 @@ class EpisodeWorker:
                 cache=cache,
                 store_image=self.store_image,
                 ledger=self.ledger,
+                replay_cache=self.replay_cache,
+                dataset_hash=self.setup.dataset_hash,
             )
             return replay.run(fail_fast=self.setup.fail_fast)
         except CostLimitReached as stop:

@@ -9,15 +9,19 @@ occluders) and every later look at the frame (AVU re-detection, prompt images) s
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from ..config import MSGNavConfig, with_room_source
-from ..dataset import Frame, Scene
-from ..graph import GraphBuilder
-from ..navigation import ExploredMap
-from ..perception import RoomRecogniser, initial_vocabulary, load_perception, observe
+from ..dataset import Frame, FrameRecord, Scene
+from ..graph import GraphBuilder, LiftedFrame
+from ..navigation import ExploredMap, FrameContribution
+from ..perception import RoomRecogniser, initial_vocabulary, load_perception, observe, perception_source
 from ..vlm import provider_info
 from ._ground_truth import visible_instances
+from ._replay_cache import CONTRIBUTION, INSTANCES, LIFTED, Codec, ReplayCache, frame_work_key
 
 
 def views_of_last_stations(scene: Scene, path_stations: Sequence[int], count: int) -> list[int]:
@@ -54,8 +58,21 @@ def graph_builder(config: MSGNavConfig, perception) -> GraphBuilder:
 class ReplayWorld:
     """The scene graph and explored map grown from the views of the stations observed so far."""
 
-    def __init__(self, scene: Scene, config: MSGNavConfig, *, track_visibility: bool = False):
-        """``config``'s rooms are resolved here if they are not yet (:func:`resolve_rooms`)."""
+    def __init__(
+        self,
+        scene: Scene,
+        config: MSGNavConfig,
+        *,
+        track_visibility: bool = False,
+        replay_cache: ReplayCache | None = None,
+        dataset_hash: str | None = None,
+    ):
+        """``config``'s rooms are resolved here if they are not yet (:func:`resolve_rooms`).
+
+        Args:
+            replay_cache: where a frame's work is reused from (``_replay_cache``); None computes it.
+            dataset_hash: the dataset's content hash, part of the replay cache's keys (needed with it).
+        """
         config = resolve_rooms(config)
         self.scene = scene
         self.config = config
@@ -69,6 +86,21 @@ class ReplayWorld:
         self.visible_instances: dict[int, frozenset[int]] = {}
         """Ground-truth instances each observed frame shows (``track_visibility``: for a provider that sees
         ground truth, where a target can be seen)."""
+        if replay_cache is not None and dataset_hash is None:
+            raise ValueError("a replay cache needs the dataset's content hash")
+        self.replay_cache = replay_cache
+        self._frame_key_material = {
+            "dataset": dataset_hash,
+            "scene": scene.scene_id,
+            "perception": dataclasses.asdict(config.perception),
+            "plugin": dataclasses.asdict(perception_source(config.perception.plugin)),
+        }
+        """What every frame's work is a function of besides the frame (the replay cache's key)."""
+        self._graph_material = dataclasses.asdict(config.graph)
+        self._explored_material = {
+            "navigation": dataclasses.asdict(config.navigation),
+            "grid": {"origin": self.explored.origin.tolist(), "shape": list(self.explored.shape)},
+        }
 
     @property
     def graph(self):
@@ -90,17 +122,55 @@ class ReplayWorld:
         records = self.scene.frames_by_station.get(station_id, [])
         if station_id in self.observed_stations:
             return [record.frame_id for record in records]
-        frames = [self.load_frame(record.frame_id) for record in records]
+        work = [self._frame_work(record) for record in records]  # every image read before anything is added
         self.observed_stations.add(station_id)
-        for record, frame in zip(records, frames, strict=True):
-            self.builder.add_frame(frame)
-            self.explored.integrate(frame)
+        for record, (lifted, contribution, visible) in zip(records, work, strict=True):
+            self.builder.add_lifted(record.frame_id, lambda lifted=lifted: lifted)
+            self.explored.add(record, contribution)
             self.frames_seen.append(record.frame_id)
-            if self.track_visibility and frame.instances is not None:
-                self.visible_instances[record.frame_id] = visible_instances(
-                    frame.instances, self.config.perception.min_mask_pixels
-                )
+            if visible is not None:
+                self.visible_instances[record.frame_id] = visible
         return [record.frame_id for record in records]
+
+    def _frame_work(
+        self, record: FrameRecord
+    ) -> tuple[LiftedFrame, FrameContribution, frozenset[int] | None]:
+        """A frame's lifted detections, explored-map contribution and (``track_visibility``) visible
+        instances: reused from the replay cache, else computed from the frame, read only then."""
+        frame = functools.cache(lambda: self.load_frame(record.frame_id))
+        vocabulary = list(self.builder.graph.vocabulary)
+        lifted = self._reuse(
+            "lifted",
+            record,
+            LIFTED,
+            lambda: self.builder.lift_frame(frame()),
+            graph=self._graph_material,
+            vocabulary=vocabulary,
+        )
+        contribution = self._reuse(
+            "explored",
+            record,
+            CONTRIBUTION,
+            lambda: self.explored.contribution(frame()),
+            **self._explored_material,
+        )
+        visible = None
+        if self.track_visibility:
+            visible = self._reuse("visible", record, INSTANCES, lambda: self._visible(frame()))
+        return lifted, contribution, visible
+
+    def _visible(self, frame: Frame) -> frozenset[int] | None:
+        if frame.instances is None:
+            return None
+        return visible_instances(frame.instances, self.config.perception.min_mask_pixels)
+
+    def _reuse(
+        self, kind: str, record: FrameRecord, codec: Codec, compute: Callable[[], Any], **material: Any
+    ) -> Any:
+        if self.replay_cache is None:
+            return compute()
+        key = frame_work_key(kind, frame=record.frame_id, **self._frame_key_material, **material)
+        return self.replay_cache.fetch(key, codec, compute)
 
     def frames_showing(self, instance_ids: set[int]) -> list[int]:
         """Observed frames whose instance image shows one of ``instance_ids`` (needs ``track_visibility``)."""

@@ -42,12 +42,25 @@ class ProviderRequest:
     """The caller's typed context record (a dataclass instance), or None."""
 
     def key_material(self) -> dict[str, Any]:
-        """The request as plain JSON values (a dataclass context by ``dataclasses.asdict``): the reply cache
-        key covers it, since it changes a local provider's answer."""
+        """The request as plain JSON values (a dataclass context as ``dataclasses.asdict`` gives it): the
+        reply cache key covers it, since it changes a local provider's answer."""
         context = self.context
         if dataclasses.is_dataclass(context) and not isinstance(context, type):
-            context = dataclasses.asdict(context)
+            context = plain_values(context)
         return {"template": self.template, "variables": self.variables, "context": context}
+
+
+def plain_values(value: Any) -> Any:
+    """``dataclasses.asdict`` for what is then written as JSON: dataclasses as dicts of their fields, lists,
+    tuples and dicts converted item by item, without ``asdict``'s deep copy of every other value (a key's
+    material is read once, never changed), which took most of a cached step's time."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain_values(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, list | tuple):
+        return [plain_values(item) for item in value]
+    if isinstance(value, dict):
+        return {key: plain_values(item) for key, item in value.items()}
+    return value
 
 
 class LocalProvider(Protocol):
