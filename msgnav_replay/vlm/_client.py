@@ -320,7 +320,9 @@ class VLMClient:
         with self._semaphore:
             counters["requests"] += 1
             try:
-                answer = complete_locally(self.config.model, messages, request)
+                answer = complete_locally(
+                    self.config.model, messages, request, token_encoding=self.provider.token_encoding
+                )
             except LocalProviderError as error:
                 raise VLMError(template, self.config.model, str(error), attempts=1) from error
         UNRECOVERABLE_STREAK.reset()

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Protocol
 
-from ._accounting import count_prompt_tokens, count_text_tokens
+from ._accounting import count_prompt_tokens, count_text_tokens, local_prompt_tokens, local_text_tokens
 
 LOCAL_PREFIX = "local/"
 ENTRY_POINT_GROUP = "msgnav_replay.vlm"
@@ -81,6 +81,9 @@ class ProviderInfo:
     """A local provider's answer-rules version (part of the reply cache key)."""
     sees_ground_truth: bool = False
     """The provider is given ground truth (an oracle). False for every remote model."""
+    token_encoding: str | None = None
+    """A local provider's tiktoken encoding, when litellm counts its tokens with one (``cl100k_base`` for a
+    model name it does not know): its replies are then counted as litellm would, without importing it."""
 
 
 class LocalProviderError(RuntimeError):
@@ -186,6 +189,7 @@ def provider_info(model: str) -> ProviderInfo:
         local=True,
         version=None if version is None else str(version),
         sees_ground_truth=getattr(factory, "sees_ground_truth", False) is True,
+        token_encoding=getattr(factory, "token_encoding", None),
     )
 
 
@@ -198,9 +202,12 @@ class LocalReply:
     tokens_out: int
 
 
-def complete_locally(model: str, messages: list[dict[str, Any]], request: ProviderRequest) -> LocalReply:
+def complete_locally(
+    model: str, messages: list[dict[str, Any]], request: ProviderRequest, *, token_encoding: str | None = None
+) -> LocalReply:
     """Ask the provider of ``local/<name>`` ``model``: the client's request for a local model, in place of a
-    litellm completion (the same messages, the reply counted as litellm counts it).
+    litellm completion (the same messages, the reply counted as litellm counts it: by ``token_encoding``
+    where the provider declares one, ``_accounting.local_prompt_tokens``, else by litellm's counter).
 
     Raises:
         LocalProviderError: no such provider, or it failed or returned no text (never retried: a
@@ -213,4 +220,10 @@ def complete_locally(model: str, messages: list[dict[str, Any]], request: Provid
         raise LocalProviderError(f"local provider '{model}' failed: {error}") from error
     if not isinstance(text, str):
         raise LocalProviderError(f"local provider '{model}' returned {type(text).__name__}, not str")
-    return LocalReply(text, count_prompt_tokens(model, messages), count_text_tokens(model, text))
+    tokens_in = local_prompt_tokens(token_encoding, messages) if token_encoding else None
+    tokens_out = local_text_tokens(token_encoding, text) if token_encoding else None
+    return LocalReply(
+        text,
+        count_prompt_tokens(model, messages) if tokens_in is None else tokens_in,
+        count_text_tokens(model, text) if tokens_out is None else tokens_out,
+    )

@@ -55,6 +55,8 @@ class OracleProvider:
     """Part of the reply cache key: bump when the answer rules change."""
     sees_ground_truth = True
     """The decision step gives this provider the subtask's ground truth."""
+    token_encoding = "cl100k_base"
+    """How litellm counts this model's tokens: its replies are counted so without importing litellm."""
 
     def complete(self, messages: Sequence[dict], request: ProviderRequest) -> str:
         context = request.context

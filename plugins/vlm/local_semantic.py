@@ -121,6 +121,8 @@ class SemanticBaselineProvider:
     label = LABEL
     version = "3"
     """Part of the reply cache key: bump when the answer rules change."""
+    token_encoding = "cl100k_base"
+    """How litellm counts this model's tokens: its replies are counted so without importing litellm."""
 
     def complete(self, messages: Sequence[dict], request: ProviderRequest) -> str:
         template, variables = request.template, request.variables
