@@ -40,10 +40,12 @@ from ..vlm import (
     VLMUnrecoverableError,
     open_cassette,
     open_reply_cache,
+    resolve_cache_dir,
     stop_after_unrecoverable,
 )
 from ._episode import EpisodeReplay
 from ._recording import ImageStore
+from ._replay_cache import open_replay_cache
 
 logger = logging.getLogger(__name__)
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -78,6 +80,8 @@ class RunSetup:
     fail_fast: bool
     stop_after_errors: int
     """Unrecoverable VLM failures in a row (in one worker) that stop the run."""
+    dataset_hash: str
+    """The dataset's content hash (the manifest's), part of the replay cache's keys."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -152,6 +156,10 @@ class EpisodeWorker:
         self._dataset_lock = threading.Lock()
         self._cassette: Cassette | None = None
         self._cassette_lock = threading.Lock()
+        self.replay_cache = open_replay_cache(
+            self.config.replay_cache, resolve_cache_dir(self.config.vlm.cache_dir)
+        )
+        """Per-frame work shared by this worker's episodes and kept for later runs (None: switched off)."""
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -190,6 +198,8 @@ class EpisodeWorker:
                 cache=cache,
                 store_image=self.store_image,
                 ledger=self.ledger,
+                replay_cache=self.replay_cache,
+                dataset_hash=self.setup.dataset_hash,
             )
             return replay.run(fail_fast=self.setup.fail_fast)
         except CostLimitReached as stop:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Protocol
 
-from ._accounting import count_prompt_tokens, count_text_tokens
+from ._accounting import count_prompt_tokens, count_text_tokens, local_prompt_tokens, local_text_tokens
 
 LOCAL_PREFIX = "local/"
 ENTRY_POINT_GROUP = "msgnav_replay.vlm"
@@ -42,12 +42,25 @@ class ProviderRequest:
     """The caller's typed context record (a dataclass instance), or None."""
 
     def key_material(self) -> dict[str, Any]:
-        """The request as plain JSON values (a dataclass context by ``dataclasses.asdict``): the reply cache
-        key covers it, since it changes a local provider's answer."""
+        """The request as plain JSON values (a dataclass context as ``dataclasses.asdict`` gives it): the
+        reply cache key covers it, since it changes a local provider's answer."""
         context = self.context
         if dataclasses.is_dataclass(context) and not isinstance(context, type):
-            context = dataclasses.asdict(context)
+            context = plain_values(context)
         return {"template": self.template, "variables": self.variables, "context": context}
+
+
+def plain_values(value: Any) -> Any:
+    """``dataclasses.asdict`` for what is then written as JSON: dataclasses as dicts of their fields, lists,
+    tuples and dicts converted item by item, without ``asdict``'s deep copy of every other value (a key's
+    material is read once, never changed), which took most of a cached step's time."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain_values(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, list | tuple):
+        return [plain_values(item) for item in value]
+    if isinstance(value, dict):
+        return {key: plain_values(item) for key, item in value.items()}
+    return value
 
 
 class LocalProvider(Protocol):
@@ -68,6 +81,9 @@ class ProviderInfo:
     """A local provider's answer-rules version (part of the reply cache key)."""
     sees_ground_truth: bool = False
     """The provider is given ground truth (an oracle). False for every remote model."""
+    token_encoding: str | None = None
+    """A local provider's tiktoken encoding, when litellm counts its tokens with one (``cl100k_base`` for a
+    model name it does not know): its replies are then counted as litellm would, without importing it."""
 
 
 class LocalProviderError(RuntimeError):
@@ -173,6 +189,7 @@ def provider_info(model: str) -> ProviderInfo:
         local=True,
         version=None if version is None else str(version),
         sees_ground_truth=getattr(factory, "sees_ground_truth", False) is True,
+        token_encoding=getattr(factory, "token_encoding", None),
     )
 
 
@@ -185,9 +202,12 @@ class LocalReply:
     tokens_out: int
 
 
-def complete_locally(model: str, messages: list[dict[str, Any]], request: ProviderRequest) -> LocalReply:
+def complete_locally(
+    model: str, messages: list[dict[str, Any]], request: ProviderRequest, *, token_encoding: str | None = None
+) -> LocalReply:
     """Ask the provider of ``local/<name>`` ``model``: the client's request for a local model, in place of a
-    litellm completion (the same messages, the reply counted as litellm counts it).
+    litellm completion (the same messages, the reply counted as litellm counts it: by ``token_encoding``
+    where the provider declares one, ``_accounting.local_prompt_tokens``, else by litellm's counter).
 
     Raises:
         LocalProviderError: no such provider, or it failed or returned no text (never retried: a
@@ -200,4 +220,10 @@ def complete_locally(model: str, messages: list[dict[str, Any]], request: Provid
         raise LocalProviderError(f"local provider '{model}' failed: {error}") from error
     if not isinstance(text, str):
         raise LocalProviderError(f"local provider '{model}' returned {type(text).__name__}, not str")
-    return LocalReply(text, count_prompt_tokens(model, messages), count_text_tokens(model, text))
+    tokens_in = local_prompt_tokens(token_encoding, messages) if token_encoding else None
+    tokens_out = local_text_tokens(token_encoding, text) if token_encoding else None
+    return LocalReply(
+        text,
+        count_prompt_tokens(model, messages) if tokens_in is None else tokens_in,
+        count_text_tokens(model, text) if tokens_out is None else tokens_out,
+    )
