@@ -456,3 +456,62 @@ def test_find_target_gives_positions_edge_images_and_the_step_budget(scene):
     assert f"Object {low} ({names[low]}) - Object {high} ({names[high]}): Image 1\n" in text
     assert "This is step 3 of at most 5 to find it." in text
     assert "may be wrong" in text
+
+
+def node_only_config(**reasoning) -> MSGNavConfig:
+    config = make_config(**reasoning)
+    config.graph.variant = "node-only"  # no edges: the key subgraph of a focus object is that object alone
+    return config
+
+
+def test_find_target_answers_come_from_the_key_subgraph_unless_the_answer_set_is_widened(scene):
+    # The focus step names the chair; without edges the key subgraph is the chair alone, and the table is
+    # only in a current view. By default an "Object <table>" answer is no candidate; "listed" accepts it.
+    for answer_set, accepted in (("key-subgraph", False), ("listed", True)):
+        agent, provider = make_agent(scene, node_only_config(answer_set=answer_set, view_labels="all"), {})
+        chair = chair_id(agent)
+        table = next(i for i, o in agent.graph.objects.items() if o.category == "table")
+        provider.script = {"kss_select": [f"{chair}"], "find_target": [f"Object {table}"], "verify": ["Yes"]}
+        outcome = agent.step(inputs(scene, 0))
+        assert outcome.key_object_ids == [chair]
+        assert (outcome.kind == "target") is accepted, outcome.reason
+        if not accepted:
+            assert "not in the key subgraph" in outcome.reason
+
+
+def test_current_views_list_the_key_objects_all_or_none(scene):
+    listed = {}
+    for labels in ("key", "all", "none"):
+        agent, provider = make_agent(scene, node_only_config(view_labels=labels), {})
+        provider.script = {"kss_select": [f"{chair_id(agent)}"], "find_target": ["Continue Exploration"]}
+        views = agent.step(inputs(scene, 0)).calls[1].prompt.context["views"]
+        listed[labels] = sorted({o["category"] for view in views for o in view["objects"]})
+    # the views are frames 2 and 3 (the chair and the table in front of station 1); the key subgraph is
+    # the chair alone
+    assert listed == {"key": ["chair"], "all": ["chair", "table"], "none": []}
+
+
+def test_frontier_prompt_carries_the_memory_only_when_configured(scene):
+    for memory, expected in ((True, True), (False, False)):
+        agent, provider = make_agent(scene, make_config(frontier_memory=memory), {})
+        agent.memory.record_frontier(0, (1.0, 0.0, 0.0), "chosen")
+        prompt, _, _ = agent.explore_prompt(
+            inputs(scene, 1, frontiers=[frontier(0, 2, 1.0), frontier(1, 3, 2.0)])
+        )
+        assert bool(prompt.context["memory"]) is expected
+
+
+def test_image_goals_carry_the_centre_cue_by_default(scene):
+    agent, _ = make_agent(scene, make_config(), {})
+    _, episode = scene
+    image_goal = (
+        next(s.goal for e in [episode] for s in e.subtasks if s.goal.type == "image")
+        if any(s.goal.type == "image" for s in episode.subtasks)
+        else None
+    )
+    goal = image_goal or dataclasses.replace(episode.subtasks[0].goal, type="image")
+    assert agent.goal_variables(goal)["text"] == "the object shown near the centre of the goal image"
+    config = make_config()
+    config.prompts.image_goal_centre_cue = False
+    paper, _ = make_agent(scene, config, {})
+    assert paper.goal_variables(goal)["text"] == "the object shown in the goal image"

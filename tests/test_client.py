@@ -132,6 +132,17 @@ def test_request_carries_the_images_as_jpeg_data_urls_and_the_parameters(server,
     assert "metadata" not in body  # provider context never reaches a remote model
 
 
+def test_a_system_prompt_opens_the_messages_and_changes_the_cache_key(server, tmp_path):
+    cache = ReplyCache(tmp_path)
+    plain = VLMClient(config_for(server), cache=cache)
+    system = VLMClient(config_for(server, system_prompt="You are an indoor agent."), cache=cache)
+    system.ask(find_target_prompt(), parse_find_target)
+    messages = server.bodies[0]["messages"]
+    assert [m["role"] for m in messages] == ["system", "user"]
+    assert messages[0]["content"] == "You are an indoor agent."
+    assert plain.cache_key(find_target_prompt()) != system.cache_key(find_target_prompt())
+
+
 def test_connection_refused_is_not_retried_and_names_the_url(tmp_path):
     cache = ReplyCache(tmp_path)
     base = f"http://127.0.0.1:{free_port()}/v1"  # nothing listens there

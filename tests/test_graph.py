@@ -260,3 +260,36 @@ def test_crop_intrinsics_back_project_like_the_full_image():
         backproject(np.array([42]), np.array([35]), depth, full, np.eye(4)),
         atol=1e-6,
     )
+
+
+def test_admission_filters_drop_background_large_boxes_and_far_detections():
+    # Depth 2 m everywhere, camera at the origin: every detection's points lie about 2 m away (the median
+    # over a patch near the image centre: sqrt(2^2 + small lateral offsets) ~ 2.0 m).
+    small = box_mask((28, 37), (28, 37))  # 10 x 10 px = 100 / 4096 of the image
+    large = box_mask((0, 47), (0, 47))  # 48 x 48 px = 2304 / 4096 = 0.5625 of the image
+    frames = {0: [detection(small, "wall"), detection(small, "chair"), detection(large, "table")]}
+    vocabulary = ["wall", "chair", "table"]
+    kept_all = GraphBuilder(
+        dataclasses.replace(CONFIG, background_categories=()), ScriptedPerception(frames), vocabulary
+    )
+    kept_all.add_frame(make_frame(0, flat_depth()))
+    assert sorted(o.category for o in kept_all.graph.objects.values()) == ["chair", "table", "wall"]
+
+    code_like = dataclasses.replace(CONFIG, max_box_fraction=0.5)  # walls skipped by default
+    builder = GraphBuilder(code_like, ScriptedPerception(frames), vocabulary)
+    builder.add_frame(make_frame(0, flat_depth()))
+    assert [o.category for o in builder.graph.objects.values()] == ["chair"]
+    assert builder.filtered["background category"] == 1
+    assert builder.filtered["box over max_box_fraction of the image"] == 1  # 0.5625 > 0.5
+
+    near = GraphBuilder(
+        dataclasses.replace(CONFIG, inclusion_radius=1.5), ScriptedPerception(frames), vocabulary
+    )
+    near.add_frame(make_frame(0, flat_depth()))
+    assert near.graph.objects == {}  # 2 m > 1.5 m: the chair and the table too
+    assert near.filtered["beyond the inclusion radius"] == 2
+    far = GraphBuilder(
+        dataclasses.replace(CONFIG, inclusion_radius=2.5), ScriptedPerception(frames), vocabulary
+    )
+    far.add_frame(make_frame(0, flat_depth()))
+    assert sorted(o.category for o in far.graph.objects.values()) == ["chair", "table"]
