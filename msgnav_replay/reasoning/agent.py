@@ -330,7 +330,7 @@ class MSGNavAgent:
         image_frames: dict[int, int],
         inputs: StepInputs,
         outcome: StepOutcome,
-        key_ids: set[int] | None = None,
+        key_ids: set[int],
     ) -> tuple[int | None, str]:
         """The target candidate of a find-target decision (running AVU for an image answer). With
         ``reasoning.answer_set="key-subgraph"`` an ``Object <id>`` answer outside ``key_ids`` (the key
@@ -341,9 +341,8 @@ class MSGNavAgent:
             object_id = decision.object_id
             if object_id not in self.graph.objects:
                 return None, f"find_target named Object {object_id}, which is not in the graph"
-            if self.config.reasoning.answer_set == "key-subgraph" and key_ids is not None:
-                if object_id not in key_ids:
-                    return None, f"find_target named Object {object_id}, which is not in the key subgraph"
+            if self.config.reasoning.answer_set == "key-subgraph" and object_id not in key_ids:
+                return None, f"find_target named Object {object_id}, which is not in the key subgraph"
             if self.config.reasoning.clr and object_id in self.memory.avoided_object_ids():
                 return None, f"find_target chose Object {object_id} again after verification rejected it"
             return object_id, f"find_target: Object {object_id}"
