@@ -246,6 +246,12 @@ class VLMConfig:
     """Requests in flight at once per client."""
     repair_retries: int = 1
     """Re-asks that tell the model what was wrong with an invalid answer."""
+    max_invalid_rate: float | None = 0.2
+    """Stop a run (exit 2, the template named) once a template's answers that stayed invalid after their
+    repairs exceed this share of its calls, counted over the episodes finished in this invocation once it
+    has ``invalid_rate_min_calls`` calls; None: never. What was paid stays in the cache."""
+    invalid_rate_min_calls: int = 10
+    """Calls of a template before ``max_invalid_rate`` is applied to it."""
     cache_policy: CachePolicy = "read-write"
     """read-write; read-only (a miss is an error: deterministic tests and CI); refresh (ignore hits, store
     replies); off."""

@@ -100,6 +100,13 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     "take what the run paid past this many USD.",
 )
 @click.option(
+    "--max-invalid-rate",
+    type=click.FloatRange(min=0.0, max=1.0),
+    default=None,
+    help="Stop (exit 2, the template named; --resume continues) once a template's answers that stayed "
+    "invalid exceed this share of its calls (default 0.2, vlm.max_invalid_rate; 1 never stops).",
+)
+@click.option(
     "--resume",
     "resume_dir",
     type=click.Path(file_okay=False, exists=True),
@@ -166,6 +173,7 @@ def eval_command(
     rpm: int | None,
     tpm: int | None,
     max_cost: float | None,
+    max_invalid_rate: float | None,
     resume_dir: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
@@ -183,8 +191,8 @@ def eval_command(
     quiet: bool,
 ) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input or a model
-    that cannot be asked (checked before the run starts, and stopping it when it stops answering), 3 stopped
-    at --max-cost."""
+    that cannot be asked (checked before the run starts, and stopping it when it stops answering), a template
+    error or a template whose answers mostly fail to parse (--max-invalid-rate), 3 stopped at --max-cost."""
     flags = []
     for value, key in (
         (model, "vlm.model"),
@@ -193,6 +201,7 @@ def eval_command(
         (cache_dir, "vlm.cache_dir"),
         (prompts_dir, "prompts.templates_dir"),
         (graph_variant, "graph.variant"),
+        (max_invalid_rate, "vlm.max_invalid_rate"),
     ):
         if value is not None:
             flags.append((key, value))
@@ -223,7 +232,14 @@ def eval_command(
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
         start_worker_server(concurrency, workers)
     from ..eval import RecordError
-    from ..replay import EpisodeFailure, EvalInputError, EvalOptions, logs_above_progress_bar, run_evaluation
+    from ..replay import (
+        EpisodeFailure,
+        EvalInputError,
+        EvalOptions,
+        TooManyInvalidAnswers,
+        logs_above_progress_bar,
+        run_evaluation,
+    )
     from ..vlm import RequestLimits, VLMUnrecoverableError
 
     options = EvalOptions(
@@ -254,6 +270,13 @@ def eval_command(
             )
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except TooManyInvalidAnswers as error:
+        click.echo(
+            f"error: {error}; the run stopped, finished episodes are in {run_dir} and paid replies in the "
+            f"cache: msgnav-replay eval {dataset} --resume {run_dir} continues it",
+            err=True,
+        )
         sys.exit(EXIT_BAD_INPUT)
     except VLMUnrecoverableError as error:
         click.echo(

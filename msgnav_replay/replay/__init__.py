@@ -4,15 +4,17 @@ run (:func:`run_evaluation`: episodes in flight on threads, processes or a Ray c
 run folder that :mod:`msgnav_replay.eval` defines.
 """
 
+from ._bench import BenchResult, bench_template
 from ._episode import EpisodeReplay, NavGraphError
 from ._ground_truth import target_object_ids
 from ._logs import logs_above_progress_bar
 from ._route import episode_routes, route_stations, subtask_route
-from ._run import EvalInputError, EvalOptions, RunOutcome, run_evaluation
+from ._run import EvalInputError, EvalOptions, RunOutcome, TooManyInvalidAnswers, run_evaluation
 from ._workers import EpisodeFailure
 from ._world import ReplayWorld, graph_builder, resolve_rooms, views_of_last_stations
 
 __all__ = [
+    "BenchResult",
     "EpisodeFailure",
     "EpisodeReplay",
     "EvalInputError",
@@ -20,6 +22,8 @@ __all__ = [
     "NavGraphError",
     "ReplayWorld",
     "RunOutcome",
+    "TooManyInvalidAnswers",
+    "bench_template",
     "episode_routes",
     "graph_builder",
     "logs_above_progress_bar",

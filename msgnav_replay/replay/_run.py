@@ -71,6 +71,47 @@ class EvalInputError(ValueError):
     """Bad options or a dataset that does not fit them (exit code 2)."""
 
 
+class TooManyInvalidAnswers(RuntimeError):
+    """A template's answers mostly failed to parse (``vlm.max_invalid_rate``): the run stopped, resumable,
+    the finished episodes and every paid reply kept (exit code 2)."""
+
+    def __init__(self, template: str, invalid: int, calls: int, limit: float) -> None:
+        super().__init__(
+            f"template '{template}': {invalid} of {calls} answers stayed invalid after their repairs "
+            f"({invalid / calls:.0%} > vlm.max_invalid_rate {limit:.0%}): does the template declare the "
+            "format it asks for (msgnav-replay prompts check)?"
+        )
+        self.template, self.invalid, self.calls = template, invalid, calls
+
+
+@dataclass
+class InvalidAnswerGuard:
+    """Per template, the calls of the finished episodes and those whose answer stayed invalid after its
+    repairs (``DecisionRecord.valid`` false: the fallback decision was used)."""
+
+    max_rate: float | None
+    min_calls: int
+    calls: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+
+    def add(self, record: EpisodeRecord) -> None:
+        """Count ``record``'s calls; raise once a template with ``min_calls`` calls has
+        invalid / calls > ``max_rate``.
+
+        Raises:
+            TooManyInvalidAnswers: naming the template.
+        """
+        for decision in record.decisions:
+            self.calls[decision.template] = self.calls.get(decision.template, 0) + 1
+            self.invalid[decision.template] = self.invalid.get(decision.template, 0) + int(not decision.valid)
+        if self.max_rate is None:
+            return
+        for template, calls in sorted(self.calls.items()):
+            invalid = self.invalid[template]
+            if calls >= self.min_calls and invalid / calls > self.max_rate:
+                raise TooManyInvalidAnswers(template, invalid, calls, self.max_rate)
+
+
 @dataclass(frozen=True, kw_only=True)
 class EvalOptions:
     mode: ReplayMode = "route"
@@ -303,6 +344,8 @@ def run_evaluation(
     Raises:
         VLMUnrecoverableError: ``options.stop_after_errors`` requests in a row failed unrecoverably; the
             finished episodes are kept (manifest status ``stopped``) for ``--resume``.
+        TooManyInvalidAnswers: a template's answers mostly stayed invalid (``vlm.max_invalid_rate``);
+            stopped and resumable in the same way.
     """
     dataset = Dataset(dataset_path)
     folder = RunFolder(run_dir)
@@ -372,12 +415,14 @@ def run_evaluation(
         stop_after_errors=options.stop_after_errors,
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
+    guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
 
     def finished(record: EpisodeRecord) -> None:
         folder.write_episode(record)
         tally.add(record)
         progress.update(len(record.results))
         folder.update_manifest({"paid_usd": executor.ledger_status().paid_usd})
+        guard.add(record)
 
     def tick() -> None:
         nonlocal status
@@ -402,8 +447,10 @@ def run_evaluation(
                 executor.stop("the run ended")
     except KeyboardInterrupt:
         interrupted = True
-    except VLMUnrecoverableError:  # the model cannot be asked any more: stop, resumable
-        folder.update_manifest({"status": "stopped", "ended_at": _now(), "paid_usd": status.paid_usd})
+    except (VLMUnrecoverableError, TooManyInvalidAnswers) as error:  # stop, resumable
+        folder.update_manifest(
+            {"status": "stopped", "ended_at": _now(), "paid_usd": status.paid_usd, "stop_reason": str(error)}
+        )
         progress.close()
         raise
     except Exception:
