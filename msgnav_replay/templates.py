@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import jinja2
+import jinja2.meta
 import jinja2.nodes
 import yaml
 
@@ -98,6 +99,19 @@ class TemplateSource:
     def output(self) -> OutputDeclaration | None:
         """The template's output declaration; None when it has none. Raises DeclarationError."""
         return _declaration(self)
+
+    def variable_names(self, config: PromptConfig) -> frozenset[str]:
+        """The top-level variables the template reads (Jinja's static analysis, every branch included):
+        what an embedded local provider is given of the variables (it reads what the prompt shows)."""
+        key = (str(self.path), self.sha256)
+        with _declarations_lock:
+            names = _variable_names.get(key)
+        if names is None:
+            ast = jinja_environment(config).parse(self.source)
+            names = frozenset(jinja2.meta.find_undeclared_variables(ast))
+            with _declarations_lock:
+                _variable_names[key] = names
+        return names
 
 
 class DeclarationError(PromptError):
@@ -168,6 +182,7 @@ def jinja_environment(config: PromptConfig) -> jinja2.Environment:
 
 # ---------------------------------------------------------------------------------------- declarations
 _declarations: dict[tuple[str, str], OutputDeclaration | None] = {}
+_variable_names: dict[tuple[str, str], frozenset[str]] = {}
 _declarations_lock = threading.Lock()
 
 

@@ -5,6 +5,9 @@ against synthetic variables and, with ``--run``, the variables a run recorded, a
 output declaration: one line per problem with file and line, exit 2 on an error (``eval`` runs the same
 check before its first request).
 
+``prompts bench`` re-asks one template over the calls a run recorded and scores the answers against the
+ground truth recorded beside them, without replaying navigation (``replay._bench``).
+
 ``prompts render`` is the view of one MSGNav question, with no model called.
 
 The episode's recorded routes are replayed up to a station (earlier subtasks in full, the chosen subtask up to
@@ -105,6 +108,112 @@ def _recorded_variables(run_dir: Path) -> dict[str, list[dict]]:
             if isinstance(call.get("variables"), dict) and len(kept) < RECORDED_PER_TEMPLATE:
                 kept.append(call["variables"])
     return recorded
+
+
+@prompts.command("bench")
+@click.argument("run_dir", metavar="RUN", type=click.Path(file_okay=False, exists=True))
+@click.option("--template", type=click.Choice(QUESTION_TEMPLATES), required=True, help="The question.")
+@PROMPTS_OPTION
+@click.option("--model", default=None, help="Ask this model instead of the run's.")
+@click.option("--api-base", default=None, help="Base URL of an OpenAI-compatible server for --model.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Only the run's first N such calls.")
+@click.option(
+    "--concurrency", type=click.IntRange(min=1), default=4, show_default=True, help="Calls in flight at once."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+@click.option(
+    "--cache-dir",
+    default=None,
+    help="Reply-cache folder (default: the run's, else $MSGNAV_CACHE_DIR, else the per-user folder).",
+)
+def bench(
+    run_dir: str,
+    template: str,
+    prompts_dir: str | None,
+    model: str | None,
+    api_base: str | None,
+    limit: int | None,
+    concurrency: int,
+    as_json: bool,
+    cache_dir: str | None,
+) -> None:
+    """Re-ask TEMPLATE over the calls RUN recorded (with --prompts' template, else the run's) and score
+    the answers and the run's own against ground truth, paired per call. Exit 0, or 2 on bad input."""
+    from ..config import config_from_dict
+    from ..eval import RecordError, RunFolder
+    from ..questions import check_question_templates
+    from ..templates import PromptError
+
+    try:
+        manifest = RunFolder(run_dir).read_manifest()
+        if "config" not in manifest:
+            raise RecordError(Path(run_dir) / "manifest.json", "not a run folder (no config)")
+        config = config_from_dict(manifest["config"])
+        for value, section, key in (
+            (prompts_dir, "prompts", "templates_dir"),
+            (model, "vlm", "model"),
+            (api_base, "vlm", "api_base"),
+            (cache_dir, "vlm", "cache_dir"),
+        ):
+            if value is not None:
+                setattr(getattr(config, section), key, value)
+        if model is not None and api_base is None:
+            config.vlm.api_base = None
+        problems = check_question_templates(config.prompts, templates=(template,))
+    except (ConfigError, PromptError, RecordError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    if print_template_problems(problems):
+        sys.exit(2)
+    from ..replay import EvalInputError, bench_template
+    from ..vlm import VLMError
+
+    try:
+        result = bench_template(run_dir, template, config, limit=limit, concurrency=concurrency)
+    except (EvalInputError, PromptError, RecordError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    except VLMError as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(1)
+    figures = result.to_json()
+    if as_json:
+        click.echo(json.dumps(figures, indent=2, sort_keys=True))
+        return
+    click.echo(_bench_table(figures))
+
+
+def _bench_table(figures: dict) -> str:
+    """The bench's figures as a two-column table and the paired line."""
+    reference, bench = figures["reference"], figures["bench"]
+
+    def cell(value) -> str:
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.4f}" if abs(value) < 1 else f"{value:.2f}"
+        if isinstance(value, dict):
+            return " ".join(f"{k} {v}" for k, v in value.items())
+        return str(value)
+
+    keys = [k for k in reference if k not in ("calls",)]
+    lines = [
+        f"{figures['template']} over {reference['calls']} recorded calls of {figures['run']} "
+        f"(templates: {figures['templates_dir'] or 'bundled'}; model {figures['model']})",
+        f"{'':<18}{'reference run':>26}{'this template':>26}",
+        *(f"{k:<18}{cell(reference[k]):>26}{cell(bench[k]):>26}" for k in keys),
+    ]
+    paired = figures["paired"]
+    if paired["delta"] is None:
+        lines.append("paired: no call scored by both")
+    else:
+        low, high = paired["ci95"]
+        lines.append(
+            f"paired accuracy, this template - reference: {paired['delta']:+.4f} "
+            f"(95% CI {low:+.4f} .. {high:+.4f}, bootstrap over {paired['episodes']} episodes; "
+            f"{paired['calls']} calls, {paired['better']} better, {paired['worse']} worse)"
+        )
+    return "\n".join(lines)
 
 
 @prompts.command()

@@ -34,6 +34,7 @@ from ._metrics import (
     weighted_frontier_regret,
 )
 from ._records import (
+    CallTruth,
     DecisionRecord,
     EpisodeRecord,
     ExploredSnapshot,
@@ -66,6 +67,7 @@ __all__ = [
     "NONDETERMINISTIC_RESULT_COLUMNS",
     "RESULTS_SCHEMA",
     "SR_THRESHOLDS",
+    "CallTruth",
     "DecisionDifference",
     "DecisionRecord",
     "EpisodeRecord",

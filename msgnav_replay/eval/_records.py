@@ -170,6 +170,20 @@ class SubtaskResult(Record):
         return self.episode_id, self.subtask_index
 
 
+class CallTruth(Record):
+    """Ground truth at one VLM call, known to the replay and never sent to a model: what scores the call's
+    answer, recorded or re-asked (``prompts bench``)."""
+
+    target_object_ids: list[int] = []
+    """Graph objects matched to the subtask's target instances at the call's step (after an AVU
+    re-detection of that step)."""
+    candidate_id: int | None = None
+    """verify: the object the agent went to (a target when it is in ``target_object_ids``)."""
+    frontier_goal_distances: dict[str, float] = {}
+    """explore_frontier: {``Frontier.index``: geodesic distance (m) from the frontier to the nearest goal
+    viewpoint} of the frontiers offered at the step (finite ones only)."""
+
+
 class DecisionRecord(Record):
     """One VLM call: a line of ``decisions.jsonl``."""
 
@@ -209,6 +223,16 @@ class DecisionRecord(Record):
     cache_keys: list[str] = []
     """Reply-cache keys of the call's replies (the answer, then any repairs): what ``cache prune
     --keep-run`` keeps."""
+    variables: JsonValue = None
+    """The template variables the prompt was rendered with (``RenderedPrompt.context``): with
+    ``image_hashes``, what re-renders the call with another template (``prompts bench``); None in runs
+    recorded before."""
+    provider_context: JsonValue = None
+    """What the call told embedded local providers besides the prompt (``QuestionContext`` as JSON, its
+    ground truth only for a provider that sees it); None in runs recorded before."""
+    truth: CallTruth | None = None
+    """Ground truth at the call, for scoring its answer (never shown to a model); None in runs recorded
+    before."""
 
 
 class ExploredSnapshot(Record):

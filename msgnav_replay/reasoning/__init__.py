@@ -4,11 +4,12 @@ Reasoning and Prompt"): Key Subgraph Selection (:mod:`.kss`), the Adaptive Vocab
 and one decision step (:mod:`.agent`). The questions travel through :mod:`msgnav_replay.vlm`.
 """
 
-from ._context import OracleTruth, QuestionContext
+from ._context import OracleTruth, QuestionContext, question_context_from_json, question_context_to_json
 from ._parse import (
     CONTINUE_EXPLORATION,
     PARSERS,
     TargetDecision,
+    declared_parser,
     parse_find_target,
     parse_frontier,
     parse_object_ids,
@@ -46,11 +47,14 @@ __all__ = [
     "adaptive_vocabulary_update",
     "compress_graph",
     "covered_graph",
+    "declared_parser",
     "full_graph",
     "key_subgraph",
     "parse_find_target",
     "parse_frontier",
     "parse_object_ids",
     "parse_yes_no",
+    "question_context_from_json",
+    "question_context_to_json",
     "render_question",
 ]

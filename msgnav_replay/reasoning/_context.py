@@ -10,7 +10,10 @@ part of the reply cache key of local providers, so renaming a field changes ever
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
+from typing import Any
 
 NormalisedBox = tuple[float, float, float, float]
 """(x0 / W, y0 / H, x1 / W, y1 / H) of a pixel box in an image of width W and height H."""
@@ -58,3 +61,50 @@ class QuestionContext:
     """{image position: frontier size in cells}."""
     ground_truth: OracleTruth | None = None
     """Only for a provider that declares ``sees_ground_truth``."""
+
+
+def question_context_to_json(context: QuestionContext) -> dict[str, Any]:
+    """``context`` as JSON values (``dataclasses.asdict``; mapping keys become text, tuples lists, and an
+    infinite distance None)."""
+    return _json_keys(dataclasses.asdict(context))
+
+
+def _json_keys(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _json_keys(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_keys(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _int_keyed(mapping: dict[str, Any], convert=lambda v: v) -> dict[int, Any]:
+    return {int(k): convert(v) for k, v in mapping.items()}
+
+
+def question_context_from_json(data: dict[str, Any]) -> QuestionContext:
+    """The :class:`QuestionContext` that :func:`question_context_to_json` wrote (equal to the original)."""
+    truth = data.get("ground_truth")
+    return QuestionContext(
+        image_boxes=_int_keyed(data.get("image_boxes", {}), lambda boxes: _int_keyed(boxes, tuple)),
+        image_frame_ids=_int_keyed(data.get("image_frame_ids", {})),
+        object_neighbors=_int_keyed(data.get("object_neighbors", {}), tuple),
+        vocabulary=tuple(data.get("vocabulary", ())),
+        object_categories=_int_keyed(data.get("object_categories", {})),
+        object_rooms=_int_keyed(data.get("object_rooms", {})),
+        frontier_categories=_int_keyed(data.get("frontier_categories", {}), tuple),
+        frontier_ids=_int_keyed(data.get("frontier_ids", {})),
+        frontier_sizes=_int_keyed(data.get("frontier_sizes", {})),
+        ground_truth=None
+        if truth is None
+        else OracleTruth(
+            target_object_ids=tuple(truth["target_object_ids"]),
+            target_category=truth["target_category"],
+            frontier_goal_distances=_int_keyed(
+                truth.get("frontier_goal_distances", {}), lambda d: math.inf if d is None else d
+            ),
+            target_frame_ids=tuple(truth.get("target_frame_ids", ())),
+            beside_target_object_ids=tuple(truth.get("beside_target_object_ids", ())),
+        ),
+    )

@@ -112,6 +112,8 @@ class CallRecord:
     nor the current views; None for the other questions."""
     capped: bool = False
     """find_target: the ``kss.max_images`` cap left key edges without an image."""
+    candidate_id: int | None = None
+    """verify: the object verified."""
 
 
 @dataclass
@@ -400,7 +402,7 @@ class MSGNavAgent:
 
     def _verify(self, candidate: int, inputs: StepInputs, calls: list[CallRecord]) -> bool:
         prompt, context = self.verify_prompt(candidate, inputs)
-        return bool(self._ask(prompt, context, calls).decision)
+        return bool(self._ask(prompt, context, calls, candidate_id=candidate).decision)
 
     # ------------------------------------------------------------------------------------------ explore
     def explore_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict, dict[int, Frontier]] | None:
@@ -567,6 +569,7 @@ class MSGNavAgent:
         *,
         key_images: int | None = None,
         capped: bool = False,
+        candidate_id: int | None = None,
     ) -> VLMAnswer:
         """Ask ``prompt``, its answer read as the template declares (:func:`._parse.declared_parser`)."""
         try:
@@ -574,7 +577,7 @@ class MSGNavAgent:
             answer = self.client.ask(prompt, parser, provider_context=context)
         except Exception as error:  # transport, cache policy, provider: one typed error for the loop
             raise _CallFailed(prompt.template, error) from error
-        calls.append(CallRecord(prompt.template, prompt, answer, context, key_images, capped))
+        calls.append(CallRecord(prompt.template, prompt, answer, context, key_images, capped, candidate_id))
         return answer
 
 

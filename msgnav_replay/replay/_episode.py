@@ -47,7 +47,14 @@ from ..vlm import LedgerHandle, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
-from ._recording import ImageStore, frontier_regret, record_calls, subtask_outcome, trace_step
+from ._recording import (
+    ImageStore,
+    frontier_distances,
+    frontier_regret,
+    record_calls,
+    subtask_outcome,
+    trace_step,
+)
 from ._route import subtask_route
 from ._state import SubtaskState
 from ._world import ReplayWorld, views_of_last_stations
@@ -130,7 +137,8 @@ class EpisodeReplay:
         station = state.station
         position = self.scene.stations[station].position
         frontiers = self.world.explored.frontiers(position, self.world.frames_seen)
-        state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
+        targets = self.target_object_ids(state.subtask)
+        state.target_seen = state.target_seen or bool(targets)
         distances = (
             [float(d) for d in state.goal_field.distance(np.stack([f.position for f in frontiers]))]
             if frontiers
@@ -160,12 +168,21 @@ class EpisodeReplay:
             )
         except DecisionError as error:
             # calls answered (and paid) before the failure, and the requests of the call that failed
-            record_calls(state, self.episode.episode_id, station, error.calls, self.store_image)
+            record_calls(
+                state,
+                self.episode.episode_id,
+                station,
+                error.calls,
+                self.store_image,
+                targets=targets,
+                frontier_distances=frontier_distances(frontiers, distances),
+            )
             state.failed_requests += getattr(error.cause, "attempts", 0)
             raise
         if outcome.vocabulary_update is not None:  # AVU may have just brought the target into the graph
-            state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
-        self.record_step(state, position, frontiers, distances, outcome)
+            targets = self.target_object_ids(state.subtask)
+            state.target_seen = state.target_seen or bool(targets)
+        self.record_step(state, position, frontiers, distances, outcome, targets)
         state.steps += 1
         return outcome
 
@@ -176,10 +193,17 @@ class EpisodeReplay:
         frontiers: Sequence[Frontier],
         distances: list[float],
         outcome: StepOutcome,
+        targets: Sequence[int] = (),
     ) -> None:
         station = state.station
         image_hashes, answers = record_calls(
-            state, self.episode.episode_id, station, outcome.calls, self.store_image
+            state,
+            self.episode.episode_id,
+            station,
+            outcome.calls,
+            self.store_image,
+            targets=targets,
+            frontier_distances=frontier_distances(frontiers, distances),
         )
         chosen = None
         if outcome.kind == "frontier" and outcome.frontier_index is not None:

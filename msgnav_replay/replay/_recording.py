@@ -12,6 +12,7 @@ import numpy as np
 
 from ..dataset import Scene
 from ..eval import (
+    CallTruth,
     DecisionRecord,
     SubtaskResult,
     SubtaskTrace,
@@ -23,7 +24,7 @@ from ..eval import (
 )
 from ..graph import SceneGraph, match_to_ground_truth
 from ..navigation import Frontier, polyline_length
-from ..reasoning import CallRecord
+from ..reasoning import CallRecord, question_context_to_json
 from ._state import SubtaskState
 
 ImageStore = Callable[[str, bytes], object]
@@ -36,10 +37,14 @@ def record_calls(
     station: int,
     calls: Sequence[CallRecord],
     store_image: ImageStore | None,
+    *,
+    targets: Sequence[int] = (),
+    frontier_distances: dict[int, float] | None = None,
 ) -> tuple[list[str], list[str]]:
-    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``) and count their
-    key images, capped queries, invalid answers, repairs and fallbacks; return the step's distinct image
-    hashes and its replies."""
+    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``, their variables,
+    provider context and the ground truth that scores them: the step's ``targets``, the verified candidate,
+    ``frontier_distances`` {``Frontier.index``: m}) and count their key images, capped queries, invalid
+    answers, repairs and fallbacks; return the step's distinct image hashes and its replies."""
     image_hashes: list[str] = []
     answers: list[str] = []
     for call in calls:
@@ -75,9 +80,25 @@ def record_calls(
                 latency_s=float(answer.latency_s),
                 cost_usd=float(answer.cost_usd or 0.0),
                 cache_keys=list(answer.cache_keys),
+                variables=call.prompt.context,
+                provider_context=question_context_to_json(call.context),
+                truth=CallTruth(
+                    target_object_ids=list(targets),
+                    candidate_id=call.candidate_id,
+                    frontier_goal_distances={
+                        str(index): d
+                        for index, d in sorted((frontier_distances or {}).items())
+                        if math.isfinite(d) and index in call.context.frontier_ids.values()
+                    },
+                ),
             )
         )
     return image_hashes, answers
+
+
+def frontier_distances(frontiers: Sequence[Frontier], distances: Sequence[float]) -> dict[int, float]:
+    """{``Frontier.index``: its geodesic distance to the goal (m)} of the frontiers offered."""
+    return {int(f.index): float(d) for f, d in zip(frontiers, distances, strict=True)}
 
 
 def frontier_regret(distances: Sequence[float], chosen: int) -> float | None:

@@ -73,6 +73,7 @@ from ._templates import (  # noqa: E402
     check_image_indices,
     load_template_source,
     render_prompt,
+    render_recorded_prompt,
     template_hashes,
 )
 
@@ -128,6 +129,7 @@ __all__ = [
     "provider_info",
     "register_local_provider",
     "render_prompt",
+    "render_recorded_prompt",
     "reply_cache_key",
     "resolve_cache_dir",
     "stop_after_unrecoverable",

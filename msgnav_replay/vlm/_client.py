@@ -316,7 +316,9 @@ class VLMClient:
         """What a local provider reads besides the messages; None for a remote model."""
         if not self._local:
             return None
-        return ProviderRequest(template=prompt.template, variables=prompt.context, context=provider_context)
+        return ProviderRequest(
+            template=prompt.template, variables=prompt.provider_variables(), context=provider_context
+        )
 
     def _key(self, keyed: list[dict[str, Any]], local_request: ProviderRequest | None) -> str:
         key_context = None

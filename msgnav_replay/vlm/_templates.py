@@ -38,6 +38,7 @@ __all__ = [
     "available_templates",
     "load_template_source",
     "render_prompt",
+    "render_recorded_prompt",
 ]
 
 
@@ -53,6 +54,14 @@ class RenderedPrompt:
     """JSON copy of the template variables; read by embedded local providers, never sent to remote models."""
     output: OutputDeclaration | None = None
     """How the template says its answer is read (``templates.OutputDeclaration``); None: not declared."""
+    shown_variables: frozenset[str] | None = None
+    """The variables the template reads: all that an embedded local provider is given (None: all)."""
+
+    def provider_variables(self) -> dict[str, Any]:
+        """``context`` without the variables the template does not show."""
+        if self.shown_variables is None:
+            return self.context
+        return {name: value for name, value in self.context.items() if name in self.shown_variables}
 
 
 _used_templates: dict[str, str] = {}
@@ -147,9 +156,39 @@ def render_prompt(
         PromptError: unknown template, a variable the template needs is missing (named), variables that are
             not JSON-serialisable, or image indices that do not match the images passed.
     """
-    source = load_template_source(name, config)
     context = to_json_context(variables, template=name)
+    for position, image in enumerate(images, start=1):
+        if not isinstance(image, PromptImageInput):
+            kind = type(image).__name__
+            raise PromptError(f"template '{name}': image {position} is {kind}, not PromptImageInput")
     check_image_indices(name, context, len(images), leading_images)
+    source, text = _render_text(name, context, config)
+    encoded = [encode_prompt_image(image, config) for image in images]
+    return _rendered(source, text, encoded, context, config)
+
+
+def render_recorded_prompt(
+    name: str,
+    context: dict[str, Any],
+    images: Sequence[PromptImage],
+    config: PromptConfig,
+    *,
+    leading_images: int = 0,
+) -> RenderedPrompt:
+    """Render template ``name`` again with a call's recorded variables (``RenderedPrompt.context``) and the
+    images it sent, already encoded (a run folder's ``images/``): the prompt another template makes of
+    the same call.
+
+    Raises:
+        PromptError: as :func:`render_prompt`.
+    """
+    check_image_indices(name, context, len(images), leading_images)
+    source, text = _render_text(name, context, config)
+    return _rendered(source, text, list(images), context, config)
+
+
+def _render_text(name: str, context: dict[str, Any], config: PromptConfig) -> tuple[TemplateSource, str]:
+    source = load_template_source(name, config)
     template = _compile(source, config)
     try:
         text = template.render(**context)
@@ -159,12 +198,25 @@ def render_prompt(
         raise PromptError(f"template '{name}' ({source.path}): {error}") from None
     with _used_lock:
         _used_templates[name] = source.sha256
-    for position, image in enumerate(images, start=1):
-        if not isinstance(image, PromptImageInput):
-            kind = type(image).__name__
-            raise PromptError(f"template '{name}': image {position} is {kind}, not PromptImageInput")
-    encoded = [encode_prompt_image(image, config) for image in images]
-    return RenderedPrompt(name, source.sha256, tidy_text(text), encoded, context, source.output)
+    return source, tidy_text(text)
+
+
+def _rendered(
+    source: TemplateSource,
+    text: str,
+    images: list[PromptImage],
+    context: dict[str, Any],
+    config: PromptConfig,
+) -> RenderedPrompt:
+    return RenderedPrompt(
+        source.name,
+        source.sha256,
+        text,
+        images,
+        context,
+        output=source.output,
+        shown_variables=source.variable_names(config),
+    )
 
 
 def template_hashes() -> dict[str, str]:

@@ -88,7 +88,7 @@ class OracleProvider:
 
     @staticmethod
     def _find_target(variables: dict, targets: set[int], truth: OracleTruth, context: QuestionContext) -> str:
-        shown = sorted({o["id"] for o in variables["objects"]} & targets)
+        shown = sorted({o["id"] for o in variables.get("objects", [])} & targets)
         if shown:
             return f"Object {shown[0]}"
         category = truth.target_category

@@ -9,10 +9,11 @@ answers in the same text format a VLM would, so it travels the same render, cach
 - image goals: object crops (prompt images cut by the boxes the decision step passes in the provider
   context) are compared with the goal image by HSV histogram intersection;
 - ``kss_select``: the ``top_k`` best-scoring objects (image goals: the most connected objects, the prompt
-  shows no crops); ``find_target``: ``Object <id>`` of the best shown object when its score passes the
-  threshold, else ``Continue Exploration`` (it never proposes new categories: it cannot see them);
-  ``explore_frontier``: the frontier whose visible categories (provider context) are most similar to the goal
-  (image goals: the frontier image most similar in colour); ``verify``: ``Yes`` when an object detected in
+  shows no crops); ``find_target``: ``Object <id>`` of the best listed object (with a template that lists
+  none: of the objects its images name) when its score passes the threshold, else ``Continue
+  Exploration`` (it never proposes new categories: it cannot see them); ``explore_frontier``: the
+  frontier whose visible categories (provider context) are most similar to the goal (image goals: the
+  frontier image most similar in colour); ``verify``: ``Yes`` when an object detected in
   the views (the named candidate, when the prompt names it) passes the verification threshold. The verify
   prompt does not say which object the agent went to (Prompt 4), so neither does the provider context: the
   baseline, standing in for a model that sees the views, scores the detections boxed in them (their labels,
@@ -103,6 +104,15 @@ def rejected_object_ids(memory: Sequence[dict]) -> set[int]:
     return rejected
 
 
+def shown_objects(variables: dict) -> list[dict]:
+    """The objects a find-target prompt lists (``objects``); when its template shows no list (a provider
+    is given only the variables its template reads), the objects its images and views name, in order."""
+    if "objects" in variables:
+        return variables["objects"]
+    named = [o for key in ("images", "views") for entry in variables.get(key, []) for o in entry["objects"]]
+    return list({o["id"]: o for o in reversed(named)}.values())[::-1]
+
+
 @dataclass
 class SemanticBaselineProvider:
     """Deterministic baseline provider (not a VLM): sentence-embedding and colour similarity."""
@@ -158,7 +168,7 @@ class SemanticBaselineProvider:
     # find_target -------------------------------------------------------------------------------------
     def _find_target(self, messages, variables, context) -> str:
         rejected = rejected_object_ids(variables.get("memory", []))
-        objects = [o for o in variables["objects"] if o["id"] not in rejected]
+        objects = [o for o in shown_objects(variables) if o["id"] not in rejected]
         if not objects:
             return "Continue Exploration"
         if variables["goal"]["type"] == "image":
