@@ -347,9 +347,13 @@ def _template_line(error: BaseException, filename: str) -> int | None:
 
 def _read_names(ast: jinja2.nodes.Template) -> dict[str, int]:
     """{variable name: the first line reading it} of the names the template reads but never sets (a name
-    set in one branch only is left to the render)."""
+    set in one branch only is left to the render) and never tests for being defined."""
     lines: dict[str, int] = {}
-    assigned: set[str] = set()
+    assigned = {  # a name read only where it is tested (``x is defined``) is optional
+        test.node.name
+        for test in ast.find_all(jinja2.nodes.Test)
+        if test.name in ("defined", "undefined") and isinstance(test.node, jinja2.nodes.Name)
+    }
     for node in ast.find_all(jinja2.nodes.Name):
         if node.ctx == "load":
             lines.setdefault(node.name, node.lineno)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from _tiny_dataset import write_tiny_dataset
@@ -13,9 +14,14 @@ from click.testing import CliRunner
 
 from msgnav_replay.cli import main
 from msgnav_replay.eval import CallTruth, DecisionRecord
-from msgnav_replay.reasoning import QuestionContext, question_context_from_json, question_context_to_json
+from msgnav_replay.reasoning import (
+    QuestionContext,
+    TargetDecision,
+    question_context_from_json,
+    question_context_to_json,
+)
 from msgnav_replay.reasoning._context import OracleTruth
-from msgnav_replay.replay._bench import paired_difference, score_answer
+from msgnav_replay.replay._bench import answered_copy, call_correct, paired_difference
 from msgnav_replay.templates import BUNDLED_TEMPLATES_DIR
 
 DETECT_SMALL = ["--set", "perception.min_mask_pixels=4", "--set", "graph.dbscan_min_points=2"]
@@ -103,7 +109,7 @@ def test_an_older_run_without_recorded_variables_is_refused(tmp_path):
     assert "without their variables and ground truth" in result.output
 
 
-def record(template: str, variables: dict, truth: CallTruth, decision=None, context=None) -> DecisionRecord:
+def record(template: str, variables: dict, truth: CallTruth, decision=None) -> DecisionRecord:
     return DecisionRecord(
         episode_id="e",
         subtask_index=0,
@@ -115,23 +121,30 @@ def record(template: str, variables: dict, truth: CallTruth, decision=None, cont
         valid=True,
         variables=variables,
         truth=truth,
-        provider_context=context,
     )
 
 
-def test_scores_follow_the_rules_of_each_question():
-    # KSS: object 1's neighbour 2 is the target, so answering 1 keeps it; answering 3 does not
+def answer(decision) -> SimpleNamespace:
+    """What ``answered_copy`` reads of a VLMAnswer."""
+    return SimpleNamespace(decision=decision, valid=True, invalid_count=0, repair_count=0)
+
+
+def test_a_new_answer_is_scored_with_the_ground_truth_it_changes():
+    # KSS: object 1's neighbour 2 is the target, so answering [1] keeps it (key objects {1, 2}); [3] does not
     objects = [{"id": 1, "neighbors": [2]}, {"id": 2, "neighbors": [1]}, {"id": 3, "neighbors": []}]
-    kss = record("kss_select", {"objects": objects}, CallTruth(target_object_ids=[2]))
-    assert score_answer(kss, [1]).correct == 1.0 and score_answer(kss, [3]).correct == 0.0
-    assert score_answer(record("kss_select", {"objects": objects}, CallTruth()), [1]).correct is None
-    # verify: a non-target candidate answered Yes is a false positive
-    verify = record("verify", {}, CallTruth(target_object_ids=[2], candidate_id=5))
-    assert score_answer(verify, True).verdict == "fp" and score_answer(verify, False).verdict == "tn"
-    # explore: images 1 and 2 show frontiers 7 (4.0 m to go) and 9 (1.5 m): image 1 regrets 2.5 m
-    truth = CallTruth(frontier_goal_distances={"7": 4.0, "9": 1.5})
-    frontier = record("explore_frontier", {}, truth, context={"frontier_ids": {"1": 7, "2": 9}})
-    assert score_answer(frontier, 1).regret_m == 2.5 and score_answer(frontier, 2).correct == 1.0
+    kss = record("kss_select", {"objects": objects}, CallTruth(target_object_ids=[2], key_object_ids=[3]))
+    assert call_correct(kss) == 0.0  # as recorded: the key subgraph of object 3
+    assert call_correct(answered_copy(kss, answer([1]))) == 1.0
+    assert answered_copy(kss, answer([1])).truth.key_object_ids == [1, 2]
+    # find_target: target 2 shown; naming 2 is right, naming 1 or continuing is wrong
+    truth = CallTruth(target_object_ids=[2], shown_object_ids=[1, 2], candidate_id=1)
+    find = record("find_target", {}, truth, {"kind": "object", "object_id": 1})
+    named_two = answered_copy(find, answer(TargetDecision("object", object_id=2)))
+    assert (call_correct(find), call_correct(named_two)) == (0.0, 1.0)
+    assert call_correct(answered_copy(find, answer(TargetDecision("continue")))) == 0.0
+    # verify: a non-target candidate answered Yes is wrong (a false positive), No is right
+    verify = record("verify", {}, CallTruth(target_object_ids=[2], candidate_id=5), True)
+    assert call_correct(verify) == 0.0 and call_correct(answered_copy(verify, answer(False))) == 1.0
 
 
 def test_paired_difference_over_episodes():

@@ -10,6 +10,7 @@ import click
 
 from ..config import (
     CACHE_POLICIES,
+    DEFAULT_PROTOCOL,
     DEFAULT_STOP_AFTER,
     GRAPH_VARIANTS,
     REPLAY_MODES,
@@ -23,7 +24,7 @@ from ..templates import PromptError
 from ._options import config_options
 from ._prompts import print_template_problems
 
-EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED = 0, 1, 2, 3
+EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
 """Ctrl-C: the episodes in flight were abandoned, their threads still running (see ``cli.entrypoint``)."""
 
@@ -127,6 +128,13 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     "msgnav-replay cache stats says where).",
 )
 @click.option(
+    "--cache-file",
+    type=click.Path(dir_okay=False, exists=True),
+    default=None,
+    help="A reply cassette (msgnav-replay cache export) read in front of the cache, never written; "
+    "with --cache read-only a CI fixture.",
+)
+@click.option(
     "--prompts",
     "prompts_dir",
     type=click.Path(file_okay=False, exists=True),
@@ -177,7 +185,9 @@ def eval_command(
     resume_dir: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
+    cache_file: str | None,
     prompts_dir: str | None,
+    protocol: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
     graph_variant: str | None,
@@ -192,13 +202,15 @@ def eval_command(
 ) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input or a model
     that cannot be asked (checked before the run starts, and stopping it when it stops answering), a template
-    error or a template whose answers mostly fail to parse (--max-invalid-rate), 3 stopped at --max-cost."""
+    error or a template whose answers mostly fail to parse (--max-invalid-rate), 3 stopped at --max-cost, 4 a
+    call that --cache read-only has no reply for."""
     flags = []
     for value, key in (
         (model, "vlm.model"),
         (api_base, "vlm.api_base"),
         (cache_policy, "vlm.cache_policy"),
         (cache_dir, "vlm.cache_dir"),
+        (cache_file, "vlm.cache_file"),
         (prompts_dir, "prompts.templates_dir"),
         (graph_variant, "graph.variant"),
         (max_invalid_rate, "vlm.max_invalid_rate"),
@@ -214,11 +226,11 @@ def eval_command(
         if flag:
             flags.append((key, False))
     try:  # options and paths first: the replay's imports (torch, litellm, open3d) take seconds
-        if resume_dir is not None and (flags or overrides or config_file):
+        if resume_dir is not None and (flags or overrides or config_file or protocol):
             raise ConfigError(
                 "--resume continues a run with its recorded configuration: drop the configuration options"
             )
-        config = load_config(config_file, overrides)
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
         for key, value in flags:
             section, name = key.split(".")
             setattr(getattr(config, section), name, value)
@@ -240,7 +252,7 @@ def eval_command(
         logs_above_progress_bar,
         run_evaluation,
     )
-    from ..vlm import RequestLimits, VLMUnrecoverableError
+    from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
 
     options = EvalOptions(
         mode=mode,
@@ -285,6 +297,12 @@ def eval_command(
             err=True,
         )
         sys.exit(EXIT_BAD_INPUT)
+    except CacheMissError as miss:
+        click.echo(f"error: {miss}", err=True)
+        if miss.nearest_diff:
+            click.echo("the nearest recorded prompt, and what changed:", err=True)
+            click.echo(miss.nearest_diff, err=True)
+        sys.exit(EXIT_CACHE_MISS)
     except EpisodeFailure as error:
         click.echo(
             f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)", err=True
@@ -306,9 +324,13 @@ def eval_command(
         sys.exit(EXIT_STOPPED)
     overall = outcome.summary["overall"]
     vlm = outcome.summary["vlm"]
+    from ..eval import RunFolder, rooms_line, run_description
+
+    manifest = RunFolder(outcome.run_dir).read_manifest()
     click.echo(f"run: {outcome.run_dir}")
     click.echo(
-        f"SR {overall['sr']:.3f}  SPL {overall['spl']:.3f}  subtasks {overall['subtasks']}  "
+        f"SR {overall['sr']:.3f} (any-stop {overall['sr_any_stop']:.3f})  SPL {overall['spl']:.3f}  "
+        f"subtasks {overall['subtasks']}  "
         f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
         f"cost ${vlm['cost_usd']:.4f} (paid ${outcome.paid_usd:.4f})"
     )
@@ -317,10 +339,9 @@ def eval_command(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
             f"subtasks {figures['subtasks']}"
         )
-    from ..eval import RunFolder, rooms_line
-
-    click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
+    click.echo(rooms_line(manifest) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
+    click.echo(f"what SR is: {run_description(manifest)}")
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)
         for episode_id, error in first_errors(outcome.run_dir, outcome.failed_episodes).items():

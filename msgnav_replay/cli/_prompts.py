@@ -31,7 +31,7 @@ from pathlib import Path
 
 import click
 
-from ..config import QUESTION_TEMPLATES, ConfigError, load_config
+from ..config import DEFAULT_PROTOCOL, QUESTION_TEMPLATES, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
@@ -70,14 +70,20 @@ def print_template_problems(problems) -> bool:
     help="Also render against the variables this run recorded (decisions.jsonl).",
 )
 @config_options("reasoning.avu=false")
-def check(prompts_dir: str | None, run_dir: str | None, config_file: str | None, overrides: tuple[str, ...]):
+def check(
+    prompts_dir: str | None,
+    run_dir: str | None,
+    protocol: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+):
     """Check every question template before any request: syntax, undefined variables, render errors and
     output declarations, with file and line. Exit 0 (warnings only) or 2."""
     from ..questions import check_question_templates
     from ..templates import PromptError
 
     try:
-        config = load_config(config_file, overrides)
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
         if prompts_dir is not None:
             config.prompts.templates_dir = prompts_dir
         recorded = _recorded_variables(Path(run_dir)) if run_dir else None
@@ -257,6 +263,7 @@ def render(
     out_dir: str,
     related: str | None,
     candidate: int | None,
+    protocol: str | None,
     prompts_dir: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
@@ -268,7 +275,7 @@ def render(
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
-        config = resolve_rooms(load_config(config_file, overrides))
+        config = resolve_rooms(load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL))
         if prompts_dir is not None:
             config.prompts.templates_dir = prompts_dir
         related_ids = _parse_ids(related) if related is not None else None
@@ -318,9 +325,10 @@ class _Replay:
 
     def __init__(self, dataset, episode, subtask_index: int, station_id: int, config):
         from ..reasoning import MSGNavAgent
-        from ..replay import ReplayWorld, episode_routes
+        from ..replay import ReplayWorld, episode_routes, resolve_admission
         from ..vlm import VLMClient
 
+        config = resolve_admission(config, dataset.info)
         self.dataset, self.episode, self.config = dataset, episode, config
         self.subtask = episode.subtasks[subtask_index]
         self.scene = dataset.scene(episode.scene)
@@ -392,7 +400,7 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=[],
         frontiers=replay.world.explored.frontiers(position, replay.world.frames_seen),
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     if template == "kss_select":
         return agent.kss_prompt(inputs)[0]
@@ -433,6 +441,6 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=replay.recent_frame_ids(),
         frontiers=[],
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     return agent.verify_prompt(candidate, inputs)[0]

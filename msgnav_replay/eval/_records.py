@@ -151,6 +151,16 @@ class SubtaskResult(Record):
     """Why the subtask ended: ``verified-target``, ``route-exhausted``, ``step-budget``, ``error``, ..."""
     error: str | None = None
     """What went wrong when the subtask failed by an error; None otherwise."""
+    error_source: str | None = None
+    """Where the error came from: ``vlm`` (a VLM call failed after its retries) or ``replay`` (anything
+    else: the dataset, a template, the program); None without an error and in runs recorded before it was
+    kept."""
+    rejected_targets: Count | None = None
+    """Verification calls that answered no for a candidate matched to a target instance; None in runs
+    recorded before it was counted."""
+    failure: str | None = None
+    """Why the subtask failed, one of :data:`msgnav_replay.eval.FAILURE_KINDS` (decided by
+    :func:`msgnav_replay.eval.failure_kind` when the subtask is scored); None on success."""
     wall_time_s: float = 0.0
     """Wall-clock time of the subtask (s). Nondeterministic: excluded from reproducibility checks."""
 
@@ -171,17 +181,24 @@ class SubtaskResult(Record):
 
 
 class CallTruth(Record):
-    """Ground truth at one VLM call, known to the replay and never sent to a model: what scores the call's
-    answer, recorded or re-asked (``prompts bench``)."""
+    """What the replay knew of the ground truth when a VLM call was made: recorded for the per-prompt
+    diagnostics (:mod:`msgnav_replay.eval` ``template_diagnostics``), never shown to the model. Each field
+    other than ``target_object_ids`` belongs to the templates its docstring names, None for the others."""
 
     target_object_ids: list[int] = []
-    """Graph objects matched to the subtask's target instances at the call's step (after an AVU
-    re-detection of that step)."""
+    """Graph objects matched to a target instance of the subtask's goal when the call was made (for
+    find_target and verify: after the step's AVU, which can add the target)."""
+    key_object_ids: list[int] | None = None
+    """kss_select: the objects of the key subgraph that its answer selected (Algorithm 1)."""
+    shown_object_ids: list[int] | None = None
+    """find_target: the objects the prompt showed (the key subgraph's and those boxed in its images)."""
     candidate_id: int | None = None
-    """verify: the object the agent went to (a target when it is in ``target_object_ids``)."""
-    frontier_goal_distances: dict[str, float] = {}
-    """explore_frontier: {``Frontier.index``: geodesic distance (m) from the frontier to the nearest goal
-    viewpoint} of the frontiers offered at the step (finite ones only)."""
+    """find_target: the object its answer named (for an image answer, the object AVU detected; None for
+    Continue Exploration or nothing detected); verify: the candidate it was asked about."""
+    frontier_regret_m: dict[str, float] | None = None
+    """explore_frontier: per image number N shown (the answer "Frontier N"), the regret of choosing that
+    frontier: its geodesic distance to the goal minus the smallest over the frontiers offered (m);
+    frontiers with no finite distance are left out."""
 
 
 class DecisionRecord(Record):
@@ -223,6 +240,13 @@ class DecisionRecord(Record):
     cache_keys: list[str] = []
     """Reply-cache keys of the call's replies (the answer, then any repairs): what ``cache prune
     --keep-run`` keeps."""
+    invalid_answers: Count | None = None
+    """Replies of the call that could not be parsed; None in runs recorded before it was kept."""
+    repairs: Count | None = None
+    """Re-asks after an invalid reply; None in runs recorded before it was kept."""
+    truth: CallTruth | None = None
+    """The ground truth the replay knew at the call (evaluation only, never sent); None when the call's
+    step failed and in runs recorded before it was kept."""
     variables: JsonValue = None
     """The template variables the prompt was rendered with (``RenderedPrompt.context``): with
     ``image_hashes``, what re-renders the call with another template (``prompts bench``); None in runs
@@ -230,9 +254,6 @@ class DecisionRecord(Record):
     provider_context: JsonValue = None
     """What the call told embedded local providers besides the prompt (``QuestionContext`` as JSON, its
     ground truth only for a provider that sees it); None in runs recorded before."""
-    truth: CallTruth | None = None
-    """Ground truth at the call, for scoring its answer (never shown to a model); None in runs recorded
-    before."""
 
 
 class ExploredSnapshot(Record):

@@ -30,72 +30,59 @@ from typing import Any
 import numpy as np
 
 from ..config import QUESTION_TEMPLATES, MSGNavConfig
-from ..eval import DecisionRecord, RunFolder, to_json
+from ..eval import (
+    DecisionRecord,
+    RunFolder,
+    find_target_candidate,
+    find_target_shows_target,
+    frontier_choice_regret,
+    kss_keeps_target,
+    template_diagnostics,
+    to_json,
+    verify_cell,
+)
 from ..reasoning import declared_parser, question_context_from_json
-from ..vlm import PromptImage, RenderedPrompt, VLMClient, open_reply_cache, render_recorded_prompt
+from ..vlm import (
+    PromptImage,
+    RenderedPrompt,
+    VLMAnswer,
+    VLMClient,
+    open_reply_cache,
+    render_recorded_prompt,
+)
 from ._run import EvalInputError
 
 BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 
 
-@dataclass(frozen=True)
-class AnswerScore:
-    """One answer to one recorded call, scored."""
-
-    correct: float | None
-    """1.0 / 0.0 by the template's rule (module docstring); None where the rule does not apply."""
-    named_object: bool = False
-    named_target: bool = False
-    target_shown: bool = False
-    verdict: str | None = None
-    """verify: ``tp``, ``fp``, ``tn`` or ``fn``."""
-    regret_m: float | None = None
-
-
 @dataclass
 class TemplateScores:
-    """One column of the bench: the answers of one template (or the reference run) to the same calls."""
+    """One column of the bench: the answers of one template (or the reference run) to the same calls,
+    each a copy of the recorded call with that answer (``DecisionRecord``), scored by
+    :func:`msgnav_replay.eval.template_diagnostics`."""
 
-    calls: int = 0
-    invalid_answers: int = 0
-    """Calls whose answer stayed invalid after its repairs (the fallback decision was used)."""
-    repairs: int = 0
+    calls: list[DecisionRecord] = field(default_factory=list)
     tokens_in: int = 0
     tokens_out: int = 0
     cost_usd: float = 0.0
     requests: int = 0
     cache_hits: int = 0
-    scores: list[AnswerScore] = field(default_factory=list)
 
     def figures(self, template: str) -> dict[str, Any]:
-        """The template's diagnostics (module docstring) and accounting, as JSON values."""
-        rated = [s.correct for s in self.scores if s.correct is not None]
-        figures: dict[str, Any] = {
-            "calls": self.calls,
-            "accuracy": _mean(rated),
+        """The template's ground-truth diagnostics, its accuracy (module docstring) and accounting."""
+        rated = [c for c in (call_correct(call) for call in self.calls) if c is not None]
+        return {
+            **template_diagnostics(self.calls)[template],
+            "accuracy": float(np.mean(rated)) if rated else None,
             "scored_calls": len(rated),
-            "invalid_answers": self.invalid_answers,
-            "repairs": self.repairs,
+            "fallbacks": sum(not c.valid for c in self.calls),
             "tokens_in": self.tokens_in,
             "tokens_out": self.tokens_out,
             "cost_usd": self.cost_usd,
             "requests": self.requests,
             "cache_hits": self.cache_hits,
         }
-        if template == "find_target":
-            named = [s for s in self.scores if s.named_object]
-            shown = [s for s in self.scores if s.target_shown]
-            figures["precision"] = _mean([float(s.named_target) for s in named])
-            figures["recall"] = _mean([float(s.named_target) for s in shown])
-        if template == "kss_select":
-            figures["target_kept"] = figures["accuracy"]
-        if template == "verify":
-            verdicts = [s.verdict for s in self.scores]
-            figures["confusion"] = {k: verdicts.count(k) for k in ("tp", "fp", "tn", "fn")}
-        if template == "explore_frontier":
-            figures["regret_m"] = _mean([s.regret_m for s in self.scores if s.regret_m is not None])
-        return figures
 
 
 @dataclass(frozen=True)
@@ -147,7 +134,8 @@ def _mean(values: Sequence[float]) -> float | None:
 
 
 def recorded_calls(folder: RunFolder, template: str, limit: int | None) -> list[DecisionRecord]:
-    """The run's calls of ``template`` in run order (the first ``limit``).
+    """The run's calls of ``template`` that recorded their variables and ground truth (not those of a
+    step that failed), in run order (the first ``limit``).
 
     Raises:
         EvalInputError: an unknown template, no such call, or calls recorded without their variables.
@@ -157,12 +145,13 @@ def recorded_calls(folder: RunFolder, template: str, limit: int | None) -> list[
     calls = [d for e in folder.read_episodes() for d in e.decisions if d.template == template]
     if not calls:
         raise EvalInputError(f"{folder.path}: the run recorded no '{template}' call")
-    if any(d.variables is None or d.truth is None for d in calls):
+    usable = [d for d in calls if d.variables is not None and d.truth is not None]
+    if not usable:
         raise EvalInputError(
             f"{folder.path}: the run recorded its '{template}' calls without their variables and ground "
             "truth (an older run): evaluate it again to bench its prompts"
         )
-    return calls[:limit] if limit is not None else calls
+    return usable[:limit] if limit is not None else usable
 
 
 def rerender(call: DecisionRecord, folder: RunFolder, config: MSGNavConfig) -> RenderedPrompt:
@@ -180,48 +169,52 @@ def rerender(call: DecisionRecord, folder: RunFolder, config: MSGNavConfig) -> R
     )
 
 
-def score_answer(call: DecisionRecord, decision: Any) -> AnswerScore:
-    """Score ``decision`` (JSON form, as ``DecisionRecord.decision``) against the call's ground truth."""
-    variables, truth = call.variables, call.truth
-    targets = set(truth.target_object_ids)
+def call_correct(call: DecisionRecord) -> float | None:
+    """1.0 / 0.0: the call's answer is right by its template's rule (module docstring); None where the
+    rule does not apply (no target in a focus call's graph, no known frontier distance)."""
+    truth = call.truth
+    if truth is None:
+        return None
     if call.template == "kss_select":
-        objects = variables.get("objects", [])
-        if not targets & {o["id"] for o in objects}:
-            return AnswerScore(None)
+        kept = kss_keeps_target(truth)
+        return None if kept is None else float(kept)
+    if call.template == "find_target":
+        named = find_target_candidate(truth, call.decision)
+        if find_target_shows_target(truth):
+            return float(named is not None and named in truth.target_object_ids)
+        return float(named is None)
+    if call.template == "verify":
+        cell = verify_cell(truth, call.decision)
+        return None if cell is None else float(cell in ("tp", "tn"))
+    regret = frontier_choice_regret(truth, call.decision)
+    return None if regret is None else float(math.isclose(regret, 0.0, abs_tol=1e-9))
+
+
+def answered_copy(call: DecisionRecord, answer: VLMAnswer) -> DecisionRecord:
+    """The recorded call with ``answer`` in place of its own, and the ground truth that depends on the
+    answer recomputed from the recorded variables: a focus answer's key objects (its objects and their
+    neighbours in the compressed graph, the objects Algorithm 1 keeps) and a find_target answer's
+    candidate (the object it names; an image answer's AVU detection cannot be re-run: None)."""
+    decision = to_json(answer.decision, "decision")
+    truth = call.truth
+    if call.template == "kss_select":
+        objects = call.variables.get("objects", [])
         neighbours = {o["id"]: set(o.get("neighbors", [])) for o in objects}
         related = set(decision or [])
         key = related.union(*(neighbours.get(i, set()) for i in related))
-        return AnswerScore(float(bool(key & targets)), target_shown=True)
+        truth = truth.model_copy(update={"key_object_ids": sorted(key)})
     if call.template == "find_target":
-        shown = {o["id"] for o in variables.get("objects", [])}
-        for key in ("images", "views"):
-            shown |= {o["id"] for entry in variables.get(key, []) for o in entry["objects"]}
-        target_shown = bool(shown & targets)
-        names_object = isinstance(decision, dict) and decision["kind"] == "object"
-        named = decision.get("object_id") if names_object else None
-        hit = named is not None and named in targets
-        correct = hit if target_shown else named is None
-        return AnswerScore(float(correct), named is not None, hit, target_shown)
-    if call.template == "verify":
-        is_target, yes = truth.candidate_id in targets, bool(decision)
-        verdict = ("t" if yes == is_target else "f") + ("p" if yes else "n")
-        return AnswerScore(float(yes == is_target), verdict=verdict)
-    distances = {int(k): d for k, d in truth.frontier_goal_distances.items()}
-    frontier_of = {int(k): v for k, v in (call.provider_context or {}).get("frontier_ids", {}).items()}
-    shown = [distances[f] for f in frontier_of.values() if f in distances]
-    chosen = distances.get(frontier_of.get(decision)) if decision is not None else None
-    if chosen is None or not shown:
-        return AnswerScore(None)
-    regret = chosen - min(shown)
-    return AnswerScore(float(math.isclose(regret, 0.0, abs_tol=1e-9)), regret_m=regret)
-
-
-def reference_decision(call: DecisionRecord) -> Any:
-    """The reference run's decision: the recorded one, or for an answer that stayed invalid the bundled
-    fallback the run acted on."""
-    if call.valid and call.decision is not None:
-        return call.decision
-    return to_json(declared_parser(call.template, None)("", call.variables).decision, "decision")
+        named = decision.get("object_id") if decision.get("kind") == "object" else None
+        truth = truth.model_copy(update={"candidate_id": named})
+    return call.model_copy(
+        update={
+            "decision": decision,
+            "valid": answer.valid,
+            "invalid_answers": answer.invalid_count,
+            "repairs": answer.repair_count,
+            "truth": truth,
+        }
+    )
 
 
 def paired_difference(
@@ -282,28 +275,22 @@ def bench_template(
         answers = list(pool.map(ask, range(len(calls))))
     reference, candidate = TemplateScores(), TemplateScores()
     for call, answer in zip(calls, answers, strict=True):
-        reference.calls += 1
-        reference.invalid_answers += int(not call.valid)
-        reference.repairs += max(len(call.cache_keys) - 1, 0)
+        reference.calls.append(call)
         reference.tokens_in += call.tokens_in
         reference.tokens_out += call.tokens_out
         reference.cost_usd += call.cost_usd
         reference.requests += call.requests
         reference.cache_hits += int(call.cache_hit)
-        reference.scores.append(score_answer(call, reference_decision(call)))
-        candidate.calls += 1
-        candidate.invalid_answers += int(answer.fallback_used)
-        candidate.repairs += answer.repair_count
+        candidate.calls.append(answered_copy(call, answer))
         candidate.tokens_in += answer.tokens_in
         candidate.tokens_out += answer.tokens_out
         candidate.cost_usd += answer.cost_usd or 0.0
         candidate.requests += answer.requests_made
         candidate.cache_hits += int(answer.cache_hit)
-        candidate.scores.append(score_answer(call, to_json(answer.decision, "decision")))
     paired = paired_difference(
         [c.episode_id for c in calls],
-        [s.correct for s in candidate.scores],
-        [s.correct for s in reference.scores],
+        [call_correct(c) for c in candidate.calls],
+        [call_correct(c) for c in reference.calls],
     )
     return BenchResult(
         template, folder.path, config.prompts.templates_dir, config.vlm.model, reference, candidate, paired

@@ -43,15 +43,16 @@ from ..navigation import (
     with_camera_height,
 )
 from ..reasoning import DecisionError, MSGNavAgent, OracleTruth, StepInputs, StepOutcome
-from ..vlm import LedgerHandle, ReplyCache, VLMClient
+from ..vlm import CacheMissError, LedgerHandle, PromptError, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
 from ._recording import (
     ImageStore,
-    frontier_distances,
+    call_truths,
     frontier_regret,
     record_calls,
+    rejected_targets,
     subtask_outcome,
     trace_step,
 )
@@ -137,8 +138,8 @@ class EpisodeReplay:
         station = state.station
         position = self.scene.stations[station].position
         frontiers = self.world.explored.frontiers(position, self.world.frames_seen)
-        targets = self.target_object_ids(state.subtask)
-        state.target_seen = state.target_seen or bool(targets)
+        targets_before = self.target_object_ids(state.subtask)
+        state.target_seen = state.target_seen or bool(targets_before)
         distances = (
             [float(d) for d in state.goal_field.distance(np.stack([f.position for f in frontiers]))]
             if frontiers
@@ -168,21 +169,12 @@ class EpisodeReplay:
             )
         except DecisionError as error:
             # calls answered (and paid) before the failure, and the requests of the call that failed
-            record_calls(
-                state,
-                self.episode.episode_id,
-                station,
-                error.calls,
-                self.store_image,
-                targets=targets,
-                frontier_distances=frontier_distances(frontiers, distances),
-            )
+            record_calls(state, self.episode.episode_id, station, error.calls, self.store_image)
             state.failed_requests += getattr(error.cause, "attempts", 0)
             raise
         if outcome.vocabulary_update is not None:  # AVU may have just brought the target into the graph
-            targets = self.target_object_ids(state.subtask)
-            state.target_seen = state.target_seen or bool(targets)
-        self.record_step(state, position, frontiers, distances, outcome, targets)
+            state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
+        self.record_step(state, position, frontiers, distances, outcome, targets_before)
         state.steps += 1
         return outcome
 
@@ -193,17 +185,13 @@ class EpisodeReplay:
         frontiers: Sequence[Frontier],
         distances: list[float],
         outcome: StepOutcome,
-        targets: Sequence[int] = (),
+        targets_before: Sequence[int],
     ) -> None:
         station = state.station
+        truths = call_truths(outcome, targets_before, self.target_object_ids(state.subtask), distances)
+        state.rejected_targets += rejected_targets(truths, outcome.calls)
         image_hashes, answers = record_calls(
-            state,
-            self.episode.episode_id,
-            station,
-            outcome.calls,
-            self.store_image,
-            targets=targets,
-            frontier_distances=frontier_distances(frontiers, distances),
+            state, self.episode.episode_id, station, outcome.calls, self.store_image, truths
         )
         chosen = None
         if outcome.kind == "frontier" and outcome.frontier_index is not None:
@@ -307,8 +295,7 @@ class EpisodeReplay:
             self.run_explore(state, goal_image)
 
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        route = subtask_route(state.subtask, state.start_station)
-        state.step_budget = len(route)
+        route = subtask_route(state.subtask, state.start_station)  # no step budget: its length would tell
         for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
@@ -361,11 +348,13 @@ class EpisodeReplay:
             graph=self.world.graph,
             success_distance=self.dataset.info.success_distance,
             wall_time_s=wall_time_s,
+            success_rule=self.config.scoring.success_rule,
         )
 
     def run(self, *, fail_fast: bool = False) -> EpisodeRecord:
         """All subtasks in order; a failing subtask is recorded with its reason and the episode goes on
-        from where the agent stands (``fail_fast`` re-raises instead)."""
+        from where the agent stands (``fail_fast`` re-raises instead). A read-only cache's miss is not a
+        failure of the episode: its ``CacheMissError`` stops the run, naming the episode and station."""
         results, decisions, traces = [], [], []
         station = self.episode.start_station
         stop = self.scene.stations[station].position
@@ -375,10 +364,14 @@ class EpisodeReplay:
             try:
                 self.run_subtask(state)
             except Exception as error:
+                if isinstance(getattr(error, "cause", None), CacheMissError):  # read-only: the run stops
+                    raise error.cause.at(self.episode.episode_id, state.station) from None
                 if fail_fast:
                     raise
                 state.end_reason = "error"
                 state.error = f"{type(error).__name__}: {error}"
+                failed_call = isinstance(error, DecisionError) and not isinstance(error.cause, PromptError)
+                state.error_source = "vlm" if failed_call else "replay"
                 logger.error("episode %s subtask %d failed: %s", self.episode.episode_id, index, state.error)
                 logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.outcome_of(state, time.perf_counter() - started)

@@ -37,6 +37,7 @@ from ..templates import PromptError
 from ..vlm import (
     DEFAULT_STOP_AFTER,
     UNRECOVERABLE_STREAK,
+    CassetteError,
     LedgerStatus,
     ModelUnavailableError,
     RequestLimits,
@@ -44,6 +45,7 @@ from ..vlm import (
     available_templates,
     check_model,
     load_template_source,
+    open_cassette,
     price_usd,
     provider_info,
     resolve_cache_dir,
@@ -56,7 +58,7 @@ from ._executors import (
     worker_slots,
 )
 from ._workers import RunSetup, long_lived_objects_frozen
-from ._world import resolve_rooms
+from ._world import resolve_admission, resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
 
@@ -278,6 +280,8 @@ def build_manifest(
         "dataset_path": str(dataset.root.resolve()),
         "dataset_hash": dataset_content_hash(dataset.root),
         "success_distance": dataset.info.success_distance,
+        "success_rule": config.scoring.success_rule,
+        "protocol": config.protocol,
         "episode_ids": [e.episode_id for e in episodes],
         "template_hashes": {
             name: load_template_source(name, config.prompts).sha256
@@ -307,12 +311,13 @@ def build_manifest(
 def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig) -> None:
     """What can be checked before anything is spent or written: every file the episodes reference exists
     (``Dataset.check_files_exist``), the question templates compile, render and declare a readable output
-    (``questions.check_question_templates``) and the model can be asked (``vlm.check_model``).
+    (``questions.check_question_templates``), the model can be asked (``vlm.check_model``) and the reply
+    cassette, if any, can be read.
 
     Raises:
         DatasetError: a file is missing.
-        EvalInputError: a template error (each named with file and line), or the model cannot be asked
-            (unknown provider, missing key, endpoint refused).
+        EvalInputError: a template error (each named with file and line), the model cannot be asked
+            (unknown provider, missing key, endpoint refused), or the cassette cannot be read.
     """
     dataset.check_files_exist(episodes)
     try:
@@ -324,7 +329,8 @@ def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGN
         raise EvalInputError("; ".join(errors))
     try:
         check_model(config.vlm)
-    except ModelUnavailableError as error:
+        open_cassette(config.vlm)
+    except (ModelUnavailableError, CassetteError) as error:
         raise EvalInputError(str(error)) from None
 
 
@@ -359,6 +365,7 @@ def run_evaluation(
                 f"(content hash differs from {folder.manifest_path})"
             )
         config = resolve_rooms(config_from_dict(manifest["config"]))  # an older manifest records no rooms
+        config = resolve_admission(config, dataset.info)
         options = dataclasses.replace(
             options, mode=manifest.get("mode", "route"), limit=None, episode_ids=None, overwrite=False
         )
@@ -383,7 +390,7 @@ def run_evaluation(
         check_options(config, options)
         check_before_run(dataset, episodes, config)
         rooms_explicit = config.perception.rooms is not None
-        config = resolve_rooms(config)
+        config = resolve_admission(resolve_rooms(config), dataset.info)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
@@ -478,7 +485,8 @@ def run_evaluation(
 
 def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
     """What can be known wrong before a run starts: a cost limit for a model litellm has no price for (a
-    local provider costs nothing), Ray asked for but not installed, more workers than episodes in flight.
+    local provider costs nothing), a cassette with a cache policy that reads none, Ray asked for but not
+    installed, more workers than episodes in flight.
 
     Raises:
         EvalInputError: naming the option.
@@ -492,6 +500,11 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
         raise EvalInputError(
             f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known"
         )
+    if config.vlm.cache_file and config.vlm.cache_policy in ("off", "refresh"):
+        raise EvalInputError(
+            f"--cache-file: a cassette is read in front of the cache, which policy "
+            f"'{config.vlm.cache_policy}' does not read: use read-only or read-write"
+        )
     if options.executor == "ray" and importlib.util.find_spec("ray") is None:
         raise EvalInputError("--executor ray needs Ray, which is not installed: pip install -e '.[ray]'")
     try:
@@ -501,10 +514,13 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
 
 
 def worker_config(config: MSGNavConfig) -> dict:
-    """The configuration the workers get: the reply cache folder resolved here, to an absolute path (a worker
-    process or a cluster node does not share this process's working folder or environment)."""
+    """The configuration the workers get: the reply cache folder and cassette resolved here, to absolute
+    paths (a worker process or a cluster node does not share this process's working folder or
+    environment)."""
     resolved = config_from_dict(config.to_dict())
     resolved.vlm.cache_dir = str(resolve_cache_dir(config.vlm.cache_dir).resolve())
+    if config.vlm.cache_file:
+        resolved.vlm.cache_file = str(Path(config.vlm.cache_file).resolve())
     return resolved.to_dict()
 
 
