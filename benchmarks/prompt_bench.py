@@ -1,0 +1,95 @@
+"""``prompts bench`` against a full eval, in one run: what re-asking one template costs next to replaying the
+whole dataset for the same change of template.
+
+1. A reference run: ``eval DATASET`` with the bundled templates (not timed).
+2. ``bench_s``: ``prompts bench REF --template find_target --prompts VARIANT``, its own cold cache: every
+   find_target call of the reference re-rendered with the variant and asked anew, nothing replayed.
+3. ``eval_s``: ``eval DATASET --prompts VARIANT`` on another cold cache: what the same change costs
+   without the bench (navigation replayed, every template asked).
+
+The model is the embedded ``local/semantic`` (no network); the variant ``prompts/variants/no-object-list``
+hides the key-object list, so the bench also prints the precision it costs.
+
+    python benchmarks/prompt_bench.py [--dataset datasets/sample] [--limit N] [--out /tmp/prompt-bench]
+
+Last line: RESULT bench_s=<f> eval_s=<f> ratio=<bench_s / eval_s> calls=<n> precision_ref=<f>
+precision_variant=<f>
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+VARIANT = REPOSITORY / "prompts" / "variants" / "no-object-list"
+COMMAND = [str(Path(sys.executable).parent / "msgnav-replay")]
+
+
+def run(arguments: list[str]) -> tuple[float, str]:
+    """Run ``msgnav-replay ARGUMENTS``; its wall time (s) and stdout. Exits on failure."""
+    print("$ msgnav-replay " + " ".join(arguments), flush=True)
+    started = time.perf_counter()
+    done = subprocess.run([*COMMAND, *arguments], capture_output=True, text=True)
+    elapsed = time.perf_counter() - started
+    if done.returncode != 0:
+        sys.exit(f"failed ({done.returncode}):\n{done.stdout}\n{done.stderr}")
+    return elapsed, done.stdout
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", default=str(REPOSITORY / "datasets" / "sample"))
+    parser.add_argument("--limit", type=int, default=None, help="Only the dataset's first N episodes.")
+    parser.add_argument("--out", default="/tmp/prompt-bench")
+    args = parser.parse_args()
+    out = Path(args.out)
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    limit = ["--limit", str(args.limit)] if args.limit else []
+    common = ["--quiet", "--overwrite", *limit]
+    reference = out / "reference"
+    run(["eval", args.dataset, "--out", str(reference), "--cache-dir", str(out / "cache-ref"), *common])
+    bench_s, printed = run(
+        [
+            "prompts",
+            "bench",
+            str(reference),
+            "--template",
+            "find_target",
+            "--prompts",
+            str(VARIANT),
+            "--cache-dir",
+            str(out / "cache-bench"),
+            "--json",
+        ]
+    )
+    figures = json.loads(printed)
+    eval_s, _ = run(
+        [
+            "eval",
+            args.dataset,
+            "--out",
+            str(out / "variant"),
+            "--cache-dir",
+            str(out / "cache-eval"),
+            "--prompts",
+            str(VARIANT),
+            *common,
+        ]
+    )
+    print(json.dumps(figures["paired"]))
+    print(
+        f"RESULT bench_s={bench_s:.1f} eval_s={eval_s:.1f} ratio={bench_s / eval_s:.3f} "
+        f"calls={figures['bench']['calls']} precision_ref={figures['reference']['precision']} "
+        f"precision_variant={figures['bench']['precision']}"
+    )
+
+
+if __name__ == "__main__":
+    main()
