@@ -101,7 +101,7 @@ def test_synthetic_variables_have_the_keys_the_agent_passes():
             "step",
         },
         "explore_frontier": {"goal", "frontiers", "memory"},
-        "verify": {"goal", "candidate", "views"},
+        "verify": {"goal", "candidate", "views", "views_source"},
     }
     for template, keys in expected.items():
         assert all(set(v) == keys for v in synthetic_variables(template)), template

@@ -122,6 +122,7 @@ __all__ = [
     "NONDETERMINISTIC_RESULT_COLUMNS",
     "RESULTS_SCHEMA",
     "SR_THRESHOLDS",
+    "CallTruth",
     "DecisionDifference",
     "DecisionRecord",
     "EpisodeRecord",

@@ -254,6 +254,13 @@ class DecisionRecord(Record):
     truth: CallTruth | None = None
     """The ground truth the replay knew at the call (evaluation only, never sent); None when the call's
     step failed and in runs recorded before it was kept."""
+    variables: JsonValue = None
+    """The template variables the prompt was rendered with (``RenderedPrompt.context``): with
+    ``image_hashes``, what re-renders the call with another template (``prompts bench``); None in runs
+    recorded before."""
+    provider_context: JsonValue = None
+    """What the call told embedded local providers besides the prompt (``QuestionContext`` as JSON, its
+    ground truth only for a provider that sees it); None in runs recorded before."""
 
 
 class ExploredSnapshot(Record):

@@ -25,7 +25,7 @@ from ..eval import (
 )
 from ..graph import SceneGraph, match_to_ground_truth
 from ..navigation import Frontier, polyline_length
-from ..reasoning import CallRecord, StepOutcome
+from ..reasoning import CallRecord, StepOutcome, question_context_to_json
 from ._state import SubtaskState
 
 ImageStore = Callable[[str, bytes], object]
@@ -40,9 +40,10 @@ def record_calls(
     store_image: ImageStore | None,
     truths: Sequence[CallTruth | None] | None = None,
 ) -> tuple[list[str], list[str]]:
-    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``, each with its
-    ground truth from ``truths`` when given) and count their key images, capped queries, invalid answers,
-    repairs and fallbacks; return the step's distinct image hashes and its replies."""
+    """Append a step's VLM calls to ``state.decisions`` (their images into ``store_image``, their variables
+    and provider context, each with its ground truth from ``truths`` when given) and count their key
+    images, capped queries, invalid answers, repairs and fallbacks; return the step's distinct image hashes
+    and its replies."""
     image_hashes: list[str] = []
     answers: list[str] = []
     for position, call in enumerate(calls):
@@ -81,6 +82,8 @@ def record_calls(
                 invalid_answers=int(answer.invalid_count),
                 repairs=int(answer.repair_count),
                 truth=truths[position] if truths is not None else None,
+                variables=call.prompt.context,
+                provider_context=question_context_to_json(call.context),
             )
         )
     return image_hashes, answers

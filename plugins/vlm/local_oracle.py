@@ -93,7 +93,7 @@ class OracleProvider:
     def _find_target(variables: dict, targets: set[int], truth: OracleTruth, context: QuestionContext) -> str:
         distances = truth.target_viewpoint_distances
         shown = sorted(
-            {o["id"] for o in variables["objects"]} & targets,
+            {o["id"] for o in variables.get("objects", [])} & targets,
             key=lambda i: (distances.get(i, math.inf), i),
         )
         if shown:
