@@ -251,6 +251,10 @@ class VLMConfig:
     replies); off."""
     cache_dir: str | None = None
     """Default: $MSGNAV_CACHE_DIR, else the per-user cache folder (``cache stats`` prints which)."""
+    price_in_per_mtok: float | None = None
+    price_out_per_mtok: float | None = None
+    """USD per million prompt and reply tokens, for a model litellm cannot price (a local server): what
+    ``--max-cost`` and the estimate count, instead of litellm's prices. Give both or neither."""
     cache_file: str | None = None
     """A reply cassette (``cache export``'s JSON lines, ``.gz`` optional) read in front of the cache folder
     and never written: with ``read-only``, a run that needs nothing else (a CI fixture)."""

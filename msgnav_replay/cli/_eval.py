@@ -97,6 +97,28 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     "take what the run paid past this many USD.",
 )
 @click.option(
+    "--price-in",
+    type=click.FloatRange(min=0.0),
+    default=None,
+    help="USD per million prompt tokens, for a model litellm cannot price (with --price-out): what "
+    "--max-cost and the estimate count.",
+)
+@click.option(
+    "--price-out", type=click.FloatRange(min=0.0), default=None, help="USD per million reply tokens."
+)
+@click.option(
+    "--dry-run",
+    is_flag=True,
+    help="Print the estimate (subtasks, calls and tokens per template, replies cached, cost, time) and stop: "
+    "nothing is asked or written.",
+)
+@click.option(
+    "--estimate-from",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A run folder whose calls, tokens and latency the estimate scales (default: the routes' stations).",
+)
+@click.option(
     "--resume",
     "resume_dir",
     type=click.Path(file_okay=False, exists=True),
@@ -170,6 +192,10 @@ def eval_command(
     rpm: int | None,
     tpm: int | None,
     max_cost: float | None,
+    price_in: float | None,
+    price_out: float | None,
+    dry_run: bool,
+    estimate_from: str | None,
     resume_dir: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
@@ -197,6 +223,8 @@ def eval_command(
         (cache_policy, "vlm.cache_policy"),
         (cache_dir, "vlm.cache_dir"),
         (cache_file, "vlm.cache_file"),
+        (price_in, "vlm.price_in_per_mtok"),
+        (price_out, "vlm.price_out_per_mtok"),
         (prompts_dir, "prompts.templates_dir"),
         (graph_variant, "graph.variant"),
     ):
@@ -243,6 +271,8 @@ def eval_command(
         progress=not quiet,
         **({} if stop_after_errors is None else {"stop_after_errors": stop_after_errors}),
         episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
+        estimate_from=estimate_from,
+        dry_run=dry_run,
     )
     run_dir = (
         Path(resume_dir)
@@ -254,7 +284,15 @@ def eval_command(
     try:
         with logs_above_progress_bar():
             outcome = run_evaluation(
-                dataset, run_dir, config, options, command_line=sys.argv, resume=resume_dir is not None
+                dataset,
+                run_dir,
+                config,
+                options,
+                command_line=sys.argv,
+                resume=resume_dir is not None,
+                announce=lambda estimate: click.echo(
+                    "\n".join(estimate.table()) if dry_run else estimate.line()
+                ),
             )
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
@@ -277,6 +315,8 @@ def eval_command(
             f"error: {error} (finished episodes are in {run_dir}; --resume {run_dir} retries it)", err=True
         )
         sys.exit(EXIT_EPISODES_FAILED)
+    if dry_run:
+        return
     if outcome.interrupted:
         click.echo(
             f"interrupted: finished episodes are in {outcome.run_dir}; "

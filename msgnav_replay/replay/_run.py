@@ -19,7 +19,7 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -41,13 +41,15 @@ from ..vlm import (
     RequestLimits,
     VLMUnrecoverableError,
     available_templates,
+    call_price_usd,
     check_model,
     load_template_source,
     open_cassette,
-    price_usd,
+    open_reply_cache,
     provider_info,
     resolve_cache_dir,
 )
+from ._estimate import RunEstimate, estimate_run
 from ._executors import (
     Executor,
     LocalExecutor,
@@ -99,6 +101,11 @@ class EvalOptions:
     stop_after_errors: int = DEFAULT_STOP_AFTER
     """Stop the run after this many VLM requests in a row failed in a way retrying cannot mend
     (authentication, permission, unknown model, connection refused); ``--resume`` finishes it."""
+    estimate_from: str | None = None
+    """A reference run folder the estimate before the run takes its calls, tokens and latency from
+    (:mod:`._estimate`); None: the routes' stations."""
+    dry_run: bool = False
+    """Estimate, check and stop: nothing is asked or written."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,8 @@ class RunOutcome:
     """Why the run stopped before its end (the cost limit); ``--resume`` finishes it."""
     paid_usd: float = 0.0
     """What the run's requests cost so far, earlier invocations of a resumed run included."""
+    estimate: RunEstimate | None = None
+    """What the run was expected to ask and cost (``dry_run``: all it did)."""
 
 
 def dataset_content_hash(root: Path) -> str:
@@ -263,7 +272,9 @@ def build_manifest(
     }
 
 
-def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig) -> None:
+def check_before_run(
+    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, *, ask_model: bool = True
+) -> None:
     """What can be checked before anything is spent or written: every file the episodes reference exists
     (``Dataset.check_files_exist``), the model can be asked (``vlm.check_model``) and the reply cassette,
     if any, can be read.
@@ -275,7 +286,8 @@ def check_before_run(dataset: Dataset, episodes: Sequence[Episode], config: MSGN
     """
     dataset.check_files_exist(episodes)
     try:
-        check_model(config.vlm)
+        if ask_model:  # not for a dry run, which sends nothing, not even the model list
+            check_model(config.vlm)
         open_cassette(config.vlm)
     except (ModelUnavailableError, CassetteError) as error:
         raise EvalInputError(str(error)) from None
@@ -289,10 +301,12 @@ def run_evaluation(
     *,
     command_line: Sequence[str] = (),
     resume: bool = False,
+    announce: Callable[[RunEstimate], None] | None = None,
 ) -> RunOutcome:
     """Run (or, with ``resume``, finish) an evaluation and assemble its run folder and report.
 
-    Nothing is written before :func:`check_before_run` passes.
+    Nothing is written before :func:`check_before_run` passes; then ``announce`` gets the estimate of
+    what the episodes still to replay will ask (:func:`estimate_run`), and ``options.dry_run`` ends there.
 
     Raises:
         VLMUnrecoverableError: ``options.stop_after_errors`` requests in a row failed unrecoverably; the
@@ -317,7 +331,14 @@ def run_evaluation(
         check_options(config, options)
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
-        check_before_run(dataset, episodes, config)
+        check_before_run(dataset, episodes, config, ask_model=not options.dry_run)
+        done = folder.completed_episodes(include_failed=False)
+        pending = [e for e in episodes if e.episode_id not in done]
+        estimate = estimate_before_run(dataset, pending, config, options)
+        if announce is not None:
+            announce(estimate)
+        if options.dry_run:
+            return RunOutcome(folder.path, {}, [], estimate=estimate)
         folder.clean_temp_files()
         folder.update_manifest({"status": "running", "resumed_at": _now()})
     else:
@@ -332,9 +353,14 @@ def run_evaluation(
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
-        check_before_run(dataset, episodes, config)
+        check_before_run(dataset, episodes, config, ask_model=not options.dry_run)
         rooms_explicit = config.perception.rooms is not None
         config = resolve_rooms(config)
+        estimate = estimate_before_run(dataset, episodes, config, options)
+        if announce is not None:
+            announce(estimate)
+        if options.dry_run:
+            return RunOutcome(folder.path, {}, [], estimate=estimate)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
@@ -412,7 +438,13 @@ def run_evaluation(
             | ({"stop_reason": stopped} if stopped else {})
         )
         return RunOutcome(
-            folder.path, {}, [], interrupted=interrupted, stopped=stopped, paid_usd=status.paid_usd
+            folder.path,
+            {},
+            [],
+            interrupted=interrupted,
+            stopped=stopped,
+            paid_usd=status.paid_usd,
+            estimate=estimate,
         )
     summary = folder.finalize()
     failed = list(summary.get("failed_episodes", []))
@@ -420,7 +452,39 @@ def run_evaluation(
         {"status": "done" if not failed else "failed", "ended_at": _now(), "paid_usd": status.paid_usd}
     )
     write_report(folder.path)
-    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd)
+    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate)
+
+
+def estimate_before_run(
+    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, options: EvalOptions
+) -> RunEstimate:
+    """:func:`estimate_run` for ``episodes`` at the run's concurrency and rpm, against its cache.
+
+    Raises:
+        EvalInputError: ``options.estimate_from`` is not a run folder with recorded calls.
+    """
+    reference = None
+    if options.estimate_from is not None:
+        reference = RunFolder(options.estimate_from)
+        if not reference.decisions():
+            raise EvalInputError(
+                f"--estimate-from: {reference.path} has no recorded VLM calls (decisions.jsonl or episodes/)"
+            )
+    concurrency = options.concurrency or options.workers or 1
+    with_cache = open_reply_cache(config.vlm)
+    try:
+        return estimate_run(
+            dataset,
+            episodes,
+            config,
+            concurrency=concurrency,
+            rpm=options.limits.rpm,
+            reference=reference,
+            cache=with_cache,
+        )
+    finally:
+        if with_cache is not None:
+            with_cache.close()
 
 
 def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
@@ -432,13 +496,16 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
         EvalInputError: naming the option.
     """
     model = config.vlm.model
+    if (config.vlm.price_in_per_mtok is None) != (config.vlm.price_out_per_mtok is None):
+        raise EvalInputError("--price-in and --price-out go together: give both (USD per million tokens)")
     if (
         options.limits.max_cost_usd is not None
         and not provider_info(model).local
-        and price_usd(model, 1, 1) is None
+        and call_price_usd(config.vlm, 1, 1) is None
     ):
         raise EvalInputError(
-            f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known"
+            f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known; "
+            "give its prices with --price-in and --price-out (USD per million tokens)"
         )
     if config.vlm.cache_file and config.vlm.cache_policy in ("off", "refresh"):
         raise EvalInputError(

@@ -16,7 +16,7 @@ import litellm  # noqa: E402
 
 litellm.suppress_debug_info = True
 
-from ._accounting import count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
+from ._accounting import call_price_usd, count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
 from ._cache import (  # noqa: E402
     CACHE_DIR_ENV,
     CACHE_POLICIES,
@@ -117,6 +117,7 @@ __all__ = [
     "VLMError",
     "VLMUnrecoverableError",
     "available_templates",
+    "call_price_usd",
     "cache_dir_origin",
     "check_image_indices",
     "check_model",

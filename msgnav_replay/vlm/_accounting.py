@@ -3,9 +3,12 @@ usage, and prices from litellm's local cost map."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import litellm
+
+if TYPE_CHECKING:
+    from ..config import VLMConfig
 
 
 def count_prompt_tokens(model: str, messages: list[dict[str, Any]]) -> int:
@@ -26,3 +29,11 @@ def price_usd(model: str, tokens_in: int, tokens_out: int) -> float | None:
     except Exception:  # litellm raises several types for an unmapped model
         return None
     return float(cost_in + cost_out)
+
+
+def call_price_usd(config: VLMConfig, tokens_in: int, tokens_out: int) -> float | None:
+    """At the prices ``config`` gives (``price_in_per_mtok``, ``price_out_per_mtok``: USD per million
+    tokens, (tokens_in * price_in + tokens_out * price_out) / 1e6), else at litellm's (:func:`price_usd`)."""
+    if config.price_in_per_mtok is not None and config.price_out_per_mtok is not None:
+        return (tokens_in * config.price_in_per_mtok + tokens_out * config.price_out_per_mtok) / 1e6
+    return price_usd(config.model, tokens_in, tokens_out)

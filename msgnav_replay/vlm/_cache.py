@@ -253,6 +253,15 @@ class ReplyCache:
             raise self._miss(key, template, prompt) from None
         return None
 
+    def holds(self, key: str) -> bool:
+        """Whether the cassette or the folder has a reply for ``key`` (whatever the policy; a folder not
+        created yet holds none and is not created)."""
+        if self.cassette is not None and self.cassette.get(key) is not None:
+            return True
+        if self._remote is None and not self.directory.is_dir():
+            return False
+        return self._replies().get(key) is not None
+
     def _miss(self, key: str, template: str, prompt: str | None) -> CacheMissError:
         nearest = None
         if self.cassette is not None and prompt is not None:

@@ -38,7 +38,7 @@ import litellm
 import numpy as np
 
 from ..config import VLMConfig
-from ._accounting import count_prompt_tokens, count_text_tokens, price_usd
+from ._accounting import call_price_usd, count_prompt_tokens, count_text_tokens
 from ._cache import CachedReply, ReplyCache, reply_cache_key
 from ._limits import LedgerHandle, wait_for_permit
 from ._parsing import Parser, ParseResult
@@ -247,7 +247,7 @@ class VLMClient:
         if self._estimate:
             prompt_tokens, most_out = count_prompt_tokens(self.config.model, messages), self.config.max_tokens
             tokens = prompt_tokens + most_out
-            cost = price_usd(self.config.model, prompt_tokens, most_out) or 0.0
+            cost = call_price_usd(self.config, prompt_tokens, most_out) or 0.0
         return wait_for_permit(self._ledger, self.endpoint, tokens, cost)
 
     def _settle(self, ticket: int | None, cost_usd: float | None) -> None:
@@ -366,7 +366,7 @@ class VLMClient:
             tokens_out = int(getattr(usage, "completion_tokens", 0) or 0) or count_text_tokens(
                 self.config.model, text
             )
-            cost = 0.0 if self._local else price_usd(self.config.model, tokens_in, tokens_out)
+            cost = 0.0 if self._local else call_price_usd(self.config, tokens_in, tokens_out)
         finally:
             self._settle(ticket, cost)
         reply = CachedReply(
