@@ -43,13 +43,15 @@ from ..vlm import (
     RequestLimits,
     VLMUnrecoverableError,
     available_templates,
+    call_price_usd,
     check_model,
     load_template_source,
     open_cassette,
-    price_usd,
+    open_reply_cache,
     provider_info,
     resolve_cache_dir,
 )
+from ._estimate import RunEstimate, estimate_run
 from ._executors import (
     Executor,
     LocalExecutor,
@@ -145,6 +147,11 @@ class EvalOptions:
     skip_broken: bool = False
     """Replay the episodes whose images are sound and record the others as skipped (outside SR), instead
     of refusing to start when an image is missing or broken."""
+    estimate_from: str | None = None
+    """A reference run folder the estimate before the run takes its calls, tokens and latency from
+    (:mod:`._estimate`); None: the routes' stations."""
+    dry_run: bool = False
+    """Estimate, check and stop: nothing is asked or written."""
 
 
 @dataclass(frozen=True)
@@ -159,6 +166,8 @@ class RunOutcome:
     """What the run's requests cost so far, earlier invocations of a resumed run included."""
     skipped_episodes: dict[str, str] = field(default_factory=dict)
     """{episode_id: why} of the episodes not replayed for a broken image (``skip_broken``), not in SR."""
+    estimate: RunEstimate | None = None
+    """What the run was expected to ask and cost (``dry_run``: all it did)."""
 
 
 def dataset_content_hash(root: Path) -> str:
@@ -320,6 +329,7 @@ def check_before_run(
     *,
     skip_broken: bool = False,
     checked: Callable[[int], object] | None = None,
+    ask_model: bool = True,
 ) -> dict[str, str]:
     """What can be checked before anything is spent or written: every file the episodes reference exists
     (``Dataset.check_files_exist``), the question templates compile, render and declare a readable output
@@ -356,7 +366,8 @@ def check_before_run(
             field=first.field,
         )
     try:
-        check_model(config.vlm)
+        if ask_model:  # not for a dry run, which sends nothing, not even the model list
+            check_model(config.vlm)
         open_cassette(config.vlm)
     except (ModelUnavailableError, CassetteError) as error:
         raise EvalInputError(str(error)) from None
@@ -371,10 +382,12 @@ def run_evaluation(
     *,
     command_line: Sequence[str] = (),
     resume: bool = False,
+    announce: Callable[[RunEstimate], None] | None = None,
 ) -> RunOutcome:
     """Run (or, with ``resume``, finish) an evaluation and assemble its run folder and report.
 
-    Nothing is written before :func:`check_before_run` passes.
+    Nothing is written before :func:`check_before_run` passes; then ``announce`` gets the estimate of
+    what the episodes still to replay will ask (:func:`estimate_run`), and ``options.dry_run`` ends there.
 
     Raises:
         VLMUnrecoverableError: ``options.stop_after_errors`` requests in a row failed unrecoverably; the
@@ -402,8 +415,15 @@ def run_evaluation(
         check_options(config, options)
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
-        check_before_run(dataset, episodes, config)  # the same dataset (its hash): no new broken image
+        check_before_run(dataset, episodes, config, ask_model=not options.dry_run)  # no new broken image
         skipped = dict(manifest.get("skipped_episodes") or {})
+        done = folder.completed_episodes(include_failed=False)
+        pending = [e for e in episodes if e.episode_id not in done]
+        estimate = estimate_before_run(dataset, pending, config, options)
+        if announce is not None:
+            announce(estimate)
+        if options.dry_run:
+            return RunOutcome(folder.path, {}, [], estimate=estimate)
         folder.clean_temp_files()
         folder.update_manifest({"status": "running", "resumed_at": _now()})
     else:
@@ -418,7 +438,9 @@ def run_evaluation(
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
-        skipped = check_before_run(dataset, episodes, config, skip_broken=options.skip_broken)
+        skipped = check_before_run(
+            dataset, episodes, config, skip_broken=options.skip_broken, ask_model=not options.dry_run
+        )
         episodes = [e for e in episodes if e.episode_id not in skipped]
         if not episodes:
             raise EvalInputError(
@@ -426,6 +448,11 @@ def run_evaluation(
             )
         rooms_explicit = config.perception.rooms is not None
         config = resolve_admission(resolve_rooms(config), dataset.info)
+        estimate = estimate_before_run(dataset, episodes, config, options)
+        if announce is not None:
+            announce(estimate)
+        if options.dry_run:
+            return RunOutcome(folder.path, {}, [], estimate=estimate, skipped_episodes=skipped)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
@@ -509,7 +536,13 @@ def run_evaluation(
             | ({"stop_reason": stopped} if stopped else {})
         )
         return RunOutcome(
-            folder.path, {}, [], interrupted=interrupted, stopped=stopped, paid_usd=status.paid_usd
+            folder.path,
+            {},
+            [],
+            interrupted=interrupted,
+            stopped=stopped,
+            paid_usd=status.paid_usd,
+            estimate=estimate,
         )
     summary = folder.finalize()
     failed = list(summary.get("failed_episodes", []))
@@ -517,7 +550,41 @@ def run_evaluation(
         {"status": "done" if not failed else "failed", "ended_at": _now(), "paid_usd": status.paid_usd}
     )
     write_report(folder.path)
-    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, skipped_episodes=skipped)
+    return RunOutcome(
+        folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate, skipped_episodes=skipped
+    )
+
+
+def estimate_before_run(
+    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, options: EvalOptions
+) -> RunEstimate:
+    """:func:`estimate_run` for ``episodes`` at the run's concurrency and rpm, against its cache.
+
+    Raises:
+        EvalInputError: ``options.estimate_from`` is not a run folder with recorded calls.
+    """
+    reference = None
+    if options.estimate_from is not None:
+        reference = RunFolder(options.estimate_from)
+        if not reference.decisions():
+            raise EvalInputError(
+                f"--estimate-from: {reference.path} has no recorded VLM calls (decisions.jsonl or episodes/)"
+            )
+    concurrency = options.concurrency or options.workers or 1
+    with_cache = open_reply_cache(config.vlm)
+    try:
+        return estimate_run(
+            dataset,
+            episodes,
+            config,
+            concurrency=concurrency,
+            rpm=options.limits.rpm,
+            reference=reference,
+            cache=with_cache,
+        )
+    finally:
+        if with_cache is not None:
+            with_cache.close()
 
 
 def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
@@ -529,13 +596,16 @@ def check_options(config: MSGNavConfig, options: EvalOptions) -> None:
         EvalInputError: naming the option.
     """
     model = config.vlm.model
+    if (config.vlm.price_in_per_mtok is None) != (config.vlm.price_out_per_mtok is None):
+        raise EvalInputError("--price-in and --price-out go together: give both (USD per million tokens)")
     if (
         options.limits.max_cost_usd is not None
         and not provider_info(model).local
-        and price_usd(model, 1, 1) is None
+        and call_price_usd(config.vlm, 1, 1) is None
     ):
         raise EvalInputError(
-            f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known"
+            f"--max-cost: litellm's cost map has no price for model '{model}': its spending cannot be known; "
+            "give its prices with --price-in and --price-out (USD per million tokens)"
         )
     if config.vlm.cache_file and config.vlm.cache_policy in ("off", "refresh"):
         raise EvalInputError(

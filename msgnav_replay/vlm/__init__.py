@@ -12,7 +12,7 @@ import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")  # before litellm is imported: no network
 
-from ._accounting import count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
+from ._accounting import call_price_usd, count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
 from ._cache import (  # noqa: E402
     CACHE_DIR_ENV,
     CACHE_POLICIES,
@@ -114,6 +114,7 @@ __all__ = [
     "VLMError",
     "VLMUnrecoverableError",
     "available_templates",
+    "call_price_usd",
     "cache_dir_origin",
     "check_image_indices",
     "check_model",

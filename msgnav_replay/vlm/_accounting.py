@@ -6,9 +6,12 @@ from __future__ import annotations
 import base64
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ._litellm import load_litellm
+
+if TYPE_CHECKING:
+    from ..config import VLMConfig
 
 
 def count_prompt_tokens(model: str, messages: list[dict[str, Any]]) -> int:
@@ -158,3 +161,11 @@ def local_text_tokens(encoding_name: str, text: str) -> int | None:
     if encoding is None:
         encoding = _encodings.setdefault(encoding_name, _tiktoken_encoding(encoding_name))
     return _text_count(encoding, text)
+
+
+def call_price_usd(config: VLMConfig, tokens_in: int, tokens_out: int) -> float | None:
+    """At the prices ``config`` gives (``price_in_per_mtok``, ``price_out_per_mtok``: USD per million
+    tokens, (tokens_in * price_in + tokens_out * price_out) / 1e6), else at litellm's (:func:`price_usd`)."""
+    if config.price_in_per_mtok is not None and config.price_out_per_mtok is not None:
+        return (tokens_in * config.price_in_per_mtok + tokens_out * config.price_out_per_mtok) / 1e6
+    return price_usd(config.model, tokens_in, tokens_out)
