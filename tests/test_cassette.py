@@ -78,7 +78,9 @@ def test_a_cassette_replays_the_run_in_a_fresh_cache_folder_without_a_request(re
     assert summary(replayed)["vlm"]["requests"] == 0
     assert summary(replayed)["vlm"]["cache_hits"] == summary(run)["vlm"]["calls"]
     assert cassette.read_bytes() == before and cassette.stat().st_mtime_ns == modified
-    assert not (tmp_path / "replay-cache").exists()  # the cassette answered every call: no folder opened
+    # the cassette answered every call: the reply cache was never opened (only the replay cache of per-frame
+    # work, in its own subfolder, was written)
+    assert sorted(p.name for p in (tmp_path / "replay-cache").iterdir()) == ["replay"]
 
 
 def test_a_changed_template_stops_with_exit_4_naming_the_call_and_showing_the_diff(recorded, tmp_path):
