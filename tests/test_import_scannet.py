@@ -82,6 +82,19 @@ def test_import_validates_and_summarises_what_it_wrote(imported):
     assert "scenes    1" in output and "objects   8" in output
 
 
+def test_the_same_import_run_again_keeps_the_converted_scan(scans, imported):
+    out, output = imported
+    files = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    again = import_scannet(scans, out, "--label-map", scans / "scannetv2-labels.combined.tsv")
+    assert again.exit_code == 0, again.output
+    assert "  kept      1 converted before: scene0042_00" in again.output.splitlines()
+    assert "scene0042_00: 8 objects" in again.output and "(kept: converted before)" in again.output
+    assert {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == files
+    # Other settings: the scan would be converted again, which needs --overwrite.
+    other = import_scannet(scans, out, "--label-map", scans / "scannetv2-labels.combined.tsv", "--seed", "3")
+    assert other.exit_code == 2 and "use overwrite" in other.output
+
+
 def test_frames_are_the_valid_ones_numbered_as_exported_with_y_up_poses(imported):
     out, _ = imported
     scene = Dataset(out).scene(SCAN_ID)

@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import functools
 import json
+import pickle
 from pathlib import Path
 
 import pytest
 
-from msgnav_replay.dataset import validate_dataset
+from msgnav_replay.dataset import LFSPointerError, validate_dataset
 from msgnav_replay.dataset.build import BuildUnit, SourceError, build_dataset, build_units
 from msgnav_replay.dataset.build._units import BUILD_DIR
 from msgnav_replay.dataset.sources.synth import SynthConfig
@@ -123,3 +124,14 @@ def test_two_worker_processes_write_the_files_of_one(built, tmp_path):
     assert set(parallel.peak_memory_mb) == {"s0", "s1"}
     assert dataset_files(parallel.path) == dataset_files(out)
     assert {(unit, scene) for unit, scene, _, _ in frames} == {("s0", "s0"), ("s1", "s1")}
+
+
+def test_errors_of_a_worker_process_reach_the_driver_whole():
+    # A unit's error is pickled in its worker and raised again in the driver: same class, file, field, line.
+    for error in (
+        SourceError("scan/scene.ply", "truncated", field="vertex"),
+        LFSPointerError("scan/scene.sens", 1234),
+    ):
+        again = pickle.loads(pickle.dumps(error))
+        assert type(again) is type(error) and again.describe() == error.describe() == str(again)
+        assert (again.file, again.field) == (error.file, error.field)

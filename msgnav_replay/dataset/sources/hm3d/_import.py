@@ -205,7 +205,7 @@ def given_subtask(
         return "its targets are painted nowhere on the mesh"
     return GivenSubtask(
         goal_type=resolved.goal_type,
-        category=objects[targets[0]].category,
+        category=resolved.category if resolved.goal_type == "object" else objects[targets[0]].category,
         target_ids=targets,
         viewpoints=np.column_stack([on_floor[:, 0], np.full(len(on_floor), floor_y), on_floor[:, 2]]),
         text=resolved.text,
