@@ -210,8 +210,8 @@ class GraphConfig:
     match_threshold: NonNegative = 0.8
     """Minimum match score; with the defaults a same-category detection needs overlap >= match_overlap and one
     labelled with another category needs overlap >= 0.8."""
-    merge_interval: Count = 20
-    """Every this many frames, merge global objects that overlap strongly and agree in category."""
+    merge_interval: CountOrZero = 20
+    """Every this many frames, merge global objects that overlap strongly and agree in category (0: never)."""
     merge_overlap: Fraction = 0.5
     """Periodic merge: minimum overlap (either direction) of two same-category objects."""
     min_detections: Count = 2
@@ -300,11 +300,11 @@ class VLMConfig:
     """Requests in flight at once per client."""
     repair_retries: CountOrZero = 1
     """Re-asks that tell the model what was wrong with an invalid answer."""
-    max_invalid_rate: float | None = 0.2
+    max_invalid_rate: Fraction | None = 0.2
     """Stop a run (exit 2, the template named) once a template's answers that stayed invalid after their
     repairs exceed this share of its calls, counted over the episodes finished in this invocation once it
     has ``invalid_rate_min_calls`` calls; None: never. What was paid stays in the cache."""
-    invalid_rate_min_calls: int = 10
+    invalid_rate_min_calls: Count = 10
     """Calls of a template before ``max_invalid_rate`` is applied to it."""
     cache_policy: CachePolicy = "read-write"
     """read-write; read-only (a miss is an error: deterministic tests and CI); refresh (ignore hits, store

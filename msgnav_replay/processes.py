@@ -18,6 +18,9 @@ from multiprocessing.context import BaseContext
 
 WORKER_MODULE = "msgnav_replay.replay._workers"
 """What a worker process runs (``process_main``), preloaded by the forkserver with all it imports."""
+REMOTE_MODEL_MODULES = ("litellm",)
+"""What a worker process of a run with a remote model also needs (imported only for a remote model's first
+request otherwise: seconds on every worker's critical path)."""
 
 
 def available_cores() -> int:
@@ -44,25 +47,27 @@ def resolve_parallelism(concurrency: int | None, workers: int | None, cores: int
     return episodes_in_flight, processes
 
 
-def worker_context() -> BaseContext:
-    """The multiprocessing context worker processes start in: the forkserver, preloading WORKER_MODULE,
+def worker_context(*, remote_model: bool = False) -> BaseContext:
+    """The multiprocessing context worker processes start in: the forkserver, preloading WORKER_MODULE (and
+    REMOTE_MODEL_MODULES for a ``remote_model``'s run; the list a server started with is the one it keeps),
     where the platform has one, else spawn."""
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([WORKER_MODULE])
+    context.set_forkserver_preload([WORKER_MODULE, *(REMOTE_MODEL_MODULES if remote_model else ())])
     return context
 
 
-def start_worker_server(concurrency: int | None, workers: int | None) -> None:
-    """Start the forkserver now (it imports WORKER_MODULE while the caller goes on) when a local run of
-    these options will have worker processes (P > 1, :func:`resolve_parallelism` on this machine's cores);
-    nothing where workers are spawned, or for options the run will refuse. Idempotent."""
+def start_worker_server(concurrency: int | None, workers: int | None, *, remote_model: bool = False) -> None:
+    """Start the forkserver now (it imports WORKER_MODULE, and litellm for a ``remote_model``, while the
+    caller goes on) when a local run of these options will have worker processes (P > 1,
+    :func:`resolve_parallelism` on this machine's cores); nothing where workers are spawned, or for options
+    the run will refuse. Idempotent."""
     try:
         _, processes = resolve_parallelism(concurrency, workers, available_cores())
     except ValueError:
         return
-    context = worker_context()
+    context = worker_context(remote_model=remote_model)
     if processes > 1 and context.get_start_method() == "forkserver":
         forkserver.ensure_running()
 

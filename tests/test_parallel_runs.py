@@ -10,6 +10,7 @@ import multiprocessing
 import os
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from test_eval_e2e import (
 from msgnav_replay import processes
 from msgnav_replay.dataset import Episode, Goal, Subtask
 from msgnav_replay.eval import deterministic_summary
-from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
+from msgnav_replay.processes import resolve_parallelism
 from msgnav_replay.replay._executors import longest_first, worker_slots
 from msgnav_replay.replay._run import _Tally
 from msgnav_replay.replay._workers import long_lived_objects_frozen
@@ -74,18 +75,38 @@ NEEDS_FORKSERVER = pytest.mark.skipif(
 )
 
 
-@NEEDS_FORKSERVER
-def test_worker_processes_start_with_the_worker_modules_already_imported():
-    start_worker_server(2, 2)
-    context = worker_context()
+PROBE = """
+import sys
+from msgnav_replay.processes import WORKER_MODULE, start_worker_server, worker_context
+
+def probe(answers, names):
+    answers.put([name in sys.modules for name in names])
+
+if __name__ == "__main__":
+    remote = sys.argv[1] == "remote"
+    start_worker_server(2, 2, remote_model=remote)
+    context = worker_context(remote_model=remote)
     answers = context.Queue()
-    probe = "import sys; answers.put([name in sys.modules for name in names])"
-    names = (WORKER_MODULE, "litellm", "msgnav_replay.vlm")
-    process = context.Process(target=exec, args=(probe, {"answers": answers, "names": names}))
+    process = context.Process(target=probe, args=(answers, (WORKER_MODULE, "litellm", "msgnav_replay.vlm")))
     process.start()
-    assert answers.get(timeout=SAFETY_NET_S) == [True, True, True]
-    process.join(timeout=SAFETY_NET_S)
-    assert context.get_start_method() == "forkserver" and process.exitcode == 0
+    print(context.get_start_method(), answers.get(), flush=True)
+    process.join()
+"""
+
+
+@NEEDS_FORKSERVER
+@pytest.mark.parametrize(("model", "litellm"), [("remote", True), ("local", False)])
+def test_worker_processes_start_with_the_worker_modules_and_litellm_only_for_a_remote_model(
+    tmp_path, model, litellm
+):
+    # a fresh process: a forkserver keeps the modules it was started with, whichever test started it
+    script = tmp_path / "probe.py"
+    script.write_text(PROBE)
+    ran = subprocess.run(
+        [sys.executable, str(script), model], capture_output=True, text=True, timeout=SAFETY_NET_S
+    )
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.split("\n")[0] == f"forkserver [True, {litellm}, True]"
 
 
 @NEEDS_FORKSERVER

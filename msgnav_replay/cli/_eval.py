@@ -277,7 +277,7 @@ def eval_command(
         sys.exit(EXIT_BAD_INPUT)
 
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
-        start_worker_server(concurrency, workers)
+        start_worker_server(concurrency, workers, remote_model=not config.vlm.model.startswith("local/"))
     from ..eval import RecordError
     from ..replay import (
         EpisodeFailure,
