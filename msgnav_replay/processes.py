@@ -18,6 +18,9 @@ from multiprocessing.context import BaseContext
 
 WORKER_MODULE = "msgnav_replay.replay._workers"
 """What a worker process runs (``process_main``), preloaded by the forkserver with all it imports."""
+PRELOADED = (WORKER_MODULE, "litellm")
+"""What the forkserver imports before it forks a worker: the worker's modules, and litellm, which they
+import only for a remote model's first request (after the package has set its cost-map variable)."""
 
 
 def available_cores() -> int:
@@ -45,12 +48,12 @@ def resolve_parallelism(concurrency: int | None, workers: int | None, cores: int
 
 
 def worker_context() -> BaseContext:
-    """The multiprocessing context worker processes start in: the forkserver, preloading WORKER_MODULE,
+    """The multiprocessing context worker processes start in: the forkserver, preloading ``PRELOADED``,
     where the platform has one, else spawn."""
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([WORKER_MODULE])
+    context.set_forkserver_preload(list(PRELOADED))
     return context
 
 
