@@ -81,7 +81,33 @@ def test_text_and_html_outputs(tmp_path):
     assert "e0#1 [gained]" in text and "first differing call #1 (step 1, find_target): decision" in text
     assert "e1#0 [lost]" in text and "every VLM call agrees" in text
     html = write_comparison_html(comparison, tmp_path / "cmp.html").read_text()
-    assert "<img" not in html and "&lt;img src=x onerror=alert(1)&gt; Object 4" in html
+    assert "<img src=x" not in html and "&lt;img src=x onerror=alert(1)&gt; Object 4" in html
+
+
+def test_compare_page_draws_both_runs_maps_and_the_first_differing_calls_images(tmp_path):
+    a, b = run_pair(tmp_path)
+    page = write_comparison_html(compare_runs(a.path, b.path), tmp_path / "pages" / "cmp.html")
+    html = page.read_text()
+    changes = html.split('<div class="change">')[1:]
+    assert len(changes) == 3
+    gained, lost, only_b = changes
+    # e0#1 and e1#0 are in both runs: two maps side by side; e2#0 only in B: one
+    assert gained.count('<svg class="map"') == 2 and lost.count('<svg class="map"') == 2
+    assert only_b.count('<svg class="map"') == 1 and "run A (no such subtask)" in only_b
+    # the first differing call (#1) with each run's two images, from each run's own images folder
+    (first_a, second_a), (first_b, second_b) = a.decisions()[1].image_hashes, b.decisions()[1].image_hashes
+    images_row = re.search(r'<td class="t">images</td>(.*?)</tr>', gained, re.S).group(1)
+    shown = re.findall(r'<img src="([^"]+)" alt="(Image \d)"', images_row)
+    assert shown == [
+        (f"../a/images/{first_a}.jpg", "Image 1"),
+        (f"../a/images/{second_a}.jpg", "Image 2"),
+        (f"../b/images/{first_b}.jpg", "Image 1"),
+        (f"../b/images/{second_b}.jpg", "Image 2"),
+    ]
+    # the maps' rasters are files beside the page, named by content; every reference resolves
+    targets = re.findall(r'(?:src|href)="([^"#][^"]*)"', html)
+    assert targets and all((page.parent / t.split("#")[0]).is_file() for t in targets)
+    assert any(t.startswith("cmp/images/") and t.endswith(".png") for t in targets)
 
 
 def test_first_difference_when_one_run_made_more_calls(tmp_path):
@@ -209,6 +235,9 @@ def test_metric_changes_are_coloured_by_better_or_worse():
     assert MetricDelta("frontier_regret_m.mean", 2.0, 1.5).change == "better"
     assert MetricDelta("vlm.cost_usd", 0.01, 0.02).change == "worse"
     assert MetricDelta("overall.subtasks", 3, 4).change is None
+    # requests and cache hits tell what the cache held, not which run is better
+    assert MetricDelta("vlm.requests", 420, 0).change is None
+    assert MetricDelta("vlm.cache_hits", 0, 420).change is None
     assert MetricDelta("overall.spl", 0.5, 0.5).change is None
     assert MetricDelta("overall.sr", None, 1.0).change is None
 
@@ -223,9 +252,11 @@ def test_compare_page_colours_rows_and_links_each_change_to_both_reports(tmp_pat
     rows = dict(re.findall(cells, html))
     assert rows["overall.sr"] == "better" and rows["by_goal_type.description.sr"] == "worse"
     assert rows["overall.subtasks"] == ""
-    # e0#1 is in both runs, e2#0 only in B; links are relative to the page and land on the report's anchor
-    assert '<a href="../a/report.html#subtask-e0-1">run A</a>' in html
-    assert '<a href="../b/report.html#subtask-e0-1">run B</a>' in html
-    assert "run A (no such subtask)" in html and '<a href="../b/report.html#subtask-e2-0">run B</a>' in html
-    assert 'id="subtask-e0-1"' in (a.path / "report.html").read_text()
-    assert 'id="subtask-e2-0"' in (b.path / "report.html").read_text()
+    # e0#1 is in both runs, e2#0 only in B; links are relative to the page and land on the subtask's
+    # section of its episode's page
+    assert '<a href="../a/report/episodes/e0.html#subtask-e0-1">run A</a>' in html
+    assert '<a href="../b/report/episodes/e0.html#subtask-e0-1">run B</a>' in html
+    assert "run A (no such subtask)" in html
+    assert '<a href="../b/report/episodes/e2.html#subtask-e2-0">run B</a>' in html
+    assert 'id="subtask-e0-1"' in (a.path / "report" / "episodes" / "e0.html").read_text()
+    assert 'id="subtask-e2-0"' in (b.path / "report" / "episodes" / "e2.html").read_text()

@@ -74,7 +74,8 @@ def test_score_report_and_compare_read_an_old_run(old_run):
     assert json.loads(scored.output) == upgraded_summary(json.loads((OLD_RUN / "summary.json").read_text()))
     reported = runner.invoke(main, ["report", str(old_run)])
     assert reported.exit_code == 0, reported.output
-    assert (old_run / "report.html").read_text().count('<section class="subtask"') == 3
+    pages = (old_run / "report" / "episodes").glob("*.html")
+    assert sum(page.read_text().count('<section class="subtask"') for page in pages) == 3
     compared = runner.invoke(main, ["compare", str(OLD_RUN), str(old_run), "--json"])
     assert compared.exit_code == 0, compared.output
     assert json.loads(compared.output)["changes"] == []

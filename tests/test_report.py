@@ -1,9 +1,12 @@
-"""report.html: self-contained, escaped, drawn with or without the dataset's nav map."""
+"""The report: an index (report.html) and a page per episode, escaped, its images files that exist, drawn
+with or without the dataset's nav map."""
 
 from __future__ import annotations
 
 import json
 import re
+import urllib.parse
+from pathlib import Path
 
 import numpy as np
 from eval_fakes import make_result, make_run
@@ -51,39 +54,59 @@ def fake_dataset(root):
     return root
 
 
-def test_report_is_self_contained_and_escapes_everything_from_the_run(tmp_path):
+def episode_html(run, episode_id: str = "s0-e0") -> str:
+    return (run.path / "report" / "episodes" / f"{episode_id}.html").read_text()
+
+
+def local_references(page: Path) -> list[Path]:
+    """The files a page's src and href attributes name (links within a page left out)."""
+    targets = re.findall(r'(?:src|href)="([^"#][^"]*)"', page.read_text())
+    return [page.parent / urllib.parse.unquote(t.split("#")[0]) for t in targets]
+
+
+def test_report_is_offline_escapes_everything_and_references_only_files_that_exist(tmp_path):
     run = small_run(tmp_path)
     run.finalize()
-    html = write_report(run.path).read_text()
-    assert "<script" not in html.lower()
-    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in html
-    assert "&lt;b&gt;sofa&lt;/b&gt;" in html and "<b>sofa</b>" not in html
-    # no external resource of any kind
-    assert not re.search(r"https?://|<link|@import|src=", html)
-    # each key image is embedded once, as a CSS class, however often it is shown
-    assert html.count("data:image/jpeg;base64,") == 2
-    assert html.count('class="thumb img-') > 2
+    index = write_report(run.path)
+    pages = [index, *sorted((run.path / "report" / "episodes").glob("*.html"))]
+    html = {page.name: page.read_text() for page in pages}
+    episode = html["s0-e0.html"]
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in episode
+    assert all('<script>alert("x")' not in text for text in html.values())
+    assert "&lt;b&gt;sofa&lt;/b&gt;" in html["report.html"] and "<b>sofa</b>" not in html["report.html"]
+    # the only script is the index's own table script, inline; no external resource, no inlined image
+    assert html["report.html"].count("<script") == 1 and "<script>" in html["report.html"]
+    assert all("<script" not in text for name, text in html.items() if name != "report.html")
+    for text in html.values():
+        assert not re.search(r"https?://|<link|@import|data:image", text)
+    # every image and link is a file that exists: the run's two stored images, the maps' PNGs
+    references = [target for page in pages for target in local_references(page)]
+    assert references and all(target.is_file() for target in references)
+    shown = {t.resolve() for t in references if t.suffix == ".jpg"}
+    assert shown == {p.resolve() for p in (run.path / "images").glob("*.jpg")} and len(shown) == 2
     # the per-subtask maps, the threshold curve and the note about the missing nav map
-    assert html.count('class="map"') >= 2 and 'class="curve"' in html
-    assert "manifest names no dataset_path" in html
-    assert 'id="navmap-0"' not in html
+    assert episode.count('class="map"') >= 2 and 'class="curve"' in html["report.html"]
+    assert "manifest names no dataset_path" in episode
+    assert 'id="navmap-0"' not in episode
 
 
-def test_report_draws_the_nav_map_once_per_scene(tmp_path):
+def test_report_draws_the_nav_map_once_per_episode_page(tmp_path):
     dataset = fake_dataset(tmp_path / "dataset")
     run = small_run(tmp_path, dataset_path=str(dataset))
     run.finalize()
-    html = write_report(run.path).read_text()
+    write_report(run.path)
+    html = episode_html(run)
     assert html.count('id="navmap-0"') == 1
     assert html.count('<use href="#navmap-0"/>') >= 2  # both subtasks' maps (and the snapshot strips)
     assert "nav map unavailable" not in html
+    assert len(list((run.path / "report" / "images").glob("*.png"))) >= 2  # nav map, explored grids
 
 
 def test_report_notes_an_unreadable_dataset_and_still_draws(tmp_path):
     run = small_run(tmp_path, dataset_path=str(tmp_path / "nowhere"))
-    html = write_report(run.path).read_text()  # no summary.json yet: computed from the episodes
-    assert "nav map unavailable" in html and "dataset folder not found" in html
-    assert html.count('class="map"') >= 2
+    index = write_report(run.path).read_text()  # no summary.json yet: computed from the episodes
+    assert "nav map unavailable" in index and "dataset folder not found" in index
+    assert episode_html(run).count('class="map"') >= 2
 
 
 def test_report_caps_the_subtasks_drawn(tmp_path):
@@ -91,10 +114,12 @@ def test_report_caps_the_subtasks_drawn(tmp_path):
         tmp_path / "run",
         episodes={f"e{i}": [make_result(f"e{i}", 0, "object", 0.1, 1.0, 1.0)] for i in range(5)},
     )
-    html = write_report(run.path, max_subtasks=2, out=tmp_path / "r.html").read_text()
-    assert html.count('<section class="subtask"') == 2
-    assert "3 more subtasks are listed above but not drawn" in html
-    assert len(html) < 200_000
+    index = write_report(run.path, max_subtasks=2, out=tmp_path / "r.html").read_text()
+    pages = sorted((tmp_path / "r" / "episodes").glob("*.html"))
+    assert [p.name for p in pages] == ["e0.html", "e1.html"]
+    assert sum(p.read_text().count('<section class="subtask"') for p in pages) == 2
+    assert "3 subtasks are listed but not drawn" in index
+    assert index.count("<tr id=") == 5
 
 
 def test_vvd_candidates_are_coloured_by_score():
@@ -112,14 +137,18 @@ def test_threshold_curve_places_points_by_rate():
 
 def test_only_objects_matched_to_a_target_are_drawn_as_targets(tmp_path):
     # The fake trace has object 1 matched to instance 5 (the target) and object 3 matched to instance 9 (not).
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "object 1: chair (matches target instance 5)" in html
     assert "object 3: sofa" in html and "matches target instance 9" not in html
 
 
 def test_report_numbers_frontiers_as_their_prompt_did(tmp_path):
     # The fake step 0 offered two frontiers, shown as Image 3 and Image 2, and chose the first.
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "2 offered, chose Frontier 3" in html and "chose 0" not in html
     assert "<title>step 0: Frontier 3 (chosen)</title>" in html
     assert "<title>step 0: Frontier 2</title>" in html
@@ -148,18 +177,21 @@ def test_frontiers_not_shown_and_runs_without_image_numbers_are_said_so():
 
 def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
     run = small_run(tmp_path)
-    html = write_report(run.path).read_text()
+    write_report(run.path)
+    html = episode_html(run)
     first, second = run.decisions()[0].image_hashes  # every fake call attaches the two images in this order
-    call = re.search(r'<div class="call"><span class="small">find_target</span><br>(.*?)</div>', html)
-    thumbnails = re.findall(r'class="thumb img-(\w+)".*?<figcaption>(Image \d+)</figcaption>', call.group(1))
-    assert thumbnails == [(first[:16], "Image 1"), (second[:16], "Image 2")]
+    call = re.search(r'<div class="call"><span class="small">find_target</span>(.*?)</div></div>', html)
+    shown = re.findall(r'<img src="../../images/(\w+).jpg" alt="(Image \d+)"', call.group(1))
+    assert shown == [(first, "Image 1"), (second, "Image 2")]
 
 
 def test_answers_wrap_between_words(tmp_path):
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "word-break:break-word" not in html  # it lets a table squeeze a column down to single letters
     assert "pre{white-space:pre-wrap;overflow-wrap:break-word;" in html
-    assert "td.answers{min-width:16em}" in html and '<td class="t answers"><pre>' in html
+    assert "td.calls{min-width:20em" in html and '<td class="t calls"><div class="call">' in html
 
 
 def test_report_places_have_stable_anchors(tmp_path):
@@ -167,8 +199,10 @@ def test_report_places_have_stable_anchors(tmp_path):
         tmp_path / "run",
         episodes={f"e{i}": [make_result(f"e{i}", 0, "object", 0.1, 1.0, 1.0)] for i in range(3)},
     )
-    html = write_report(run.path, max_subtasks=1).read_text()
-    assert '<section class="subtask" id="subtask-e0-0">' in html and '<a href="#subtask-e0-0">' in html
-    assert '<tr id="subtask-e1-0">' in html and '<tr id="subtask-e2-0">' in html  # listed, not drawn
+    index = write_report(run.path, max_subtasks=1).read_text()
+    assert '<section class="subtask" id="subtask-e0-0">' in episode_html(run, "e0")
+    assert '<tr id="subtask-e0-0"><td class="t"><a href="report/episodes/e0.html#subtask-e0-0">' in index
+    assert '<tr id="subtask-e1-0">' in index and '<tr id="subtask-e2-0">' in index  # listed, not drawn
+    assert not (run.path / "report" / "episodes" / "e1.html").exists()
     odd = [subtask_anchor("../scene a/ep:1", 2), subtask_anchor("../scene a/ep;1", 2)]
     assert all(re.fullmatch(r"subtask-[A-Za-z0-9._-]+-2", a) for a in odd) and odd[0] != odd[1]

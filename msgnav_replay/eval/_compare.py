@@ -11,17 +11,33 @@ from __future__ import annotations
 
 import difflib
 import json
-import os
 import urllib.parse
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..dataset import GOAL_TYPES
+from ..dataset import GOAL_TYPES, Goal, NavMap
 from ._metrics import rescore, summarize
 from ._records import DecisionRecord, SubtaskResult
-from ._report import html_environment, subtask_anchor
+from ._report import (
+    REPORT_IMAGES_DIR,
+    CallView,
+    ImageFiles,
+    PagePictures,
+    SubtaskView,
+    _dataset_goals,
+    _load_navmaps,
+    _open_dataset,
+    _relative_href,
+    calls_by_subtask,
+    episode_page,
+    html_environment,
+    navmap_defs,
+    report_files_dir,
+    subtask_anchor,
+    subtask_view,
+)
 from ._runfolder import REPORT_HTML, RunFolder, write_atomic
 
 REPLY_CHARS_SHOWN = 240
@@ -58,7 +74,6 @@ LOWER_IS_BETTER = frozenset(
     [
         "frontier_regret_m.mean",
         "vlm.calls",
-        "vlm.requests",
         "vlm.tokens_in",
         "vlm.tokens_out",
         "vlm.images_per_prompt",
@@ -68,7 +83,8 @@ LOWER_IS_BETTER = frozenset(
         "vlm.cost_usd",
     ]
 )
-"""Compared metrics where less is better: regret (m) and what the VLM costs for the same decisions."""
+"""Compared metrics where less is better: regret (m) and what the VLM costs for the same decisions (not
+``vlm.requests`` nor ``vlm.cache_hits``: what the cache held decides them, not the run)."""
 
 
 def metric_direction(name: str) -> int:
@@ -313,34 +329,120 @@ def default_html_path(run_a: str | Path, run_b: str | Path) -> Path:
     return Path(run_a) / f"compare-{Path(run_b).resolve().name}.html"
 
 
+@dataclass(frozen=True)
+class ChangeSide:
+    """One run's side of a changed subtask on the compare page."""
+
+    view: SubtaskView | None
+    """The subtask as its run's report tells it (None when the run lacks it)."""
+    first_call: CallView | None
+    """The first differing call in this run, with its images (None when this run has no such call)."""
+    link: str | None
+    """The subtask in this run's report (its episode page, else the index), relative to the page; None
+    without a report."""
+
+
+@dataclass(frozen=True)
+class ChangeView:
+    """A changed subtask on the compare page: both runs side by side."""
+
+    change: SubtaskChange
+    a: ChangeSide
+    b: ChangeSide
+
+
 def write_comparison_html(comparison: RunComparison, path: str | Path) -> Path:
-    """Write the comparison as one self-contained HTML page (everything from the runs escaped); each
-    changed subtask links to its place in each run's ``report.html`` (when the run has one)."""
+    """Write the comparison as an HTML page (everything from the runs escaped), its images in the folder of
+    the page's name beside it: for each changed subtask both runs' maps side by side, each linked to its
+    place in its run's report (when the run has one), and the first differing call with its images."""
     target = Path(path)
+    files = ImageFiles(
+        report_files_dir(target) / REPORT_IMAGES_DIR,
+        f"{urllib.parse.quote(target.stem)}/{REPORT_IMAGES_DIR}/",
+    )
+    sides = [_RunPages(run, files, target.parent) for run in (comparison.run_a, comparison.run_b)]
+    scenes = sorted({t.scene for side in sides for t in side.traces.values()})
+    dataset_path = sides[0].manifest.get("dataset_path") or sides[1].manifest.get("dataset_path")
+    dataset, problem = _open_dataset(dataset_path)
+    navmaps, navmap_note = _load_navmaps(dataset, problem, scenes)
+    scene_ids = {scene: f"navmap-{number}" for number, scene in enumerate(sorted(navmaps))}
+    goals = _dataset_goals(dataset)
+    changes = []
+    for change in comparison.changes:
+        difference = change.first_difference
+        call_a, call_b = (difference.a, difference.b) if difference else (None, None)
+        changes.append(
+            ChangeView(
+                change,
+                sides[0].side(change.a, call_a, goals, navmaps, scene_ids, problem),
+                sides[1].side(change.b, call_b, goals, navmaps, scene_ids, problem),
+            )
+        )
     html = (
         html_environment()
         .get_template("compare.html.j2")
         .render(
+            title="msgnav-replay compare",
             c=comparison,
+            changes=changes,
             number=_number,
             canonical=_canonical,
             outcome=_outcome,
-            report_a=_report_href(comparison.run_a, target),
-            report_b=_report_href(comparison.run_b, target),
-            anchor=subtask_anchor,
+            navmap_defs=navmap_defs(navmaps, scene_ids, files),
+            navmap_note=navmap_note,
         )
     )
     write_atomic(target, html)
     return target
 
 
-def _report_href(run: str | Path, page: Path) -> str | None:
-    """The run's ``report.html`` as a link relative to ``page``; None when it has no report."""
-    report = Path(run) / REPORT_HTML
-    if not report.is_file():
-        return None
-    relative = os.path.relpath(report.resolve(), page.resolve().parent)
-    return urllib.parse.quote(Path(relative).as_posix())
+class _RunPages:
+    """One run as the compare page draws it: its traces and calls, its pictures, its report's pages."""
+
+    def __init__(self, run: str | Path, files: ImageFiles, page_dir: Path):
+        folder = RunFolder(run)
+        self.manifest = folder.read_manifest() if folder.manifest_path.is_file() else {}
+        _, decisions, traces = folder.records()
+        self.traces = {t.key: t for t in traces}
+        self.calls = calls_by_subtask(decisions)
+        self.pictures = PagePictures(folder, files, page_dir, None)
+        self.report = folder.path / REPORT_HTML
+        self.page_dir = page_dir
+
+    def side(
+        self,
+        result: SubtaskResult | None,
+        call: DecisionRecord | None,
+        goals: dict[tuple[str, int], Goal],
+        navmaps: dict[str, NavMap],
+        scene_ids: dict[str, str],
+        dataset_problem: str | None,
+    ) -> ChangeSide:
+        """The run's side of a changed subtask (``result`` scored as compared; None when it lacks it)."""
+        if result is None:
+            return ChangeSide(None, None, None)
+        trace = self.traces.get(result.key)
+        scene = trace.scene if trace else None
+        view = subtask_view(
+            result,
+            trace,
+            self.calls.get(result.key, []),
+            goals.get(result.key),
+            self.pictures,
+            navmaps.get(scene) if scene else None,
+            scene_ids.get(scene) if scene else None,
+            dataset_problem,
+        )
+        first_call = next((c for c in view.calls if call is not None and c.record == call), None)
+        return ChangeSide(view, first_call, self._link(*result.key))
+
+    def _link(self, episode_id: str, subtask_index: int) -> str | None:
+        """The subtask's section on its episode page, else its row in the index; None without a report."""
+        anchor = "#" + subtask_anchor(episode_id, subtask_index)
+        page = episode_page(self.report, episode_id)
+        if page.is_file():
+            return _relative_href(page, self.page_dir) + anchor
+        return _relative_href(self.report, self.page_dir) + anchor if self.report.is_file() else None
 
 
 # ---------------------------------------------------------------- helpers

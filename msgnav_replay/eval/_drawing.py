@@ -2,15 +2,15 @@
 
 A top-down map shows the floor plane (x to the right, z down, as the nav map's columns and rows) in world
 metres through the SVG viewBox (:class:`MapFrame`); grids laid on the floor (the nav map, explored-area
-snapshots) are PNG images stretched over their extent (:class:`Raster`). The SR-versus-threshold curve
-(paper Table 5) is laid out in pixels (:class:`ThresholdCurve`).
+snapshots) are PNG images stretched over their extent (:class:`Raster`), written as files by the caller
+(``href_of``: PNG bytes to the address a page refers to them by). The SR-versus-threshold curve (paper
+Table 5) is laid out in pixels (:class:`ThresholdCurve`).
 """
 
 from __future__ import annotations
 
-import base64
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -76,9 +76,13 @@ class Raster:
     width: float
     height: float
     href: str
-    """The PNG as a data URI."""
+    """Where the page finds the PNG (a file beside it)."""
     id: str | None = None
     """Element id, for an image drawn once and referenced by ``<use>``."""
+
+
+PngHref = Callable[[bytes], str]
+"""Stores a PNG's bytes and returns the address a page refers to it by."""
 
 
 def world_raster(
@@ -86,45 +90,47 @@ def world_raster(
     origin: Sequence[float],
     cells: tuple[int, int],
     resolution: float,
+    href_of: PngHref,
     *,
     id: str | None = None,
 ) -> Raster:
     """A grid's image with its corner at ``origin`` (x, z): ``cells`` (rows, cols) of ``resolution`` m each,
-    whatever resolution ``pixels`` has."""
+    whatever resolution ``pixels`` has, stored as a PNG by ``href_of``."""
     height, width = cells
     return Raster(
         x=float(origin[0]),
         y=float(origin[1]),
         width=float(width * resolution),
         height=float(height * resolution),
-        href=_png_data_uri(pixels),
+        href=href_of(png_bytes(pixels)),
         id=id,
     )
 
 
-def navmap_raster(navmap: NavMap, id: str) -> Raster:
+def navmap_raster(navmap: NavMap, id: str, href_of: PngHref) -> Raster:
     """The nav map, navigable light and the rest grey, downsampled to at most NAVMAP_MAX_SIDE pixels."""
     navigable = np.asarray(navmap.navigable, dtype=bool)
     step = max(1, math.ceil(max(navigable.shape) / NAVMAP_MAX_SIDE))
     shown = navigable[::step, ::step]
     pixels = np.where(shown[..., None], np.uint8(236), np.uint8(170)).repeat(3, axis=2)
-    return world_raster(pixels, navmap.origin, navigable.shape, navmap.resolution, id=id)
+    return world_raster(pixels, navmap.origin, navigable.shape, navmap.resolution, href_of, id=id)
 
 
-def snapshot_raster(snapshot: ExploredSnapshot) -> Raster:
+def snapshot_raster(snapshot: ExploredSnapshot, href_of: PngHref) -> Raster:
     """The explored grid as a translucent image (free cells blue, obstacles dark, unknown clear)."""
     grid = snapshot.grid()
     bgra = np.zeros((*grid.shape, 4), dtype=np.uint8)  # OpenCV's channel order
     bgra[grid == EXPLORED_FREE] = (235, 170, 90, 110)
     bgra[grid == EXPLORED_OBSTACLE] = (60, 60, 60, 220)
-    return world_raster(bgra, snapshot.origin, grid.shape, snapshot.resolution)
+    return world_raster(bgra, snapshot.origin, grid.shape, snapshot.resolution, href_of)
 
 
-def _png_data_uri(image: np.ndarray) -> str:
+def png_bytes(image: np.ndarray) -> bytes:
+    """An image (grey, BGR or BGRA) encoded as PNG."""
     ok, encoded = cv2.imencode(".png", image)
     if not ok:
         raise RecordError(None, "PNG encoding failed", field="image")
-    return "data:image/png;base64," + base64.b64encode(encoded.tobytes()).decode()
+    return encoded.tobytes()
 
 
 @dataclass(frozen=True)

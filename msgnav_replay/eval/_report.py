@@ -1,23 +1,30 @@
-"""``report.html``: one self-contained page per run, readable offline (DESIGN.md section 6).
+"""The report: an index page and one page per episode, readable offline (DESIGN.md section 6).
 
-The page holds the summary and the per-goal-type table, the SR-versus-threshold
-curve (paper Table 5, inline SVG), a table of every subtask, and for each of the
-first ``max_subtasks`` subtasks a top-down map in the style of the paper's VVD
-figure (nav map, explored area, path, graph objects, frontiers offered and chosen,
-the chosen target, ground-truth viewpoints, VVD candidates coloured by visibility
-score), the key images the VLM saw and what it answered.
+``report.html`` is the index: the summary and the per-goal-type table, the SR-versus-threshold curve (paper
+Table 5, inline SVG) and a table of every subtask that sorts and filters (a few lines of inline script).
+Beside it, ``report/episodes/EPISODE.html`` tells each episode's subtasks as stories: the goal as the agent
+got it (the object's category, the description's text, the goal image), the outcome and its failure kind,
+the object chosen and the target instances by name, a top-down map in the style of the paper's VVD figure
+(nav map, explored area, path, graph objects, frontiers offered and chosen, the chosen target, ground-truth
+viewpoints, VVD candidates coloured by visibility score), and each decision step's VLM calls with their
+images and answers, objects named (``Object 12: sofa``).
 
-Nothing is fetched: CSS is inline, maps are inline SVG, images are base64 JPEG/PNG
-thumbnails, each embedded once (a CSS class per image, a shared SVG ``<image>``
-per scene nav map). Every string from the run (prompts, replies, categories, ids)
-is HTML-escaped by the template engine's autoescaping.
+Images are files, each written once under its content hash: a call's images are the run's own
+(``images/``, stored once by the run) shown scaled down and loaded as they scroll into view; what the run
+does not store (the nav maps and explored-area grids as PNG, a goal image from the dataset as a thumbnail)
+goes into ``report/images/``. So a page weighs its text and a run of thousands of subtasks opens at once.
+Nothing is fetched from elsewhere. Every string from the run
+(prompts, replies, categories, ids) is HTML-escaped by the template engine's autoescaping.
 """
 
 from __future__ import annotations
 
-import base64
 import functools
+import hashlib
 import json
+import math
+import os
+import urllib.parse
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +35,9 @@ import jinja2
 import numpy as np
 from markupsafe import Markup
 
-from ..dataset import GOAL_TYPES, Dataset, DatasetError, NavMap
+from ..dataset import GOAL_TYPES, Dataset, DatasetError, Goal, NavMap
 from ._drawing import (
+    PngHref,
     floor_point,
     lowest_score_first,
     map_frame,
@@ -44,33 +52,104 @@ from ._metrics import SUMMARY_FORMAT
 from ._records import DecisionRecord, SubtaskResult, SubtaskTrace, TraceStep
 from ._runfolder import REPORT_HTML, SUMMARY_JSON, RunFolder, episode_slug, write_atomic
 
-PROMPT_CHARS_SHOWN = 4000
-"""Prompt texts longer than this are cut in the report (decisions.jsonl keeps them whole)."""
-
 MAX_SNAPSHOTS_SHOWN = 4
 """Explored-area snapshots drawn per subtask (evenly picked, always including the last)."""
 
+IMAGES_SHOWN_PER_CALL = 8
+"""A call's first images are shown (64 px wide, a click opens one); the others behind a click."""
 
-@dataclass(frozen=True)
-class _SubtaskView:
-    """What the template needs for one subtask."""
+GOAL_IMAGE_WIDTH = 160
+"""Width (px) of an image goal's picture at the head of its subtask (a thumbnail of the dataset's file
+when the run's prompts did not store it)."""
 
-    anchor: str
-    result: SubtaskResult
-    trace: SubtaskTrace | None
-    decisions: list[DecisionRecord]
-    map_svg: Markup
-    snapshot_svgs: list[tuple[int, Markup]]
+STEPS_SHOWN_OPEN = 4
+"""A subtask's table of decision steps is shown open up to this many steps, collapsed beyond."""
 
-    def calls_at(self, step: int) -> list[DecisionRecord]:
-        """The VLM calls of one decision step, in call order."""
-        return [d for d in self.decisions if d.step == step]
+EPISODE_PAGES_DIR = "episodes"
+"""Folder of the per-episode pages, inside the report's folder."""
+
+REPORT_IMAGES_DIR = "images"
+"""Folder of the report's image files, inside the report's folder."""
+
+
+def report_files_dir(report: Path) -> Path:
+    """The folder beside a report's index that holds its episode pages and images: ``report.html`` ->
+    ``report/``."""
+    return report.with_suffix("")
+
+
+def episode_page(report: Path, episode_id: str) -> Path:
+    """The page of one episode of the report whose index is ``report``: ``report/episodes/SLUG.html``."""
+    return report_files_dir(report) / EPISODE_PAGES_DIR / f"{episode_slug(episode_id)}.html"
 
 
 def subtask_anchor(episode_id: str, subtask_index: int) -> str:
-    """The id of a subtask's place in ``report.html``: ``subtask-EPISODE-INDEX`` (the episode as its file
-    name slug), the same in every run, so other pages (compare) can link to it."""
+    """The id of a subtask's place (its row in the index, its section on its episode's page):
+    ``subtask-EPISODE-INDEX`` (the episode as its file name slug), the same in every run, so other pages
+    (compare) can link to it."""
     return f"subtask-{episode_slug(episode_id)}-{subtask_index}"
+
+
+def format_number(
+    value: Any, decimals: int = 3, *, percent: bool = False, signed: bool = False, unit: str = ""
+) -> str:
+    """A number for people: ``-`` for None, ``yes``/``no`` for a flag, an int as it is, a float with
+    ``decimals`` decimals below 100 and rounded to a whole number from 100 on (never an exponent, never
+    ``-0``), a fraction as a percentage with one decimal (``percent``), a ``+`` before a positive value
+    (``signed``), and ``unit`` after a space: 3.55e-16 -> ``0.000``, 1640.4 -> ``1640``, 0.4567 with
+    ``percent`` -> ``45.7%``."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float) and not math.isfinite(value):
+        text = str(value)
+    elif percent:
+        text = f"{_no_negative_zero(round(100 * value, 1)):{'+' if signed else ''}.1f}%"
+    elif isinstance(value, int):
+        text = f"{value:+d}" if signed else str(value)
+    else:
+        places = decimals if abs(value) < 100 else 0
+        text = f"{_no_negative_zero(round(value, places)):{'+' if signed else ''}.{places}f}"
+    return f"{text} {unit}" if unit else text
+
+
+def _no_negative_zero(value: float) -> float:
+    return value + 0.0 if value == 0 else value
+
+
+def object_name(object_id: int | None, names: dict[int, str]) -> str:
+    """An object as the prompts name it, with its category when known: ``Object 12: sofa``."""
+    if object_id is None:
+        return "none"
+    category = names.get(object_id)
+    return f"Object {object_id}: {category}" if category else f"Object {object_id}"
+
+
+def call_answer(call: DecisionRecord, names: dict[int, str]) -> str:
+    """What a VLM call decided, in words: objects by name (``Object 12: sofa``), ``Frontier 3``, ``yes`` or
+    ``no``, ``continue exploring``, a new category seen in ``Image 2``; ``invalid answer`` before what the
+    fallback decided when the reply could not be parsed."""
+    decision = call.decision
+    if isinstance(decision, bool):
+        said = "yes" if decision else "no"
+    elif isinstance(decision, int):
+        said = f"Frontier {decision}" if "frontier" in call.template else str(decision)
+    elif isinstance(decision, list) and all(isinstance(d, int) for d in decision):
+        said = ", ".join(object_name(d, names) for d in decision) or "no objects"
+    elif isinstance(decision, dict) and "kind" in decision:
+        kind = decision["kind"]
+        if kind == "object":
+            said = object_name(decision.get("object_id"), names)
+        elif kind == "image":
+            said = f'new category "{decision.get("category")}" in Image {decision.get("image_index")}'
+        else:
+            said = "continue exploring"
+    elif decision is None:
+        said = "no decision"
+    else:
+        said = json.dumps(decision, sort_keys=True, ensure_ascii=False)
+    return said if call.valid else f"invalid answer; fallback: {said}"
 
 
 def frontier_title(step: TraceStep, index: int) -> str:
@@ -100,92 +179,312 @@ def frontier_summary(step: TraceStep) -> str:
     return f"{offered}, {'took one not shown to the VLM' if image is None else f'chose Frontier {image}'}"
 
 
+# ---------------------------------------------------------------- image files
+
+
+def thumbnail_jpeg(data: bytes, width: int) -> bytes | None:
+    """An encoded image scaled down to ``width`` pixels (kept as it is when narrower), as JPEG at quality
+    70; None when it cannot be decoded."""
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        return None
+    if image.shape[1] > width:
+        height = max(1, round(image.shape[0] * width / image.shape[1]))
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    return encoded.tobytes() if ok else None
+
+
+@dataclass(frozen=True)
+class Picture:
+    """An image on a page: the address of the file shown (scaled by the page) and of the full image."""
+
+    src: str
+    full: str
+
+
+class ImageFiles:
+    """A page set's images, each written once into ``folder`` as ``HASH.EXT`` (HASH: the first 24 hex
+    digits of the file's SHA-256), and referred to from the pages as ``href_prefix + HASH.EXT``."""
+
+    def __init__(self, folder: Path, href_prefix: str):
+        self.folder = folder
+        self.href_prefix = href_prefix
+        self._thumbnails: dict[tuple[Path, int], str | None] = {}
+
+    def add(self, data: bytes, extension: str) -> str:
+        """Store ``data`` (unless a file of that content is there) and return its address."""
+        name = f"{hashlib.sha256(data).hexdigest()[:24]}.{extension}"
+        path = self.folder / name
+        if not path.is_file():
+            write_atomic(path, data)
+        return self.href_prefix + name
+
+    def png(self, data: bytes) -> str:
+        """Store a PNG (the drawings' rasters) and return its address."""
+        return self.add(data, "png")
+
+    def thumbnail(self, source: Path, width: int) -> str | None:
+        """The address of ``source`` scaled to ``width`` (once per source and width); None when it is
+        missing or unreadable."""
+        key = (source, width)
+        if key not in self._thumbnails:
+            small = thumbnail_jpeg(source.read_bytes(), width) if source.is_file() else None
+            self._thumbnails[key] = None if small is None else self.add(small, "jpg")
+        return self._thumbnails[key]
+
+
+def _relative_href(path: Path, page_dir: Path) -> str:
+    return urllib.parse.quote(Path(os.path.relpath(path.resolve(), page_dir.resolve())).as_posix())
+
+
+# ---------------------------------------------------------------- what a subtask's section shows
+
+
+@dataclass(frozen=True)
+class GoalView:
+    """The goal as the agent got it."""
+
+    type: str
+    """object, description or image."""
+    category: str
+    """The target's category (for description and image goals ground truth, not given to the agent)."""
+    text: str | None
+    """A description goal's text."""
+    image: Picture | None
+    """An image goal's picture."""
+    note: str | None
+    """What could not be shown and why (the dataset unreadable)."""
+
+
+@dataclass(frozen=True)
+class CallView:
+    """One VLM call: the record, its images as "Image N" (None where not stored), its answer in words and
+    its line in ``decisions.jsonl`` (which holds its prompt)."""
+
+    record: DecisionRecord
+    images: list[Picture | None]
+    answer: str
+    line: int
+
+
+@dataclass(frozen=True)
+class SubtaskView:
+    """What the page needs for one subtask."""
+
+    anchor: str
+    result: SubtaskResult
+    failure: str | None
+    """The failure kind (``wrong_choice``, ``not_detected``, ...); None for a success or a run recorded
+    before failures were classified."""
+    goal: GoalView
+    chosen: str
+    """The chosen object by name and id, ``Object 12: sofa``, or ``none``."""
+    targets: str
+    """The target instances, ``#47 (sofa)``."""
+    trace: SubtaskTrace | None
+    calls: list[CallView]
+    map_svg: Markup
+    snapshot_svgs: list[tuple[int, Markup]]
+
+    def calls_at(self, step: int) -> list[CallView]:
+        """The VLM calls of one decision step, in call order."""
+        return [c for c in self.calls if c.record.step == step]
+
+
+def subtask_view(
+    result: SubtaskResult,
+    trace: SubtaskTrace | None,
+    decisions: Sequence[tuple[int, DecisionRecord]],
+    goal: Goal | None,
+    pictures: PagePictures,
+    navmap: NavMap | None,
+    navmap_ref: str | None,
+    goal_note: str | None,
+) -> SubtaskView:
+    """Everything one subtask's section shows, its images stored as files; ``decisions`` are its calls with
+    their lines in ``decisions.jsonl``."""
+    names = {o.object_id: o.category for o in trace.objects} if trace else {}
+    if result.chosen_object_id is not None and result.chosen_category:
+        names.setdefault(result.chosen_object_id, result.chosen_category)
+    calls = [
+        CallView(d, [pictures.run_image(h) for h in d.image_hashes], call_answer(d, names), line)
+        for line, d in decisions
+    ]
+    href_of = pictures.files.png
+    return SubtaskView(
+        anchor=subtask_anchor(*result.key),
+        result=result,
+        failure=None if result.success else getattr(result, "failure", None),
+        goal=_goal_view(result, goal, calls, pictures, goal_note),
+        chosen=object_name(result.chosen_object_id, names),
+        targets=", ".join(f"#{t} ({result.goal_category})" for t in result.target_ids) or "none",
+        trace=trace,
+        calls=calls,
+        map_svg=subtask_map_svg(trace, navmap, navmap_ref, href_of) if trace else Markup(""),
+        snapshot_svgs=_snapshot_svgs(trace, navmap, navmap_ref, href_of) if trace else [],
+    )
+
+
+def _goal_view(
+    result: SubtaskResult,
+    goal: Goal | None,
+    calls: Sequence[CallView],
+    pictures: PagePictures,
+    note: str | None,
+) -> GoalView:
+    """The goal from the dataset; an image goal's picture is its prompts' Image 1 (as the agent got it),
+    else a thumbnail of the dataset's file."""
+    image = None
+    if result.goal_type == "image":
+        if calls and calls[0].images:
+            image = calls[0].images[0]
+        if image is None and goal is not None and goal.image and pictures.dataset is not None:
+            path = pictures.dataset.goal_image_path(goal)
+            src = pictures.files.thumbnail(path, GOAL_IMAGE_WIDTH)
+            image = Picture(src, _relative_href(path, pictures.page_dir)) if src else None
+    text = goal.text if goal is not None and result.goal_type == "description" else None
+    missing = (result.goal_type == "description" and text is None) or (
+        result.goal_type == "image" and image is None
+    )
+    return GoalView(
+        type=result.goal_type,
+        category=result.goal_category,
+        text=text,
+        image=image,
+        note=(note or "not recorded in the run") if missing else None,
+    )
+
+
+@dataclass
+class PagePictures:
+    """Where a page's pictures come from (the run's images, the dataset's goal images) and go to."""
+
+    run: RunFolder
+    files: ImageFiles
+    page_dir: Path
+    dataset: Dataset | None
+
+    def run_image(self, sha256: str) -> Picture | None:
+        """A stored image of the run (the run writes each once, named by its hash), shown from where it is;
+        None when it is not stored."""
+        path = self.run.image_path(sha256)
+        if path is None:
+            return None
+        href = _relative_href(path, self.page_dir)
+        return Picture(href, href)
+
+
+# ---------------------------------------------------------------- the pages
+
+
 def write_report(
     run_dir: str | Path,
     *,
     out: str | Path | None = None,
     dataset_path: str | Path | None = None,
-    max_subtasks: int = 200,
-    thumbnail_width: int = 160,
+    max_subtasks: int | None = None,
 ) -> Path:
-    """Build ``report.html`` for a run folder and return its path.
+    """Build the report of a run folder (``report.html``, its episode pages and images) and return the
+    index's path.
 
     Args:
         run_dir: the run folder.
-        out: where to write (default ``RUN_DIR/report.html``).
-        dataset_path: the dataset for the nav maps (default the manifest's ``dataset_path``); maps are drawn
-            without the nav map when it cannot be read.
-        max_subtasks: subtasks drawn in detail (all are listed in the table).
-        thumbnail_width: width in pixels of the key-image thumbnails.
+        out: where to write the index (default ``RUN_DIR/report.html``); the rest goes into the folder of
+            the same name without ``.html`` beside it.
+        dataset_path: the dataset for the nav maps and goals (default the manifest's ``dataset_path``);
+            maps are drawn without the nav map, and goals without their text, when it cannot be read.
+        max_subtasks: subtasks drawn on the episode pages, in run order (default all; all are listed in the
+            index).
     """
     run = RunFolder(run_dir)
     manifest = run.read_manifest()
     results, decisions, trace_list = run.records()
     traces = {t.key: t for t in trace_list}
     summary = _summary(run)
-    navmaps, navmap_note = _load_navmaps(
-        dataset_path or manifest.get("dataset_path"), sorted({t.scene for t in traces.values()})
-    )
-    calls: dict[tuple[str, int], list[DecisionRecord]] = {}
-    for decision in decisions:
-        calls.setdefault((decision.episode_id, decision.subtask_index), []).append(decision)
+    index = Path(out) if out else run.path / REPORT_HTML
+    pages_dir = report_files_dir(index) / EPISODE_PAGES_DIR
+    files = ImageFiles(report_files_dir(index) / REPORT_IMAGES_DIR, f"../{REPORT_IMAGES_DIR}/")
+    dataset, dataset_note = _open_dataset(dataset_path or manifest.get("dataset_path"))
+    navmaps, navmap_note = _load_navmaps(dataset, dataset_note, sorted({t.scene for t in traces.values()}))
+    goals = _dataset_goals(dataset)
+    calls = calls_by_subtask(decisions)
 
-    shown = results[: max(0, max_subtasks)]
-    scene_ids = {scene: f"navmap-{index}" for index, scene in enumerate(sorted(navmaps))}
-    views = []
-    for result in shown:
-        trace = traces.get(result.key)
-        navmap = navmaps.get(trace.scene) if trace else None
-        navmap_ref = scene_ids.get(trace.scene) if trace else None
-        views.append(
-            _SubtaskView(
-                anchor=subtask_anchor(*result.key),
-                result=result,
-                trace=trace,
-                decisions=calls.get(result.key, []),
-                map_svg=subtask_map_svg(trace, navmap, navmap_ref) if trace else Markup(""),
-                snapshot_svgs=_snapshot_svgs(trace, navmap, navmap_ref) if trace else [],
+    drawn = results if max_subtasks is None else results[: max(0, max_subtasks)]
+    episodes: dict[str, list[SubtaskResult]] = {}
+    for result in drawn:
+        episodes.setdefault(result.episode_id, []).append(result)
+    environment = html_environment()
+    pictures = PagePictures(run, files, pages_dir, dataset)
+    page_of: dict[tuple[str, int], str] = {}
+    for episode_id, episode_results in episodes.items():
+        page = episode_page(index, episode_id)
+        scenes = sorted({traces[r.key].scene for r in episode_results if r.key in traces} & set(navmaps))
+        scene_ids = {scene: f"navmap-{number}" for number, scene in enumerate(scenes)}
+        views = []
+        for result in episode_results:
+            trace = traces.get(result.key)
+            scene = trace.scene if trace else None
+            views.append(
+                subtask_view(
+                    result,
+                    trace,
+                    calls.get(result.key, []),
+                    goals.get(result.key),
+                    pictures,
+                    navmaps.get(scene) if scene else None,
+                    scene_ids.get(scene) if scene else None,
+                    dataset_note,
+                )
             )
-        )
-    hashes = sorted({h for v in views for h in _view_hashes(v)})
-    thumbnails = {h: _thumbnail(run, h, thumbnail_width) for h in hashes}
-    html = (
-        html_environment()
-        .get_template("report.html.j2")
-        .render(
-            title=f"msgnav-replay run {run.path.name}",
-            manifest=manifest,
-            rooms=manifest.get("rooms") if isinstance(manifest.get("rooms"), dict) else None,
-            rooms_line=rooms_line(manifest),
-            manifest_json=json.dumps(manifest, indent=2, sort_keys=True),
-            summary=summary,
-            goal_types=[
-                g
-                for g in summary["by_goal_type"]
-                if g in GOAL_TYPES or summary["by_goal_type"][g]["subtasks"]
-            ],
-            threshold_svg=threshold_curve_svg(summary),
-            results=results,
-            drawn={v.result.key for v in views},
-            anchor=subtask_anchor,
-            frontier_summary=frontier_summary,
-            views=views,
-            hidden=len(results) - len(shown),
-            navmap_defs=_navmap_defs(navmaps, scene_ids),
+            page_of[result.key] = _relative_href(page, index.parent) + "#" + subtask_anchor(*result.key)
+        html = environment.get_template("episode.html.j2").render(
+            title=f"{episode_id} · msgnav-replay run {run.path.name}",
+            episode_id=episode_id,
+            index_href=_relative_href(index, page.parent),
+            navmap_defs=navmap_defs({s: navmaps[s] for s in scenes}, scene_ids, files),
             navmap_note=navmap_note,
-            thumbnail_css=Markup("\n".join(_thumbnail_css(h, t) for h, t in thumbnails.items())),
-            thumbnail_class={h: _thumbnail_class(h) for h in hashes},
-            missing_images={h for h, t in thumbnails.items() if t is None},
-            prompt_chars=PROMPT_CHARS_SHOWN,
-            fmt=_format_number,
+            views=views,
+            steps_open=STEPS_SHOWN_OPEN,
         )
+        write_atomic(page, html)
+
+    html = environment.get_template("report.html.j2").render(
+        title=f"msgnav-replay run {run.path.name}",
+        manifest=manifest,
+        rooms=manifest.get("rooms") if isinstance(manifest.get("rooms"), dict) else None,
+        rooms_line=rooms_line(manifest),
+        manifest_json=json.dumps(manifest, indent=2, sort_keys=True),
+        summary=summary,
+        groups=[("overall", summary["overall"])]
+        + [
+            (g, group) for g, group in summary["by_goal_type"].items() if g in GOAL_TYPES or group["subtasks"]
+        ],
+        threshold_svg=threshold_curve_svg(summary),
+        results=results,
+        goal_texts={key: goal.text for key, goal in goals.items() if goal.text},
+        failure_of=lambda r: None if r.success else getattr(r, "failure", None),
+        page_of=page_of,
+        anchor=subtask_anchor,
+        hidden=len(results) - len(drawn),
+        navmap_note=navmap_note,
     )
-    path = Path(out) if out else run.path / REPORT_HTML
-    write_atomic(path, html)
-    return path
+    write_atomic(index, html)
+    return index
 
 
 # ---------------------------------------------------------------- inputs
+
+
+def calls_by_subtask(
+    decisions: Sequence[DecisionRecord],
+) -> dict[tuple[str, int], list[tuple[int, DecisionRecord]]]:
+    """A run's calls (in run order, as ``decisions.jsonl`` lists them) by subtask, each with its line in
+    ``decisions.jsonl`` (from 1)."""
+    calls: dict[tuple[str, int], list[tuple[int, DecisionRecord]]] = {}
+    for line, decision in enumerate(decisions, start=1):
+        calls.setdefault((decision.episode_id, decision.subtask_index), []).append((line, decision))
+    return calls
 
 
 def _summary(run: RunFolder) -> dict:
@@ -199,59 +498,43 @@ def _summary(run: RunFolder) -> dict:
     return run.score(success_distance=summary.get("success_distance"))[2]
 
 
+def _open_dataset(dataset_path: str | Path | None) -> tuple[Dataset | None, str | None]:
+    """The dataset of the nav maps and goals, or None and why not."""
+    if not dataset_path:
+        return None, "the manifest names no dataset_path"
+    try:
+        return Dataset(dataset_path), None
+    except (DatasetError, OSError, ValueError) as error:
+        return None, str(error)
+
+
 def _load_navmaps(
-    dataset_path: str | Path | None, scenes: Sequence[str]
+    dataset: Dataset | None, dataset_note: str | None, scenes: Sequence[str]
 ) -> tuple[dict[str, NavMap], str | None]:
     """Nav maps of the scenes, and a note when some could not be read (the maps are then drawn without)."""
     if not scenes:
         return {}, None
-    if not dataset_path:
-        return {}, "the manifest names no dataset_path: maps are drawn without the nav map"
+    if dataset is None:
+        return {}, f"nav map unavailable ({dataset_note}): drawn without it"
     navmaps, problems = {}, []
-    try:
-        dataset = Dataset(dataset_path)
-        for scene in scenes:
-            try:
-                navmaps[scene] = dataset.scene(scene).navmap
-            except (DatasetError, OSError, ValueError) as error:
-                problems.append(str(error))
-    except (DatasetError, OSError, ValueError) as error:
-        problems.append(str(error))
+    for scene in scenes:
+        try:
+            navmaps[scene] = dataset.scene(scene).navmap
+        except (DatasetError, OSError, ValueError) as error:
+            problems.append(str(error))
     note = f"nav map unavailable ({'; '.join(problems)}): drawn without it" if problems else None
     return navmaps, note
 
 
-def _view_hashes(view: _SubtaskView) -> list[str]:
-    """The images a subtask's section shows: those of its VLM calls (its steps' key images among them)."""
-    return [h for d in view.decisions for h in d.image_hashes]
-
-
-def _thumbnail(run: RunFolder, sha256: str, width: int) -> tuple[int, int, str] | None:
-    """(width, height, base64 JPEG) of a stored image scaled to ``width``; None if missing or unreadable."""
-    path = run.image_path(sha256)
-    if path is None:
-        return None
-    image = cv2.imdecode(np.frombuffer(path.read_bytes(), dtype=np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
-        return None
-    height = max(1, round(image.shape[0] * width / image.shape[1]))
-    small = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-    ok, encoded = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 75])
-    return (width, height, base64.b64encode(encoded.tobytes()).decode()) if ok else None
-
-
-def _thumbnail_class(sha256: str) -> str:
-    return f"img-{sha256[:16]}"
-
-
-def _thumbnail_css(sha256: str, thumbnail: tuple[int, int, str] | None) -> str:
-    if thumbnail is None:
-        return ""
-    width, height, data = thumbnail
-    return (
-        f".{_thumbnail_class(sha256)}{{width:{width}px;height:{height}px;"
-        f"background-image:url(data:image/jpeg;base64,{data})}}"
-    )
+def _dataset_goals(dataset: Dataset | None) -> dict[tuple[str, int], Goal]:
+    """Every subtask's goal in the dataset, by (episode id, subtask index); none when it cannot be read."""
+    if dataset is None:
+        return {}
+    try:
+        episodes = dataset.episodes
+    except (DatasetError, OSError, ValueError):
+        return {}
+    return {(e.episode_id, i): s.goal for e in episodes for i, s in enumerate(e.subtasks)}
 
 
 # ---------------------------------------------------------------- drawings (templates/maps.svg.j2)
@@ -262,21 +545,25 @@ def _maps():
     return html_environment().get_template("maps.svg.j2").module
 
 
-def _navmap_defs(navmaps: dict[str, NavMap], scene_ids: dict[str, str]) -> Markup:
+def navmap_defs(navmaps: dict[str, NavMap], scene_ids: dict[str, str], files: ImageFiles) -> Markup:
     """One hidden SVG holding each scene's nav map image once; maps reference it with ``<use>``."""
-    return _maps().navmap_defs([navmap_raster(navmaps[s], scene_ids[s]) for s in sorted(navmaps)])
+    return _maps().navmap_defs([navmap_raster(navmaps[s], scene_ids[s], files.png) for s in sorted(navmaps)])
 
 
 def subtask_map_svg(
-    trace: SubtaskTrace, navmap: NavMap | None, navmap_ref: str | None, width_px: int = 460
+    trace: SubtaskTrace,
+    navmap: NavMap | None,
+    navmap_ref: str | None,
+    href_of: PngHref,
+    width_px: int = 460,
 ) -> Markup:
     """The top-down map of one subtask (x to the right, z down, as the nav map's rows and columns)."""
-    explored = snapshot_raster(trace.explored[-1]) if trace.explored else None
+    explored = snapshot_raster(trace.explored[-1], href_of) if trace.explored else None
     return _maps().subtask_map(trace, map_frame(trace, navmap, width_px), navmap_ref, explored)
 
 
 def _snapshot_svgs(
-    trace: SubtaskTrace, navmap: NavMap | None, navmap_ref: str | None, width_px: int = 150
+    trace: SubtaskTrace, navmap: NavMap | None, navmap_ref: str | None, href_of: PngHref, width_px: int = 150
 ) -> list[tuple[int, Markup]]:
     """Small maps of the explored area growing: up to MAX_SNAPSHOTS_SHOWN snapshots, the last included."""
     if len(trace.explored) < 2:
@@ -289,7 +576,7 @@ def _snapshot_svgs(
     for index in picks.tolist():
         snapshot = trace.explored[index]
         svg = maps.snapshot_map(
-            frame, navmap_ref, snapshot_raster(snapshot), snapshot.step, positions.get(snapshot.step)
+            frame, navmap_ref, snapshot_raster(snapshot, href_of), snapshot.step, positions.get(snapshot.step)
         )
         drawn.append((snapshot.step, svg))
     return drawn
@@ -298,19 +585,6 @@ def _snapshot_svgs(
 def threshold_curve_svg(summary: dict, width_px: int = 520, height_px: int = 260) -> Markup:
     """SR (%) against the success threshold (m), overall and per goal type (paper Table 5)."""
     return _maps().threshold_curve(threshold_curve(summary, width_px, height_px))
-
-
-def _format_number(value: Any, digits: int = 3, percent: bool = False) -> str:
-    """Numbers for tables: '-' for None, a percentage with one decimal, or ``digits`` significant figures."""
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if percent:
-        return f"{100 * value:.1f}%"
-    if isinstance(value, int):
-        return str(value)
-    return f"{value:.{digits}g}"
 
 
 @functools.cache
@@ -328,12 +602,15 @@ def html_environment() -> jinja2.Environment:
         value, indent=2, sort_keys=True, ensure_ascii=False
     )
     environment.filters["num"] = svg_number
+    environment.filters["fmt"] = format_number
     environment.filters["xz"] = floor_point
     environment.globals.update(
         score_color=score_color,
         star_points=star_points,
         lowest_score_first=lowest_score_first,
         frontier_title=frontier_title,
+        frontier_summary=frontier_summary,
+        images_shown=IMAGES_SHOWN_PER_CALL,
     )
     return environment
 
