@@ -9,9 +9,25 @@ from ._compare import (
     compare_runs,
     default_html_path,
     format_comparison,
+    format_runs,
     metric_direction,
     write_comparison_html,
 )
+from ._diagnostics import (
+    TEMPLATE_DIAGNOSTICS,
+    call_counts,
+    find_target_candidate,
+    find_target_diagnostics,
+    find_target_shows_target,
+    frontier_choice_regret,
+    frontier_diagnostics,
+    kss_diagnostics,
+    kss_keeps_target,
+    template_diagnostics,
+    verify_cell,
+    verify_diagnostics,
+)
+from ._failures import FAILURE_KINDS, failure_counts, failure_kind
 from ._metrics import (
     SR_THRESHOLDS,
     MetricError,
@@ -33,7 +49,18 @@ from ._metrics import (
     vlm_totals,
     weighted_frontier_regret,
 )
+from ._paired import (
+    PairedComparison,
+    PairedMetric,
+    episode_bootstrap_ci,
+    mcnemar_p,
+    paired_json,
+    paired_statistics,
+    verdict,
+)
+from ._protocol import ProtocolCheck, ProtocolMismatch, check_protocol, data_mismatch, read_manifest
 from ._records import (
+    CallTruth,
     DecisionRecord,
     EpisodeRecord,
     ExploredSnapshot,
@@ -62,6 +89,35 @@ from ._runfolder import (
 )
 
 __all__ = [
+    "format_runs",
+    "PairedComparison",
+    "PairedMetric",
+    "episode_bootstrap_ci",
+    "mcnemar_p",
+    "paired_json",
+    "paired_statistics",
+    "verdict",
+    "ProtocolCheck",
+    "ProtocolMismatch",
+    "check_protocol",
+    "data_mismatch",
+    "read_manifest",
+    "TEMPLATE_DIAGNOSTICS",
+    "call_counts",
+    "find_target_candidate",
+    "find_target_diagnostics",
+    "find_target_shows_target",
+    "frontier_choice_regret",
+    "frontier_diagnostics",
+    "kss_diagnostics",
+    "kss_keeps_target",
+    "template_diagnostics",
+    "verify_cell",
+    "verify_diagnostics",
+    "FAILURE_KINDS",
+    "failure_counts",
+    "failure_kind",
+    "CallTruth",
     "NONDETERMINISTIC_DECISION_FIELDS",
     "NONDETERMINISTIC_RESULT_COLUMNS",
     "RESULTS_SCHEMA",

@@ -48,6 +48,7 @@ from ._drawing import (
     svg_number,
     threshold_curve,
 )
+from ._failures import FAILURE_KINDS, failure_kind
 from ._metrics import SUMMARY_FORMAT
 from ._records import DecisionRecord, SubtaskResult, SubtaskTrace, TraceStep
 from ._runfolder import REPORT_HTML, SUMMARY_JSON, RunFolder, episode_slug, write_atomic
@@ -275,8 +276,8 @@ class SubtaskView:
     anchor: str
     result: SubtaskResult
     failure: str | None
-    """The failure kind (``wrong_choice``, ``not_detected``, ...); None for a success or a run recorded
-    before failures were classified."""
+    """The failure kind (``wrong_choice``, ``not_detected``, ...: :func:`failure_kind`); None for a
+    success."""
     goal: GoalView
     chosen: str
     """The chosen object by name and id, ``Object 12: sofa``, or ``none``."""
@@ -315,7 +316,7 @@ def subtask_view(
     return SubtaskView(
         anchor=subtask_anchor(*result.key),
         result=result,
-        failure=None if result.success else getattr(result, "failure", None),
+        failure=failure_kind(result),
         goal=_goal_view(result, goal, calls, pictures, goal_note),
         chosen=object_name(result.chosen_object_id, names),
         targets=", ".join(f"#{t} ({result.goal_category})" for t in result.target_ids) or "none",
@@ -463,7 +464,8 @@ def write_report(
         threshold_svg=threshold_curve_svg(summary),
         results=results,
         goal_texts={key: goal.text for key, goal in goals.items() if goal.text},
-        failure_of=lambda r: None if r.success else getattr(r, "failure", None),
+        failure_of=failure_kind,
+        failure_meaning=FAILURE_KINDS,
         page_of=page_of,
         anchor=subtask_anchor,
         hidden=len(results) - len(drawn),
@@ -611,6 +613,7 @@ def html_environment() -> jinja2.Environment:
         frontier_title=frontier_title,
         frontier_summary=frontier_summary,
         images_shown=IMAGES_SHOWN_PER_CALL,
+        failure_meaning=FAILURE_KINDS,
     )
     return environment
 
