@@ -3,17 +3,26 @@ with or without the dataset's nav map."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import urllib.parse
+from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
-from eval_fakes import make_result, make_run
+from _tiny_dataset import write_tiny_dataset
+from eval_fakes import make_decision, make_result, make_run, make_trace
 
-from msgnav_replay.eval import TraceStep, subtask_anchor, write_report
+from msgnav_replay.eval import EpisodeRecord, RunFolder, TraceStep, subtask_anchor, write_report
 from msgnav_replay.eval._drawing import score_color
-from msgnav_replay.eval._report import frontier_summary, frontier_title, threshold_curve_svg
+from msgnav_replay.eval._report import (
+    call_answer,
+    format_number,
+    frontier_summary,
+    frontier_title,
+    threshold_curve_svg,
+)
 
 HOSTILE_REPLY = '<script>alert("x")</script> Object 1'
 
@@ -206,3 +215,205 @@ def test_report_places_have_stable_anchors(tmp_path):
     assert not (run.path / "report" / "episodes" / "e1.html").exists()
     odd = [subtask_anchor("../scene a/ep:1", 2), subtask_anchor("../scene a/ep;1", 2)]
     assert all(re.fullmatch(r"subtask-[A-Za-z0-9._-]+-2", a) for a in odd) and odd[0] != odd[1]
+
+
+# ------------------------------------------------------------------------------------- the story of a subtask
+
+
+class CollapsedText(HTMLParser):
+    """The text of a page, each piece with whether it lies inside a <details> (collapsed until clicked)."""
+
+    def __init__(self):
+        super().__init__()
+        self.depth = 0
+        self.pieces: list[tuple[str, bool]] = []
+
+    def handle_starttag(self, tag, attrs):
+        self.depth += tag == "details"
+
+    def handle_endtag(self, tag):
+        self.depth -= tag == "details"
+
+    def handle_data(self, data):
+        if data.strip():
+            self.pieces.append((data.strip(), self.depth > 0))
+
+
+def visible_text(html: str) -> str:
+    parser = CollapsedText()
+    parser.feed(html)
+    return " ".join(text for text, collapsed in parser.pieces if not collapsed)
+
+
+def tiny_story_run(tmp_path):
+    """A hand-made run over the tiny dataset's episodes: tiny0-e0 #0 (object goal, chair) succeeds, #1
+    (description goal, the table) stops at the chair, tiny0-e1 #0 (image goal) runs out of route."""
+    dataset = write_tiny_dataset(tmp_path / "tiny")
+    episodes = {
+        "tiny0-e0": [
+            make_result("tiny0-e0", 0, "object", 3.55e-16, 1.0, 1.0, goal_category="chair", target_ids=[1]),
+            make_result(
+                "tiny0-e0",
+                1,
+                "description",
+                1.2,
+                2.0,
+                2.0,
+                goal_category="table",
+                target_ids=[47],
+                target_seen=True,
+                chosen_object_id=1,
+                chosen_category="chair",
+                wall_time_s=1640.4,
+            ),
+        ],
+        "tiny0-e1": [
+            make_result("tiny0-e1", 0, "image", 0.8, 1.0, 3.0, goal_category="chair", stopped=False)
+        ],
+    }
+    replies = {
+        ("tiny0-e0", 1): [
+            ("1, 2", [1, 2]),
+            ("Object 1", {"kind": "object", "object_id": 1}),
+        ]
+    }
+    return make_run(tmp_path / "run", episodes=episodes, replies=replies, dataset_path=str(dataset))
+
+
+def test_each_subtask_opens_with_its_goal_outcome_failure_and_choice_by_name(tmp_path):
+    run = tiny_story_run(tmp_path)
+    write_report(run.path)
+    e0 = (run.path / "report" / "episodes" / "tiny0-e0.html").read_text()
+    description = e0.split('<section class="subtask" id="subtask-tiny0-e0-1">')[1]
+    head = description.split('<svg class="map"')[0]  # what comes before the map
+    # the description's text as the agent got it, not collapsed; the category marked as ground truth
+    assert "“the table next to the chair”" in head
+    assert "the table next to the chair" in visible_text(description)
+    assert "category: table (ground truth, not given to the agent)" in head
+    # the outcome, its failure kind (it stopped at a non-target), the choice by name, the targets as ids
+    assert '<span class="fail">failure</span> <span class="kind"' in head and ">wrong_choice</span>" in head
+    assert "chose <b>Object 1: chair</b>" in head and "target instances: #47 (table)" in head
+    # the answers name objects, KSS's list and find_target's one (the trace's 1 is a chair, 2 a table)
+    answers = re.findall(r'<span class="answer">([^<]*)</span>', description)
+    assert answers == ["Object 1: chair, Object 2: table", "Object 1: chair"]
+    # an object goal shows its category; an image goal its picture, Image 1 of its prompts
+    assert 'object goal, as the agent got it:</p>\n<p class="goal-text"><b>chair</b>' in e0
+    e1 = (run.path / "report" / "episodes" / "tiny0-e1.html").read_text()
+    goal_image = run.decisions()[-1].image_hashes[0]
+    assert re.search(rf'<figure class="goal-image"><a href="[./]*images/{goal_image}.jpg">', e1)
+
+
+def test_the_index_lists_every_subtask_and_links_each_to_its_episode_page(tmp_path):
+    run = tiny_story_run(tmp_path)
+    index = write_report(run.path).read_text()
+    rows = re.findall(r'<tr id="(subtask-[^"]+)"><td class="t"><a href="([^"]+)">', index)
+    assert [anchor for anchor, _ in rows] == [
+        "subtask-tiny0-e0-0",
+        "subtask-tiny0-e0-1",
+        "subtask-tiny0-e1-0",
+    ]
+    for anchor, href in rows:
+        page, fragment = href.split("#")
+        assert fragment == anchor and f'id="{anchor}"' in (run.path / page).read_text()
+    assert sorted(p.name for p in (run.path / "report" / "episodes").iterdir()) == [
+        "tiny0-e0.html",
+        "tiny0-e1.html",
+    ]
+    # the table sorts and filters in the page itself (an inline script, no library)
+    assert 'id="filter"' in index and 'class="sortable"' in index and "addEventListener" in index
+    # the description's text is in its row too, for the filter
+    assert "the table next to the chair" in index
+
+
+def test_answers_are_said_in_words():
+    names = {12: "sofa"}
+
+    def said(template, decision, valid=True):
+        call = make_decision("e", 0, 0, "reply", decision, template).model_copy(update={"valid": valid})
+        return call_answer(call, names)
+
+    assert said("kss_select", [12, 3]) == "Object 12: sofa, Object 3"  # 3 is not in the graph any more
+    assert said("find_target", {"kind": "object", "object_id": 12}) == "Object 12: sofa"
+    assert said("find_target", {"kind": "continue"}) == "continue exploring"
+    image = {"kind": "image", "image_index": 2, "category": "lamp"}
+    assert said("find_target", image) == 'new category "lamp" in Image 2'
+    assert said("explore_frontier", 3) == "Frontier 3"
+    assert (
+        said("verify", True) == "yes" and said("verify", False, valid=False) == "invalid answer; fallback: no"
+    )
+
+
+def test_numbers_are_rounded_for_people():
+    assert format_number(3.55e-16, unit="m") == "0.000 m"
+    assert format_number(-3.55e-16) == "0.000"  # no "-0.000"
+    assert format_number(1640.4, unit="s") == "1640 s"  # from 100 on, whole numbers
+    assert format_number(99.5) == "99.500" and format_number(0.12345, 2) == "0.12"
+    assert format_number(0.4567, percent=True) == "45.7%"
+    assert format_number(0.25, 4, signed=True) == "+0.2500" and format_number(-3, signed=True) == "-3"
+    assert format_number(12) == "12" and format_number(None) == "-" and format_number(True) == "yes"
+    assert format_number(1.64e20) == "164000000000000000000"  # never an exponent
+
+
+def test_the_pages_print_no_exponents(tmp_path):
+    run = tiny_story_run(tmp_path)
+    index = write_report(run.path).read_text()
+    e0 = (run.path / "report" / "episodes" / "tiny0-e0.html").read_text()
+    assert "distance to goal 0.000 m" in e0 and "e-16" not in e0
+    assert not re.search(r"\d\.?\d*e[+-]\d", visible_text(index) + visible_text(e0))
+
+
+# ------------------------------------------------------------------------------------- size
+
+
+SAMPLE_FRAMES = sorted((Path(__file__).parent.parent / "datasets/sample/scenes/s0/rgb").glob("*.jpg"))
+
+
+def sample_sized_run(path, *, episodes=2, subtasks=3, calls=4, images_per_call=5):
+    """Two episodes of three subtasks whose four calls each attach five of the sample's 256 x 256 frames
+    (20 distinct images a subtask) and carry a 3000-character prompt, as the sample's runs do."""
+    run = RunFolder(path)
+    episode_ids = [f"e{e}" for e in range(episodes)]
+    run.write_manifest({"success_distance": 0.25, "episode_ids": episode_ids, "status": "done"})
+    frames = iter(SAMPLE_FRAMES * 10)
+    for episode_id in episode_ids:
+        results, decisions, traces = [], [], []
+        for index in range(subtasks):
+            results.append(make_result(episode_id, index, "object", 0.1, 2.0, 4.0))
+            hashes = []
+            for step in range(calls):
+                shown = []
+                for frame in [next(frames) for _ in range(images_per_call)]:
+                    data = frame.read_bytes()
+                    shown.append(hashlib.sha256(data).hexdigest())
+                    run.store_image(shown[-1], data)
+                reply = ("Object 1", {"kind": "object", "object_id": 1})
+                decisions.append(
+                    make_decision(episode_id, index, step, *reply, image_hashes=shown, text="x" * 3000)
+                )
+                hashes += shown
+            traces.append(make_trace(episode_id, index, hashes[:2], ["Object 1"] * calls))
+        run.write_episode(
+            EpisodeRecord(
+                episode_id=episode_id, scene="s0", results=results, decisions=decisions, traces=traces
+            )
+        )
+    return run
+
+
+def report_bytes(index: Path) -> int:
+    """The report's size: its index, episode pages and image files (the run's own images/ not counted: the
+    run stores them, once each, whether or not a report is built)."""
+    folder = index.with_suffix("")
+    return index.stat().st_size + sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+
+
+def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask(tmp_path):
+    # The report as it was before (one page; thumbnails 160 px wide inlined as data URIs, prompts up to
+    # 4000 characters, the maps' rasters inlined) weighed 785950 bytes for this run: 130992 a subtask.
+    run = sample_sized_run(tmp_path / "run")
+    index = write_report(run.path)
+    assert report_bytes(index) / 6 <= 130992 / 10
+    # and every image it shows is a file that exists
+    pages = [index, *(run.path / "report" / "episodes").glob("*.html")]
+    references = [target for page in pages for target in local_references(page)]
+    assert sum(t.suffix == ".jpg" for t in references) >= 6 * 4 * 5 and all(t.is_file() for t in references)
