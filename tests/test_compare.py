@@ -97,7 +97,7 @@ def test_compare_page_draws_both_runs_maps_and_the_first_differing_calls_images(
     # the first differing call (#1) with each run's two images, from each run's own images folder
     (first_a, second_a), (first_b, second_b) = a.decisions()[1].image_hashes, b.decisions()[1].image_hashes
     images_row = re.search(r'<td class="t">images</td>(.*?)</tr>', gained, re.S).group(1)
-    shown = re.findall(r'<img src="([^"]+)" alt="(Image \d)"', images_row)
+    shown = re.findall(r'<img src="([^"]+)"[^>]*><figcaption>(Image \d)<', images_row)
     assert shown == [
         (f"../a/images/{first_a}.jpg", "Image 1"),
         (f"../a/images/{second_a}.jpg", "Image 2"),

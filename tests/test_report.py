@@ -190,7 +190,7 @@ def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
     html = episode_html(run)
     first, second = run.decisions()[0].image_hashes  # every fake call attaches the two images in this order
     call = re.search(r'<div class="call"><span class="small">find_target</span>(.*?)</div></div>', html)
-    shown = re.findall(r'<img src="../../images/(\w+).jpg" alt="(Image \d+)"', call.group(1))
+    shown = re.findall(r'<img src="../../images/(\w+).jpg"[^>]*><figcaption>(Image \d+)<', call.group(1))
     assert shown == [(first, "Image 1"), (second, "Image 2")]
 
 
@@ -300,7 +300,7 @@ def test_each_subtask_opens_with_its_goal_outcome_failure_and_choice_by_name(tmp
     assert 'object goal, as the agent got it:</p>\n<p class="goal-text"><b>chair</b>' in e0
     e1 = (run.path / "report" / "episodes" / "tiny0-e1.html").read_text()
     goal_image = run.decisions()[-1].image_hashes[0]
-    assert re.search(rf'<figure class="goal-image"><a href="[./]*images/{goal_image}.jpg">', e1)
+    assert re.search(rf'<figure class="goal-image"><img src="[./]*images/{goal_image}.jpg"', e1)
 
 
 def test_the_index_lists_every_subtask_and_links_each_to_its_episode_page(tmp_path):
@@ -368,9 +368,9 @@ def test_the_pages_print_no_exponents(tmp_path):
 SAMPLE_FRAMES = sorted((Path(__file__).parent.parent / "datasets/sample/scenes/s0/rgb").glob("*.jpg"))
 
 
-def sample_sized_run(path, *, episodes=2, subtasks=3, calls=4, images_per_call=5):
-    """Two episodes of three subtasks whose four calls each attach five of the sample's 256 x 256 frames
-    (20 distinct images a subtask) and carry a 3000-character prompt, as the sample's runs do."""
+def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=10):
+    """Two episodes of three subtasks whose two calls (one per step of the fake trace) each attach ten of
+    the sample's 256 x 256 frames (20 distinct images a subtask) and carry a 3000-character prompt."""
     run = RunFolder(path)
     episode_ids = [f"e{e}" for e in range(episodes)]
     run.write_manifest({"success_distance": 0.25, "episode_ids": episode_ids, "status": "done"})
@@ -409,11 +409,12 @@ def report_bytes(index: Path) -> int:
 
 def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask(tmp_path):
     # The report as it was before (one page; thumbnails 160 px wide inlined as data URIs, prompts up to
-    # 4000 characters, the maps' rasters inlined) weighed 785950 bytes for this run: 130992 a subtask.
+    # 4000 characters, the maps' rasters inlined) weighed 757906 bytes for this run: 126318 a subtask.
     run = sample_sized_run(tmp_path / "run")
     index = write_report(run.path)
-    assert report_bytes(index) / 6 <= 130992 / 10
+    assert report_bytes(index) / 6 <= 126318 / 10
     # and every image it shows is a file that exists
     pages = [index, *(run.path / "report" / "episodes").glob("*.html")]
     references = [target for page in pages for target in local_references(page)]
-    assert sum(t.suffix == ".jpg" for t in references) >= 6 * 4 * 5 and all(t.is_file() for t in references)
+    # each call's first 8 images drawn, its other 2 linked: 6 subtasks x 2 calls x 10 images
+    assert sum(t.suffix == ".jpg" for t in references) == 6 * 2 * 10 and all(t.is_file() for t in references)

@@ -43,8 +43,9 @@ def score_color(score: float) -> str:
 
 
 def svg_number(value: float | int) -> str:
-    """A number for an SVG attribute: an integer as it is, a float to 6 significant digits."""
-    return f"{value:.6g}" if isinstance(value, float) else str(value)
+    """A number for an SVG attribute: an integer as it is, a float to 4 significant digits (1 cm on a
+    map of up to 100 m; a map's markers are sized in its 1% unit)."""
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def floor_point(position: Sequence[float]) -> str:

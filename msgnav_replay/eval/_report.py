@@ -26,7 +26,7 @@ import math
 import os
 import urllib.parse
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -267,6 +267,23 @@ class CallView:
     images: list[Picture | None]
     answer: str
     line: int
+    new: list[int] = field(default_factory=list)
+    """Numbers N of the images not shown by an earlier call of the subtask (all, for a call on its own)."""
+
+    @property
+    def shown(self) -> list[tuple[int, Picture | None]]:
+        """The first IMAGES_SHOWN_PER_CALL new images, (N, picture), drawn as thumbnails."""
+        return [(n, self.images[n - 1]) for n in self.new[:IMAGES_SHOWN_PER_CALL]]
+
+    @property
+    def linked(self) -> list[tuple[int, Picture | None]]:
+        """The other new images, (N, picture), given as links."""
+        return [(n, self.images[n - 1]) for n in self.new[IMAGES_SHOWN_PER_CALL:]]
+
+    @property
+    def seen(self) -> list[int]:
+        """Numbers N of the images an earlier call of the subtask showed already."""
+        return [n for n in range(1, len(self.images) + 1) if n not in self.new]
 
 
 @dataclass(frozen=True)
@@ -308,10 +325,12 @@ def subtask_view(
     names = {o.object_id: o.category for o in trace.objects} if trace else {}
     if result.chosen_object_id is not None and result.chosen_category:
         names.setdefault(result.chosen_object_id, result.chosen_category)
-    calls = [
-        CallView(d, [pictures.run_image(h) for h in d.image_hashes], call_answer(d, names), line)
-        for line, d in decisions
-    ]
+    calls, shown = [], set()
+    for line, d in decisions:
+        new = [n for n, h in enumerate(d.image_hashes, start=1) if h not in shown]
+        shown.update(d.image_hashes)
+        images = [pictures.run_image(h) for h in d.image_hashes]
+        calls.append(CallView(d, images, call_answer(d, names), line, new))
     href_of = pictures.files.png
     return SubtaskView(
         anchor=subtask_anchor(*result.key),
