@@ -94,18 +94,17 @@ def score(run_dir: Path, success_distance: float | None, write: bool, as_json: b
 @click.option(
     "--max-subtasks",
     type=click.IntRange(min=0),
-    default=200,
-    show_default=True,
-    help="Subtasks drawn in detail (all are listed).",
+    default=None,
+    help="Subtasks drawn on the episode pages, in run order (default: all; all are listed in the index).",
 )
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Where to write (default: RUN_DIR/report.html).",
+    help="Where to write the index (default: RUN_DIR/report.html; the pages go into the folder of its name).",
 )
-def report(run_dir: Path, dataset_path: Path | None, max_subtasks: int, out: Path | None) -> None:
-    """Rebuild the self-contained report.html of RUN_DIR."""
+def report(run_dir: Path, dataset_path: Path | None, max_subtasks: int | None, out: Path | None) -> None:
+    """Rebuild the report of RUN_DIR: report.html (the index) and its folder report/ (a page per episode)."""
     path = _run_errors(
         lambda: write_report(run_dir, out=out, dataset_path=dataset_path, max_subtasks=max_subtasks)
     )

@@ -9,7 +9,7 @@ Layout::
       results.parquet      one row per subtask (RESULTS_SCHEMA), episode order then subtask index
       decisions.jsonl      one DecisionRecord per VLM call, same order, call order within an episode
       summary.json         the metrics (see ``summarize``)
-      report.html          the self-contained report
+      report.html          the report's index (report/: its episode pages and images)
 
 Every file is written to a temporary name in its folder and moved into place with
 ``os.replace``, so a reader (or a resumed run) sees a complete file or none. The
