@@ -418,3 +418,19 @@ def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask(tmp_path):
     references = [target for page in pages for target in local_references(page)]
     # each call's first 8 images drawn, its other 2 linked: 6 subtasks x 2 calls x 10 images
     assert sum(t.suffix == ".jpg" for t in references) == 6 * 2 * 10 and all(t.is_file() for t in references)
+
+
+def test_a_long_subtask_keeps_its_steps_collapsed(tmp_path):
+    # STEPS_SHOWN_OPEN = 4: two steps are shown open, six behind a click (its calls' images with them)
+    run = small_run(tmp_path)
+    record = run.read_episodes()[0]
+    trace = record.traces[0]
+    steps = [trace.steps[i % 2].model_copy(update={"step": i}) for i in range(6)]
+    long = record.model_copy(update={"traces": [trace.model_copy(update={"steps": steps}), record.traces[1]]})
+    run.write_episode(long)
+    write_report(run.path)
+    sections = episode_html(run).split('<section class="subtask"')[1:]
+    assert (
+        "<details><summary>6 decision steps, 2 VLM calls: answers and images</summary><table>" in sections[0]
+    )
+    assert "decision steps" not in sections[1] and "<table><tr><th>step</th>" in sections[1]
