@@ -24,11 +24,15 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "score",
         "Recompute the metrics of RUN_DIR from its own records (no VLM); writes nothing unless --write.",
     ),
-    "report": ("._runs", "report", "Rebuild the self-contained report.html of RUN_DIR."),
+    "report": (
+        "._runs",
+        "report",
+        "Rebuild the report of RUN_DIR: report.html (the index) and its folder report/ (a page per episode).",
+    ),
     "compare": (
         "._runs",
         "compare",
-        "Compare RUN_B with RUN_A: metric deltas, changed subtasks and their first differing decision.",
+        "Compare RUN_B (and more runs) with RUN_A: paired differences with 95 % intervals and verdicts.",
     ),
     "datasets": ("._datasets", "datasets", "Check, generate and import replay datasets (format v1)."),
     "graph": (

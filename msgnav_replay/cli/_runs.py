@@ -168,10 +168,11 @@ def compare(
     max_changes: int,
     as_json: bool,
 ) -> None:
-    """Compare RUN_B with RUN_A (compare RUN_A RUN_B [RUN ...]: each run with the first): what the runs vary,
-    paired differences with 95 % intervals and verdicts, metric deltas, changed subtasks and their first
-    differing decision. Runs on a different dataset or episode set are refused (exit 2) unless
-    --allow-mismatch."""
+    """Compare RUN_B (and more runs) with RUN_A: paired differences with 95 % intervals and verdicts.
+
+    Each run is compared with the first: what the runs vary, the paired differences, metric deltas, changed
+    subtasks and their first differing decision. Runs on a different dataset or episode set are refused
+    (exit 2) unless --allow-mismatch."""
     mismatched = _protocol_check(run_a, runs, allow_mismatch)
     comparisons = [
         _run_errors(
