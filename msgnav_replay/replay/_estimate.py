@@ -34,7 +34,7 @@ import numpy as np
 from ..config import MSGNavConfig
 from ..dataset import Dataset, Episode, Scene
 from ..eval import DecisionRecord, RunFolder
-from ..vlm import ReplyCache, call_price_usd, count_prompt_tokens, load_template_source, provider_info
+from ..vlm import ReplyCache, call_price_usd, load_template_source, model_prompt_tokens, provider_info
 from ._route import episode_routes
 
 REPLY_TOKENS = 10
@@ -182,9 +182,9 @@ def station_tokens_in(template: str, images: float, config: MSGNavConfig) -> flo
     model = config.vlm.model
     text_part = {"type": "text", "text": text}
     image_part = {"type": "image_url", "image_url": {"url": url}}
-    text_tokens = count_prompt_tokens(model, [{"role": "user", "content": [text_part]}])
+    text_tokens = model_prompt_tokens(model, [{"role": "user", "content": [text_part]}])
     image_tokens = (
-        count_prompt_tokens(model, [{"role": "user", "content": [text_part, image_part]}]) - text_tokens
+        model_prompt_tokens(model, [{"role": "user", "content": [text_part, image_part]}]) - text_tokens
     )
     return text_tokens + images * image_tokens
 

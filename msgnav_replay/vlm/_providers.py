@@ -193,6 +193,14 @@ def provider_info(model: str) -> ProviderInfo:
     )
 
 
+def model_prompt_tokens(model: str, messages: list[dict[str, Any]]) -> int:
+    """Tokens of ``messages`` as a call to ``model`` is counted: by a local provider's declared
+    ``token_encoding`` (``_accounting.local_prompt_tokens``, no litellm), else by litellm's counter."""
+    encoding = provider_info(model).token_encoding
+    counted = local_prompt_tokens(encoding, messages) if encoding else None
+    return count_prompt_tokens(model, messages) if counted is None else counted
+
+
 @dataclass(frozen=True)
 class LocalReply:
     """A local provider's answer and its token counts (litellm's counter: as a server would report them)."""
