@@ -20,8 +20,15 @@ from msgnav_replay.replay._run import dataset_content_hash
 OLD_RUN = Path(__file__).parent / "data" / "run-a0189cf"
 UNCOUNTED = {"key_images": None, "capped_queries": None, "error_source": None, "rejected_targets": None}
 """Result fields the old run did not record: None, not 0 (the key images were not counted then)."""
-UNRECORDED_CALL = {"invalid_answers": None, "repairs": None, "truth": None}
-"""Decision fields the old run did not record (per-call counts, the ground truth at the call)."""
+UNRECORDED_CALL = {
+    "invalid_answers": None,
+    "repairs": None,
+    "truth": None,
+    "variables": None,
+    "provider_context": None,
+}
+"""Decision fields the old run did not record (per-call counts, the ground truth at the call, the template
+variables and provider context)."""
 OLD_FAILURES = {("tiny0-e0", 0): "last_mile", ("tiny0-e0", 1): "wrong_choice", ("tiny0-e1", 0): "not_chosen"}
 """The old run's failures, by hand from its rows: e0#0 stopped at a target chosen 0.53 m from the goal
 (> 0.25 m); e0#1 stopped at a non-target; e1#0 saw the target, never chose it, and explored everything."""
