@@ -701,9 +701,18 @@ def test_warnings_are_shown_on_their_own_lines_above_the_progress_bar(tmp_path, 
         result = run_cli(*args, "--set", "vlm.backoff_s=0.01", "--workers", "2")
     assert_clean_exit(result, 0)
     pieces = bar_free_lines(result.stderr)
-    # The retry warning, logged in a worker process, reaches this process's stderr as a piece of its own.
+    # The retry warning, logged in whichever process sent the first request (the episodes start together),
+    # reaches this process's stderr as a piece of its own, naming its episode and subtask.
     warnings = [piece for piece in pieces if "RateLimitError" in piece]
-    assert len(warnings) == 1 and warnings[0].startswith("WARNING msgnav_replay.reasoning: kss_select"), (
-        pieces
-    )
+    assert len(warnings) == 1, pieces
+    where = r"^WARNING \[episode tiny0-e[01] subtask 0\] msgnav_replay\.reasoning: kss_select"
+    assert re.match(where, warnings[0]), warnings
+    # The bar's phases in order: loading, checking the images (3 stations x 2 frames x 3 images + 1 goal
+    # image = 19), subtasks.
+    phases = [next(i for i, p in enumerate(pieces) if p.startswith(start)) for start in PHASES]
+    assert phases == sorted(phases), pieces
+    assert any(piece.startswith("checking images: 100%|") and "19/19" in piece for piece in pieces), pieces
     assert any(piece.startswith("subtasks: 100%") for piece in pieces), pieces
+
+
+PHASES = ("loading (", "checking images:", "subtasks:")

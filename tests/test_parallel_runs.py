@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gc
 import json
+import logging
 import multiprocessing
 import os
 import signal
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _openai_server import OpenAIServer
+from eval_fakes import make_result
 from test_eval_e2e import (
     FAKE_KEY,
     MODEL,
@@ -34,11 +36,12 @@ from test_eval_e2e import (
 
 from msgnav_replay import processes
 from msgnav_replay.dataset import Episode, Goal, Subtask
-from msgnav_replay.eval import deterministic_summary
+from msgnav_replay.eval import EpisodeRecord, deterministic_summary
 from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
 from msgnav_replay.replay._executors import longest_first, worker_slots
+from msgnav_replay.replay._logs import LOG_FORMAT, _mark_subtask, _SubtaskFormatter, replaying
 from msgnav_replay.replay._run import _Tally
-from msgnav_replay.replay._workers import long_lived_objects_frozen
+from msgnav_replay.replay._workers import SubtaskDone, long_lived_objects_frozen
 from msgnav_replay.vlm import LedgerStatus
 
 PRICED_MODEL = "openai/gpt-4o-2024-08-06"
@@ -136,6 +139,37 @@ def test_the_longest_episodes_start_first_ties_in_run_order():
         "short",
         "short-too",
     ]
+
+
+def test_the_progress_bar_counts_each_subtask_as_it_finishes_and_its_episode_once():
+    tally = _Tally(episodes_total=2, episodes_done=0)
+    tally.add_subtask(SubtaskDone("e0", success=True))
+    tally.add_subtask(SubtaskDone("e0", success=False))
+    assert (tally.subtasks, tally.successes) == (2, 1)
+    results = [make_result("e0", index, "object", None, 1.0, 1.0) for index in range(3)]
+    results[2] = make_result("e0", 2, "object", 0.1, 1.0, 1.0)  # within 1 m: a success
+    record = EpisodeRecord(episode_id="e0", scene="s0", results=results)
+    assert tally.add(record) == 1  # the bar moves on by the one subtask not counted yet
+    # SR so far: 2 successes (the first counted live, the third from the record) of 3 subtasks
+    assert (tally.subtasks, tally.successes, tally.episodes_done) == (3, 2, 1)
+    assert "episodes 1/2 SR 0.67" in tally.describe(LedgerStatus(0.0, 0, 0, None))
+
+
+def test_a_log_record_made_during_a_subtask_names_its_episode_and_subtask():
+    formatter = _SubtaskFormatter(LOG_FORMAT)
+    record = logging.LogRecord(
+        "msgnav_replay.navigation", logging.WARNING, __file__, 1, "no viewpoint", (), None
+    )
+    assert formatter.format(record) == "WARNING msgnav_replay.navigation: no viewpoint"
+    with replaying("s0-e3", 2):
+        made_during = logging.LogRecord(
+            "msgnav_replay.navigation", logging.WARNING, __file__, 1, "no viewpoint", (), None
+        )
+        assert _mark_subtask(made_during)  # a worker's queue handler marks it before pickling
+    assert (
+        formatter.format(made_during)
+        == "WARNING [episode s0-e3 subtask 2] msgnav_replay.navigation: no viewpoint"
+    )
 
 
 def test_the_progress_bar_shows_the_money_paid_so_far():

@@ -224,9 +224,15 @@ def eval_command(
 
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
         start_worker_server(concurrency, workers)
+    from tqdm import tqdm
+
+    # The first of the bar's phases (loading, checking images, subtasks): the imports take seconds.
+    loading = tqdm(desc="loading", bar_format="{desc} ({elapsed})", disable=quiet, file=sys.stderr)
     from ..eval import RecordError
     from ..replay import EpisodeFailure, EvalInputError, EvalOptions, logs_above_progress_bar, run_evaluation
     from ..vlm import RequestLimits, VLMUnrecoverableError
+
+    loading.close()
 
     options = EvalOptions(
         mode=mode,

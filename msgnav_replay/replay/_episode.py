@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -47,6 +47,7 @@ from ..vlm import LedgerHandle, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
+from ._logs import replaying
 from ._recording import ImageStore, frontier_regret, record_calls, subtask_outcome, trace_step
 from ._route import subtask_route
 from ._state import SubtaskState
@@ -339,9 +340,12 @@ class EpisodeReplay:
             wall_time_s=wall_time_s,
         )
 
-    def run(self, *, fail_fast: bool = False) -> EpisodeRecord:
-        """All subtasks in order; a failing subtask is recorded with its reason and the episode goes on
-        from where the agent stands (``fail_fast`` re-raises instead)."""
+    def run(
+        self, *, fail_fast: bool = False, on_subtask: Callable[[SubtaskResult], object] | None = None
+    ) -> EpisodeRecord:
+        """All subtasks in order, each result passed to ``on_subtask`` as it is known (a progress bar); a
+        failing subtask is recorded with its reason and the episode goes on from where the agent stands
+        (``fail_fast`` re-raises instead). Log records made during a subtask name it (``replaying``)."""
         results, decisions, traces = [], [], []
         station = self.episode.start_station
         stop = self.scene.stations[station].position
@@ -349,7 +353,8 @@ class EpisodeReplay:
             started = time.perf_counter()
             state = self.new_state(index, subtask, *self.subtask_start(subtask, station, stop))
             try:
-                self.run_subtask(state)
+                with replaying(self.episode.episode_id, index):
+                    self.run_subtask(state)
             except Exception as error:
                 if fail_fast:
                     raise
@@ -359,6 +364,8 @@ class EpisodeReplay:
                 logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.outcome_of(state, time.perf_counter() - started)
             results.append(result)
+            if on_subtask is not None:
+                on_subtask(result)
             decisions.extend(state.decisions)
             traces.append(trace)
             station = state.station

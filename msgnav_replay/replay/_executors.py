@@ -31,6 +31,7 @@ from ._workers import (
     EpisodeStopped,
     EpisodeWorker,
     RunSetup,
+    SubtaskDone,
     process_main,
     serve_slots,
 )
@@ -86,9 +87,11 @@ def run_episodes(
     episode_ids: Sequence[str],
     finished: Callable[[EpisodeOutcome], None],
     tick: Callable[[], None],
+    subtask_done: Callable[[SubtaskDone], None] = lambda done: None,
 ) -> str | None:
     """Hand ``episode_ids`` out in order to the worker with the most free slots, pass every outcome to
-    ``finished`` as it comes and call ``tick`` at least every COLLECT_TIMEOUT_S.
+    ``finished`` as it comes (and every subtask finished before its episode to ``subtask_done``) and call
+    ``tick`` at least every COLLECT_TIMEOUT_S.
 
     Returns:
         Why the run stopped early (the cost limit: no further episode is started, those in flight end at
@@ -110,6 +113,9 @@ def run_episodes(
             executor.submit(worker, pending.popleft())
             in_flight[worker] += 1
         for worker, outcome in executor.collect(COLLECT_TIMEOUT_S):
+            if isinstance(outcome, SubtaskDone):
+                subtask_done(outcome)
+                continue
             in_flight[worker] -= 1
             if isinstance(outcome, EpisodeFailure | VLMUnrecoverableError):
                 raise outcome

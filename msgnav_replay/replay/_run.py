@@ -28,7 +28,7 @@ from typing import Literal
 from tqdm import tqdm
 
 from ..config import MSGNavConfig, ReplayMode, config_from_dict
-from ..dataset import Dataset, DatasetError, Episode, check_replay_images
+from ..dataset import Dataset, DatasetError, Episode, check_replay_images, count_replay_images
 from ..eval import EpisodeRecord, RunFolder, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
@@ -53,7 +53,7 @@ from ._executors import (
     run_episodes,
     worker_slots,
 )
-from ._workers import RunSetup, long_lived_objects_frozen
+from ._workers import RunSetup, SubtaskDone, long_lived_objects_frozen
 from ._world import resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
@@ -306,6 +306,22 @@ def check_before_run(
     return {episode_id: str(found[0]) for episode_id, found in broken.items()}
 
 
+def _progress_bar(options: EvalOptions, **settings) -> tqdm:
+    """A bar on stderr (none with ``options.progress`` off) that fits the terminal."""
+    return tqdm(disable=not options.progress, file=sys.stderr, dynamic_ncols=True, **settings)
+
+
+def check_with_progress(
+    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, options: EvalOptions
+) -> dict[str, str]:
+    """:func:`check_before_run` under a ``checking images`` bar."""
+    total = count_replay_images(dataset, episodes)
+    with _progress_bar(options, total=total, desc="checking images", unit="image") as checking:
+        return check_before_run(
+            dataset, episodes, config, skip_broken=options.skip_broken, checked=checking.update
+        )
+
+
 def run_evaluation(
     dataset_path: str | Path,
     run_dir: str | Path,
@@ -342,7 +358,7 @@ def run_evaluation(
         check_options(config, options)
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
-        check_before_run(dataset, episodes, config)  # the same dataset (its hash): no new broken image
+        check_with_progress(dataset, episodes, config, options)  # the same dataset (its hash) as before
         skipped = dict(manifest.get("skipped_episodes") or {})
         folder.clean_temp_files()
         folder.update_manifest({"status": "running", "resumed_at": _now()})
@@ -358,7 +374,7 @@ def run_evaluation(
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
-        skipped = check_before_run(dataset, episodes, config, skip_broken=options.skip_broken)
+        skipped = check_with_progress(dataset, episodes, config, options)
         episodes = [e for e in episodes if e.episode_id not in skipped]
         if not episodes:
             raise EvalInputError(
@@ -379,14 +395,7 @@ def run_evaluation(
     done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
     pending = longest_first([e for e in episodes if e.episode_id not in done], options.mode)
     total_subtasks = sum(len(e.subtasks) for e in episodes)
-    progress = tqdm(
-        total=total_subtasks,
-        desc="subtasks",
-        unit="subtask",
-        disable=not options.progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
+    progress = _progress_bar(options, total=total_subtasks, desc="subtasks", unit="subtask")
     progress.update(sum(len(e.subtasks) for e in episodes if e.episode_id in done))
     tally = _Tally(len(episodes), len(episodes) - len(pending))
     setup = RunSetup(
@@ -399,10 +408,13 @@ def run_evaluation(
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
 
+    def subtask_done(done: SubtaskDone) -> None:
+        tally.add_subtask(done)
+        progress.update(1)
+
     def finished(record: EpisodeRecord) -> None:
         folder.write_episode(record)
-        tally.add(record)
-        progress.update(len(record.results))
+        progress.update(tally.add(record))
         folder.update_manifest({"paid_usd": executor.ledger_status().paid_usd})
 
     def tick() -> None:
@@ -422,7 +434,9 @@ def run_evaluation(
                 }
             )
             try:
-                stopped = run_episodes(executor, [e.episode_id for e in pending], finished, tick)
+                stopped = run_episodes(
+                    executor, [e.episode_id for e in pending], finished, tick, subtask_done
+                )
             finally:
                 tick()
                 executor.stop("the run ended")
@@ -506,21 +520,33 @@ def open_executor(options: EvalOptions, setup: RunSetup, *, paid_usd: float) -> 
 
 
 class _Tally:
-    """Running figures for the progress bar: episodes done, SR so far, VLM calls, cache hits, spend."""
+    """Running figures for the progress bar: episodes done, SR so far (over the subtasks finished, episodes
+    in progress included), VLM calls, cache hits, spend."""
 
     def __init__(self, episodes_total: int, episodes_done: int) -> None:
         self.episodes_total, self.episodes_done = episodes_total, episodes_done
         self.subtasks = self.successes = self.calls = self.hits = 0
         self.cost = 0.0
+        self._counted: dict[str, int] = {}
+        """Subtasks of episodes in progress counted already (``add_subtask``)."""
 
-    def add(self, record: EpisodeRecord) -> None:
+    def add_subtask(self, done: SubtaskDone) -> None:
+        self._counted[done.episode_id] = self._counted.get(done.episode_id, 0) + 1
+        self.subtasks += 1
+        self.successes += int(done.success)
+
+    def add(self, record: EpisodeRecord) -> int:
+        """Count a finished episode; returns how many of its subtasks ``add_subtask`` had not counted."""
         self.episodes_done += 1
-        for result in record.results:
+        counted = self._counted.pop(record.episode_id, 0)
+        for result in record.results[counted:]:
             self.subtasks += 1
             self.successes += int(result.success)
+        for result in record.results:
             self.calls += result.vlm_calls
             self.hits += result.cache_hits
             self.cost += result.cost_usd
+        return len(record.results) - counted
 
     def describe(self, status: LedgerStatus) -> str:
         """``cost``: the price of the finished episodes' replies (cached or not); ``paid``: what the requests

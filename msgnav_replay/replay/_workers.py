@@ -58,6 +58,15 @@ class EpisodeStopped:
     reason: str
 
 
+@dataclass(frozen=True)
+class SubtaskDone:
+    """A subtask finished inside an episode still in progress (for the progress bar; the episode's record
+    brings its result)."""
+
+    episode_id: str
+    success: bool
+
+
 EpisodeOutcome = EpisodeRecord | EpisodeStopped | EpisodeFailure | VLMUnrecoverableError
 """What a worker hands back; the last two stop the run (the driver raises them)."""
 
@@ -159,8 +168,11 @@ class EpisodeWorker:
             return open_reply_cache(vlm)
         return ReplyCache(vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store)
 
-    def run(self, episode_id: str) -> EpisodeOutcome:
-        """Replay one episode (see the module docstring for what comes back)."""
+    def run(
+        self, episode_id: str, on_subtask: Callable[[SubtaskResult], object] | None = None
+    ) -> EpisodeOutcome:
+        """Replay one episode (see the module docstring for what comes back), each subtask's result passed
+        to ``on_subtask`` as it finishes."""
         dataset = self.dataset()
         episode = next(e for e in dataset.episodes if e.episode_id == episode_id)
         cache = self.open_cache()
@@ -174,7 +186,7 @@ class EpisodeWorker:
                 store_image=self.store_image,
                 ledger=self.ledger,
             )
-            return replay.run(fail_fast=self.setup.fail_fast)
+            return replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
         except CostLimitReached as stop:
             return EpisodeStopped(episode_id, str(stop))
         except VLMUnrecoverableError as error:
@@ -192,7 +204,7 @@ class EpisodeWorker:
 
 
 def serve_slots(
-    run: Callable[[str], EpisodeOutcome],
+    run: Callable[..., EpisodeOutcome],
     inbox: Any,
     outbox: Any,
     *,
@@ -200,13 +212,18 @@ def serve_slots(
     slots: int,
 ) -> list[threading.Thread]:
     """Start ``slots`` daemon threads that take episode ids from ``inbox`` (a queue; None ends one thread)
-    and put ``(worker_index, outcome)`` on ``outbox``; an unexpected error is put in place of the outcome.
-    Daemon threads: an interrupted run does not wait for its episodes in flight."""
+    and put ``(worker_index, SubtaskDone)`` on ``outbox`` as each subtask finishes, then ``(worker_index,
+    outcome)``; an unexpected error is put in place of the outcome. Daemon threads: an interrupted run does
+    not wait for its episodes in flight."""
 
     def serve() -> None:
         while (episode_id := inbox.get()) is not None:
+
+            def done(result: SubtaskResult, episode_id: str = episode_id) -> None:
+                outbox.put((worker_index, SubtaskDone(episode_id, result.success)))
+
             try:
-                outbox.put((worker_index, run(episode_id)))
+                outbox.put((worker_index, run(episode_id, done)))
             except Exception as error:  # a bug: the driver raises it
                 outbox.put(
                     (worker_index, RuntimeError(f"episode {episode_id}: {type(error).__name__}: {error}"))
