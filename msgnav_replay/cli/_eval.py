@@ -278,6 +278,10 @@ def eval_command(
 
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
         start_worker_server(concurrency, workers, remote_model=not config.vlm.model.startswith("local/"))
+    from tqdm import tqdm
+
+    # The first of the bar's phases (loading, checking images, subtasks): the imports take seconds.
+    loading = tqdm(desc="loading", bar_format="{desc} ({elapsed})", disable=quiet, file=sys.stderr)
     from ..eval import RecordError
     from ..replay import (
         EpisodeFailure,
@@ -288,6 +292,8 @@ def eval_command(
         run_evaluation,
     )
     from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
+
+    loading.close()
 
     options = EvalOptions(
         mode=mode,

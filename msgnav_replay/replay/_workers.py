@@ -64,6 +64,15 @@ class EpisodeStopped:
     reason: str
 
 
+@dataclass(frozen=True)
+class SubtaskDone:
+    """A subtask finished inside an episode still in progress (for the progress bar; the episode's record
+    brings its result)."""
+
+    episode_id: str
+    success: bool
+
+
 EpisodeOutcome = EpisodeRecord | EpisodeStopped | EpisodeFailure | VLMUnrecoverableError | CacheMissError
 """What a worker hands back; the last three stop the run (the driver raises them)."""
 
@@ -184,8 +193,11 @@ class EpisodeWorker:
             vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store, cassette=self.cassette()
         )
 
-    def run(self, episode_id: str) -> EpisodeOutcome:
-        """Replay one episode (see the module docstring for what comes back)."""
+    def run(
+        self, episode_id: str, on_subtask: Callable[[SubtaskResult], object] | None = None
+    ) -> EpisodeOutcome:
+        """Replay one episode (see the module docstring for what comes back), each subtask's result passed
+        to ``on_subtask`` as it finishes."""
         dataset = self.dataset()
         episode = next(e for e in dataset.episodes if e.episode_id == episode_id)
         cache = self.open_cache()
@@ -201,7 +213,7 @@ class EpisodeWorker:
                 replay_cache=self.replay_cache,
                 dataset_hash=self.setup.dataset_hash,
             )
-            return replay.run(fail_fast=self.setup.fail_fast)
+            return replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
         except CostLimitReached as stop:
             return EpisodeStopped(episode_id, str(stop))
         except (VLMUnrecoverableError, CacheMissError) as error:
@@ -219,7 +231,7 @@ class EpisodeWorker:
 
 
 def serve_slots(
-    run: Callable[[str], EpisodeOutcome],
+    run: Callable[..., EpisodeOutcome],
     inbox: Any,
     outbox: Any,
     *,
@@ -227,13 +239,18 @@ def serve_slots(
     slots: int,
 ) -> list[threading.Thread]:
     """Start ``slots`` daemon threads that take episode ids from ``inbox`` (a queue; None ends one thread)
-    and put ``(worker_index, outcome)`` on ``outbox``; an unexpected error is put in place of the outcome.
-    Daemon threads: an interrupted run does not wait for its episodes in flight."""
+    and put ``(worker_index, SubtaskDone)`` on ``outbox`` as each subtask finishes, then ``(worker_index,
+    outcome)``; an unexpected error is put in place of the outcome. Daemon threads: an interrupted run does
+    not wait for its episodes in flight."""
 
     def serve() -> None:
         while (episode_id := inbox.get()) is not None:
+
+            def done(result: SubtaskResult, episode_id: str = episode_id) -> None:
+                outbox.put((worker_index, SubtaskDone(episode_id, result.success)))
+
             try:
-                outbox.put((worker_index, run(episode_id)))
+                outbox.put((worker_index, run(episode_id, done)))
             except Exception as error:  # a bug: the driver raises it
                 outbox.put(
                     (worker_index, RuntimeError(f"episode {episode_id}: {type(error).__name__}: {error}"))
