@@ -20,6 +20,8 @@ from msgnav_replay.replay._run import dataset_content_hash
 OLD_RUN = Path(__file__).parent / "data" / "run-a0189cf"
 UNCOUNTED = {"key_images": None, "capped_queries": None}
 """Result fields the old run did not record: None, not 0 (the key images were not counted then)."""
+UNFLAGGED = {"vlm_error": False}
+"""Result fields the old run did not record, read as false: its errors are not known as VLM errors."""
 
 
 def upgraded_summary(old: dict) -> dict:
@@ -29,7 +31,8 @@ def upgraded_summary(old: dict) -> dict:
     vlm["images_per_prompt"] = vlm.pop("images_per_query")
     queries = vlm["calls_by_template"].get("find_target", 0)
     kss = {"find_target_queries": queries, "key_images": None, "key_images_per_query": None}
-    return {**old, "format": 2, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
+    overall = {**old["overall"], "vlm_error_subtasks": 0, "sr_without_vlm_errors": old["overall"]["sr"]}
+    return {**old, "format": 2, "overall": overall, "vlm": vlm, "kss": {**kss, "capped_queries": None}}
 
 
 @pytest.fixture
@@ -40,8 +43,8 @@ def old_run(tmp_path) -> Path:
 
 def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(old_run):
     # Written again, an old episode file is the same bytes with one key more per trace step:
-    # frontier_images, empty (those runs did not keep the numbers), and two per result: key_images and
-    # capped_queries, null (not counted then).
+    # frontier_images, empty (those runs did not keep the numbers), and three per result: key_images and
+    # capped_queries, null (not counted then), and vlm_error, false (not known as such then).
     folder = RunFolder(old_run)
     for path in sorted(folder.episodes_dir.glob("*.json")):
         old = json.loads(path.read_text())
@@ -50,7 +53,7 @@ def test_old_episode_files_rewrite_byte_for_byte_but_for_the_fields_they_lack(ol
             for step in trace["steps"]:
                 step["frontier_images"] = []
         for result in old["results"]:
-            result.update(UNCOUNTED)
+            result.update(UNCOUNTED | UNFLAGGED)
         rewritten = dumps_json(to_json(folder.read_episode_file(path)), indent=None) + "\n"
         assert rewritten == dumps_json(old, indent=None) + "\n", path.name
 
@@ -61,10 +64,11 @@ def test_finalize_of_an_old_run_rewrites_its_figures_unchanged(old_run):
     summary = (old_run / "summary.json").read_text()
     assert summary == dumps_json(upgraded_summary(json.loads((OLD_RUN / "summary.json").read_text()))) + "\n"
     old, new = pq.read_table(OLD_RUN / "results.parquet"), pq.read_table(old_run / "results.parquet")
-    # Today's columns (names, order, arrow types, nullability): the old ones and two null counts.
+    # Today's columns (names, order, arrow types, nullability): the old ones, two null counts and a flag.
     assert RESULTS_SCHEMA.equals(new.schema)
-    assert new.drop_columns(list(UNCOUNTED)).equals(old)
+    assert new.drop_columns(list(UNCOUNTED | UNFLAGGED)).equals(old)
     assert all(new.column(name).null_count == new.num_rows for name in UNCOUNTED)
+    assert not any(new.column("vlm_error").to_pylist())
 
 
 def test_score_report_and_compare_read_an_old_run(old_run):
@@ -123,4 +127,5 @@ def test_resume_of_an_old_run_keeps_its_finished_episodes_and_replays_the_missin
     assert [{k: v for k, v in r.items() if k not in counters} for r in rows(old_run, "tiny0-e1")] == [
         {k: v for k, v in r.items() if k not in counters} for r in rows(fresh, "tiny0-e1")
     ]
-    assert rows(old_run, "tiny0-e0") == [{**row, **UNCOUNTED} for row in rows(OLD_RUN, "tiny0-e0")]
+    upgraded = [{**row, **UNCOUNTED, **UNFLAGGED} for row in rows(OLD_RUN, "tiny0-e0")]
+    assert rows(old_run, "tiny0-e0") == upgraded

@@ -126,6 +126,13 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="Finish an interrupted run in this folder with its recorded configuration.",
 )
 @click.option(
+    "--retry",
+    type=click.Choice(["errors", "invalid"]),
+    default=None,
+    help="With --resume: re-ask only the calls that failed (errors: HTTP errors after retries) or whose "
+    "replies failed to parse (invalid); every other call replays from the cache.",
+)
+@click.option(
     "--cache",
     "cache_policy",
     type=click.Choice(CACHE_POLICIES),
@@ -197,6 +204,7 @@ def eval_command(
     dry_run: bool,
     estimate_from: str | None,
     resume_dir: str | None,
+    retry: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
     cache_file: str | None,
@@ -273,6 +281,7 @@ def eval_command(
         episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
         estimate_from=estimate_from,
         dry_run=dry_run,
+        retry=retry,
     )
     run_dir = (
         Path(resume_dir)
@@ -339,6 +348,12 @@ def eval_command(
         f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
         f"cost ${vlm['cost_usd']:.4f} (paid ${outcome.paid_usd:.4f})"
     )
+    if overall.get("vlm_error_subtasks"):
+        click.echo(
+            f"  {overall['vlm_error_subtasks']} subtasks ended by a VLM error; SR without them "
+            f"{overall['sr_without_vlm_errors'] or 0:.3f} "
+            f"(--resume {outcome.run_dir} --retry errors re-asks them)"
+        )
     for goal_type, figures in outcome.summary["by_goal_type"].items():
         click.echo(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "

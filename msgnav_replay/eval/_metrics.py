@@ -286,6 +286,9 @@ def summarize(
     }
     overall = navigation_metrics(results, success_distance, thresholds)
     overall["episodes"] = len({r.episode_id for r in results})
+    answered = [r for r in results if not r.vlm_error]
+    overall["vlm_error_subtasks"] = len(results) - len(answered)
+    overall["sr_without_vlm_errors"] = sum(r.success for r in answered) / len(answered) if answered else None
     regret = weighted_frontier_regret(results)
     return {
         "format": SUMMARY_FORMAT,

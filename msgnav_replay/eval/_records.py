@@ -151,6 +151,8 @@ class SubtaskResult(Record):
     """Why the subtask ended: ``verified-target``, ``route-exhausted``, ``step-budget``, ``error``, ..."""
     error: str | None = None
     """What went wrong when the subtask failed by an error; None otherwise."""
+    vlm_error: bool = False
+    """The error was a VLM request that failed after its retries (``eval --retry errors`` re-asks it)."""
     wall_time_s: float = 0.0
     """Wall-clock time of the subtask (s). Nondeterministic: excluded from reproducibility checks."""
 

@@ -43,7 +43,7 @@ from ..navigation import (
     with_camera_height,
 )
 from ..reasoning import DecisionError, MSGNavAgent, OracleTruth, StepInputs, StepOutcome
-from ..vlm import CacheMissError, LedgerHandle, ReplyCache, VLMClient
+from ..vlm import CacheMissError, LedgerHandle, ReplyCache, VLMClient, VLMError
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
@@ -358,6 +358,7 @@ class EpisodeReplay:
                     raise
                 state.end_reason = "error"
                 state.error = f"{type(error).__name__}: {error}"
+                state.vlm_error = isinstance(getattr(error, "cause", None), VLMError)
                 logger.error("episode %s subtask %d failed: %s", self.episode.episode_id, index, state.error)
                 logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.outcome_of(state, time.perf_counter() - started)

@@ -183,6 +183,7 @@ def subtask_outcome(
         unreachable_frontiers=state.unreachable_frontiers,
         end_reason=state.end_reason,
         error=state.error,
+        vlm_error=state.vlm_error,
         wall_time_s=wall_time_s,
     )
     result = rescore(unscored, success_distance)

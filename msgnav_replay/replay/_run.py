@@ -61,6 +61,7 @@ from ._workers import RunSetup, long_lived_objects_frozen
 from ._world import resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
+RetryKind = Literal["errors", "invalid"]
 
 TOOL_DISTRIBUTION = "msgnav-replay"
 """The installed distribution of this package: its metadata lists the packages a manifest records."""
@@ -106,6 +107,10 @@ class EvalOptions:
     (:mod:`._estimate`); None: the routes' stations."""
     dry_run: bool = False
     """Estimate, check and stop: nothing is asked or written."""
+    retry: RetryKind | None = None
+    """With ``resume``: replay only the episodes with calls that failed (``errors``: HTTP errors after
+    retries) or whose replies failed to parse (``invalid``, those replies asked again, not read from the
+    cache); every other call replays from the cache (:func:`retry_selection`)."""
 
 
 @dataclass(frozen=True)
@@ -314,6 +319,9 @@ def run_evaluation(
     """
     dataset = Dataset(dataset_path)
     folder = RunFolder(run_dir)
+    reask_keys: set[str] = set()
+    if options.retry is not None and not resume:
+        raise EvalInputError("--retry re-asks calls of a run: give the run with --resume RUN")
     if resume:
         manifest = folder.read_manifest()
         if not manifest:
@@ -332,7 +340,10 @@ def run_evaluation(
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
         check_before_run(dataset, episodes, config, ask_model=not options.dry_run)
-        done = folder.completed_episodes(include_failed=False)
+        done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
+        if options.retry is not None:
+            retried, reask_keys = retry_selection(folder.read_episodes(), options.retry)
+            done = {e.episode_id for e in episodes} - retried
         pending = [e for e in episodes if e.episode_id not in done]
         estimate = estimate_before_run(dataset, pending, config, options)
         if announce is not None:
@@ -368,9 +379,9 @@ def run_evaluation(
             build_manifest(dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit)
         )
         paid_before = 0.0
+        done = set()
 
     UNRECOVERABLE_STREAK.reset()  # a new run's failures count from 0 (worker processes start at 0)
-    done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
     pending = longest_first([e for e in episodes if e.episode_id not in done], options.mode)
     total_subtasks = sum(len(e.subtasks) for e in episodes)
     progress = tqdm(
@@ -390,6 +401,7 @@ def run_evaluation(
         run_dir=str(folder.path.resolve()),
         fail_fast=options.fail_fast,
         stop_after_errors=options.stop_after_errors,
+        reask_keys=tuple(sorted(reask_keys)),
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
 
@@ -453,6 +465,19 @@ def run_evaluation(
     )
     write_report(folder.path)
     return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate)
+
+
+def retry_selection(records: Sequence[EpisodeRecord], kind: RetryKind) -> tuple[set[str], set[str]]:
+    """The episodes ``--retry kind`` replays and the reply-cache keys it asks again: ``errors``, the episodes
+    with a subtask ended by a VLM request that failed after its retries (never cached, so nothing to skip);
+    ``invalid``, the episodes with a call whose replies all failed to parse (its fallback was used, not a
+    refusal), and those replies' keys."""
+    if kind == "errors":
+        return {r.episode_id for r in records if any(s.vlm_error for s in r.results)}, set()
+    invalid = [
+        d for r in records for d in r.decisions if not d.valid and d.raw_reply is not None and d.cache_keys
+    ]
+    return {d.episode_id for d in invalid}, {key for d in invalid for key in d.cache_keys}
 
 
 def estimate_before_run(

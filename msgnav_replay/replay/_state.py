@@ -47,6 +47,8 @@ class SubtaskState:
     was walked); its end is where the agent stopped."""
     end_reason: str = "route-exhausted"
     error: str | None = None
+    vlm_error: bool = False
+    """``error`` is a VLM request that failed after its retries."""
     invalid_answers: int = 0
     failed_requests: int = 0
     """Requests sent by a call that failed after its retries (no decision record holds them)."""

@@ -78,6 +78,8 @@ class RunSetup:
     fail_fast: bool
     stop_after_errors: int
     """Unrecoverable VLM failures in a row (in one worker) that stop the run."""
+    reask_keys: tuple[str, ...] = ()
+    """Reply-cache keys asked again rather than read from the cache (``--retry invalid``)."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -170,10 +172,14 @@ class EpisodeWorker:
     def open_cache(self) -> ReplyCache | None:
         vlm = self.config.vlm
         if self.reply_store is None or vlm.cache_policy == "off":
-            return open_reply_cache(vlm, cassette=self.cassette())
-        return ReplyCache(
-            vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store, cassette=self.cassette()
-        )
+            cache = open_reply_cache(vlm, cassette=self.cassette())
+        else:
+            cache = ReplyCache(
+                vlm.cache_dir or "", vlm.cache_policy, store=self.reply_store, cassette=self.cassette()
+            )
+        if cache is not None:
+            cache.reask = frozenset(self.setup.reask_keys)
+        return cache
 
     def run(self, episode_id: str) -> EpisodeOutcome:
         """Replay one episode (see the module docstring for what comes back)."""

@@ -222,6 +222,8 @@ class ReplyCache:
         self._remote = store
         self._store: diskcache.Cache | None = None
         self.cassette = cassette
+        self.reask: frozenset[str] = frozenset()
+        """Keys looked up as misses (asked again; the new reply is stored over the old one)."""
 
     def _open(self) -> diskcache.Cache:
         if self._store is None:
@@ -241,14 +243,15 @@ class ReplyCache:
         """
         if self.policy in ("refresh", "off"):
             return None
-        if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
-            return recorded
-        stored = self._replies().get(key)
-        if stored is not None:
-            try:
-                return CachedReply.from_json(stored)
-            except (TypeError, ValueError):
-                pass
+        if key not in self.reask:
+            if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
+                return recorded
+            stored = self._replies().get(key)
+            if stored is not None:
+                try:
+                    return CachedReply.from_json(stored)
+                except (TypeError, ValueError):
+                    pass
         if self.policy == "read-only":
             raise self._miss(key, template, prompt) from None
         return None
