@@ -251,6 +251,9 @@ class VLMConfig:
     replies); off."""
     cache_dir: str | None = None
     """Default: $MSGNAV_CACHE_DIR, else the per-user cache folder (``cache stats`` prints which)."""
+    epoch: int = 0
+    """Which repeat of the run this is (``eval --epochs``): from 1 on part of the reply cache key, so each
+    epoch samples its own replies and replays them exactly."""
     price_in_per_mtok: float | None = None
     price_out_per_mtok: float | None = None
     """USD per million prompt and reply tokens, for a model litellm cannot price (a local server): what

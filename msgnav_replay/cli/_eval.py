@@ -126,6 +126,14 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="Finish an interrupted run in this folder with its recorded configuration.",
 )
 @click.option(
+    "--epochs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Repeat the run N times, each epoch with its own replies (the epoch in the cache key from 1 on; "
+    "epoch k in OUT/epochs/k), and report each epoch's SR and SPL with their mean, std and interval.",
+)
+@click.option(
     "--retry",
     type=click.Choice(["errors", "invalid"]),
     default=None,
@@ -204,6 +212,7 @@ def eval_command(
     dry_run: bool,
     estimate_from: str | None,
     resume_dir: str | None,
+    epochs: int,
     retry: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
@@ -263,7 +272,14 @@ def eval_command(
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
         start_worker_server(concurrency, workers)
     from ..eval import RecordError
-    from ..replay import EpisodeFailure, EvalInputError, EvalOptions, logs_above_progress_bar, run_evaluation
+    from ..replay import (
+        EpisodeFailure,
+        EvalInputError,
+        EvalOptions,
+        logs_above_progress_bar,
+        run_epochs,
+        run_evaluation,
+    )
     from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
 
     options = EvalOptions(
@@ -290,19 +306,23 @@ def eval_command(
         if out_dir
         else _default_run_dir(dataset, config.vlm.model)
     )
+    run_arguments = {
+        "command_line": sys.argv,
+        "resume": resume_dir is not None,
+        "announce": lambda estimate: click.echo("\n".join(estimate.table()) if dry_run else estimate.line()),
+    }
+    across: dict = {}
     try:
-        with logs_above_progress_bar():
-            outcome = run_evaluation(
-                dataset,
-                run_dir,
-                config,
-                options,
-                command_line=sys.argv,
-                resume=resume_dir is not None,
-                announce=lambda estimate: click.echo(
-                    "\n".join(estimate.table()) if dry_run else estimate.line()
-                ),
+        if epochs > 1 and resume_dir is not None:
+            raise EvalInputError(
+                "--epochs starts a run: resume each epoch's folder (OUT/epochs/k) on its own"
             )
+        with logs_above_progress_bar():
+            if epochs > 1:
+                outcomes, across = run_epochs(dataset, run_dir, config, options, epochs, **run_arguments)
+                outcome = outcomes[-1] if not across else outcomes[0]
+            else:
+                outcome = run_evaluation(dataset, run_dir, config, options, **run_arguments)
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
@@ -363,6 +383,15 @@ def eval_command(
 
     click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
+    for epoch in across.get("epochs", []):
+        figures = f"SR {epoch['sr']:.3f}  SPL {epoch['spl']:.3f}"
+        click.echo(f"  epoch {epoch['epoch']:<3} {figures}  ({epoch['run_dir']})")
+    for figure, statistics in across.get("across", {}).items():
+        low, high = statistics["interval"]
+        click.echo(
+            f"  {figure.upper()} over {statistics['epochs']} epochs: mean {statistics['mean']:.3f}  "
+            f"std {statistics['std']:.3f}  {statistics['confidence']:.0%} interval [{low:.3f}, {high:.3f}]"
+        )
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)
         for episode_id, error in first_errors(outcome.run_dir, outcome.failed_episodes).items():

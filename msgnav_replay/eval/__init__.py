@@ -13,8 +13,10 @@ from ._compare import (
     write_comparison_html,
 )
 from ._metrics import (
+    EPOCH_FIGURES,
     SR_THRESHOLDS,
     MetricError,
+    across_epochs,
     check_geodesic_bound,
     check_path_invariants,
     check_recorded_scores,
@@ -109,6 +111,8 @@ __all__ = [
     "subtask_anchor",
     "success_rate",
     "summarize",
+    "EPOCH_FIGURES",
+    "across_epochs",
     "threshold_key",
     "to_json",
     "vlm_totals",

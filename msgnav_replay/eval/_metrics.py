@@ -312,3 +312,27 @@ def summarize(
 def deterministic_summary(summary: dict[str, Any]) -> dict[str, Any]:
     """The summary without its nondeterministic ``timing`` figures: equal across identical re-runs."""
     return {key: value for key, value in summary.items() if key != "timing"}
+
+
+EPOCH_FIGURES = ("sr", "spl")
+"""The overall figures ``eval --epochs`` reports across epochs."""
+
+
+def across_epochs(values: Sequence[float], confidence: float = 0.95) -> dict[str, Any]:
+    """Mean, sample standard deviation s (ddof 1) and the Student-t interval mean -/+ t_{(1+c)/2, n-1} *
+    s / sqrt(n) of one figure over n epochs (s and the interval None for one epoch)."""
+    from scipy import stats
+
+    n = len(values)
+    mean_value = float(np.mean(values)) if n else None
+    if n < 2:
+        return {"epochs": n, "mean": mean_value, "std": None, "interval": None, "confidence": confidence}
+    std = float(np.std(values, ddof=1))
+    half = float(stats.t.ppf((1 + confidence) / 2, n - 1)) * std / math.sqrt(n)
+    return {
+        "epochs": n,
+        "mean": mean_value,
+        "std": std,
+        "interval": [mean_value - half, mean_value + half],
+        "confidence": confidence,
+    }

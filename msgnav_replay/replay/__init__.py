@@ -8,7 +8,7 @@ from ._episode import EpisodeReplay, NavGraphError
 from ._ground_truth import target_object_ids
 from ._logs import logs_above_progress_bar
 from ._route import episode_routes, route_stations, subtask_route
-from ._run import EvalInputError, EvalOptions, RunOutcome, run_evaluation
+from ._run import EvalInputError, EvalOptions, RunOutcome, run_epochs, run_evaluation
 from ._workers import EpisodeFailure
 from ._world import ReplayWorld, graph_builder, resolve_rooms, views_of_last_stations
 
@@ -25,6 +25,7 @@ __all__ = [
     "logs_above_progress_bar",
     "resolve_rooms",
     "route_stations",
+    "run_epochs",
     "run_evaluation",
     "subtask_route",
     "target_object_ids",

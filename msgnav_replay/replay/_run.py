@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import importlib.metadata
 import importlib.util
+import json
 import re
 import shutil
 import subprocess
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from ..config import MSGNavConfig, ReplayMode, config_from_dict
 from ..dataset import Dataset, Episode
-from ..eval import EpisodeRecord, RunFolder, write_report
+from ..eval import EPOCH_FIGURES, EpisodeRecord, RunFolder, across_epochs, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
 from ..vlm import (
@@ -465,6 +466,51 @@ def run_evaluation(
     )
     write_report(folder.path)
     return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate)
+
+
+EPOCHS_FILE = "epochs.json"
+
+
+def epoch_folder(run_dir: Path, epoch: int) -> Path:
+    """Where epoch ``epoch`` of ``eval --epochs`` goes: epoch 0 in the run folder itself, epoch k >= 1 in
+    its ``epochs/k``."""
+    return run_dir if epoch == 0 else run_dir / "epochs" / str(epoch)
+
+
+def run_epochs(
+    dataset_path: str | Path,
+    run_dir: str | Path,
+    config: MSGNavConfig,
+    options: EvalOptions,
+    epochs: int,
+    **run_arguments,
+) -> tuple[list[RunOutcome], dict]:
+    """``epochs`` runs of the evaluation, epoch k with ``vlm.epoch = k`` (its own replies: the epoch is in
+    the cache key from 1 on), each a complete run folder (:func:`epoch_folder`), then ``epochs.json`` in
+    ``run_dir``: per epoch its overall figures, and across epochs each of :data:`EPOCH_FIGURES`'s mean,
+    standard deviation and interval (``eval.across_epochs``). Each epoch is a whole replay: the navigation
+    is replayed again even where its decisions agree with epoch 0's, and only its VLM calls come from the
+    cache on a warm re-run. A stopped or interrupted epoch ends the loop."""
+    outcomes = []
+    for epoch in range(epochs):
+        epoch_config = config_from_dict(config.to_dict())
+        epoch_config.vlm.epoch = epoch
+        outcome = run_evaluation(
+            dataset_path, epoch_folder(Path(run_dir), epoch), epoch_config, options, **run_arguments
+        )
+        outcomes.append(outcome)
+        if outcome.interrupted or outcome.stopped or options.dry_run:
+            return outcomes, {}
+    per_epoch = [
+        {"epoch": k, "run_dir": str(o.run_dir), **{f: o.summary["overall"][f] for f in EPOCH_FIGURES}}
+        for k, o in enumerate(outcomes)
+    ]
+    report = {
+        "epochs": per_epoch,
+        "across": {f: across_epochs([e[f] for e in per_epoch]) for f in EPOCH_FIGURES},
+    }
+    (Path(run_dir) / EPOCHS_FILE).write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    return outcomes, report
 
 
 def retry_selection(records: Sequence[EpisodeRecord], kind: RetryKind) -> tuple[set[str], set[str]]:

@@ -131,8 +131,11 @@ def reply_cache_key(
     parameters: dict[str, Any],
     messages: list[dict[str, Any]],
     local_context: dict[str, Any] | None,
+    epoch: int = 0,
 ) -> str:
-    """sha256(canonical JSON of the material above). ``messages`` must already hold image hashes, not data."""
+    """sha256(canonical JSON of the material above). ``messages`` must already hold image hashes, not data.
+    ``epoch`` (a repeat of the run, ``eval --epochs``) is part of the material from 1 on: epoch 0's keys are
+    those of a run without repeats."""
     material = {
         "schema": KEY_SCHEMA,
         "model": model,
@@ -140,7 +143,7 @@ def reply_cache_key(
         "parameters": parameters,
         "messages": messages,
         "local_context": local_context,
-    }
+    } | ({"epoch": epoch} if epoch else {})
     return hashlib.sha256(canonical_json(material).encode("ascii")).hexdigest()
 
 

@@ -328,6 +328,7 @@ class VLMClient:
             parameters=self.generation_parameters,
             messages=keyed,
             local_context=key_context,
+            epoch=self.config.epoch,
         )
 
     def cache_key(self, prompt: RenderedPrompt, *, provider_context: Any = None) -> str:
