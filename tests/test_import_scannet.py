@@ -5,6 +5,7 @@ nothing left behind, and ``local/oracle`` finds its targets in route and explore
 
 from __future__ import annotations
 
+import json
 import shutil
 import struct
 import zipfile
@@ -13,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from _cluttered_scan import REACHABLE_CHAIR, UNREACHABLE_CHAIR, write_cluttered_scan
 from _import_checks import assert_fails_cleanly, oracle_results, run
 from _scannet_scan import (
     CABINET_CENTRE,
@@ -78,6 +80,19 @@ def test_import_validates_and_summarises_what_it_wrote(imported):
     assert "frames    23 (skipped: 1 invalid pose (-inf/NaN, lost tracking))" in output
     assert "1 label(s) not in the label map kept as annotated: fish tank" in output
     assert "scenes    1" in output and "objects   8" in output
+
+
+def test_the_same_import_run_again_keeps_the_converted_scan(scans, imported):
+    out, output = imported
+    files = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    again = import_scannet(scans, out, "--label-map", scans / "scannetv2-labels.combined.tsv")
+    assert again.exit_code == 0, again.output
+    assert "  kept      1 converted before: scene0042_00" in again.output.splitlines()
+    assert "scene0042_00: 8 objects" in again.output and "(kept: converted before)" in again.output
+    assert {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == files
+    # Other settings: the scan would be converted again, which needs --overwrite.
+    other = import_scannet(scans, out, "--label-map", scans / "scannetv2-labels.combined.tsv", "--seed", "3")
+    assert other.exit_code == 2 and "use overwrite" in other.output
 
 
 def test_frames_are_the_valid_ones_numbered_as_exported_with_y_up_poses(imported):
@@ -456,7 +471,7 @@ def test_truncated_sens_fails_and_writes_nothing(sens_scans, tmp_path, cut, word
 # ---------------------------------------------------------------- evaluation
 
 
-@pytest.mark.parametrize("mode", ["route", "explore"])
+@pytest.mark.parametrize("mode", ["route", pytest.param("explore", marks=pytest.mark.slow)])
 def test_oracle_finds_every_target_of_the_imported_scan(imported, tmp_path, mode):
     out, _ = imported
     results = oracle_results(out, tmp_path / mode, mode, "--limit", "2")  # the first two: 4 + 5 subtasks
@@ -466,6 +481,49 @@ def test_oracle_finds_every_target_of_the_imported_scan(imported, tmp_path, mode
     assert len(results) == 9
     assert [r["goal_category"] for r in results if not r["success"]] == []
     assert all(r["target_chosen"] and r["stopped"] for r in results)
+
+
+# ---------------------------------------------------------------- a cluttered room
+
+
+@pytest.fixture(scope="module")
+def cluttered(tmp_path_factory) -> tuple[Path, str]:
+    """The cluttered scan (``_cluttered_scan``) imported with 6 episodes (24 subtasks at seed 0)."""
+    scans = write_cluttered_scan(tmp_path_factory.mktemp("cluttered") / "scans").parent
+    out = scans.parent / "dataset"
+    label_map = scans / "scannetv2-labels.combined.tsv"
+    result = import_scannet(scans, out, "--label-map", label_map, "--episodes-per-scene", "6")
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_object_goals_of_a_cluttered_room_target_only_reachable_instances(cluttered):
+    # Chair B stands in a corner closed off by a bookshelf and a dresser: no goal viewpoint reaches it, so
+    # the object goals for 'chair' target chair A alone, and the summary counts the one instance dropped.
+    out, output = cluttered
+    assert "  dropped   1 object-goal instances without a reachable goal viewpoint" in output.splitlines()
+    chair_goals = [
+        s
+        for e in Dataset(out).episodes
+        for s in e.subtasks
+        if s.goal.type == "object" and s.goal.category == "chair"
+    ]
+    assert chair_goals and all(s.target_ids == (REACHABLE_CHAIR,) for s in chair_goals)
+    assert all(UNREACHABLE_CHAIR not in s.target_ids for e in Dataset(out).episodes for s in e.subtasks)
+
+
+def test_oracle_navigates_a_cluttered_room(cluttered, tmp_path):
+    # Around the table, the kitchen cabinets and the couch VVD's rings r = 0.5, 0.75 lie in furniture: they
+    # widen until a candidate is on the aisle's free strip. Goal: SR >= 0.9 and at most 1 fallback in 8.
+    out, _ = cluttered
+    results = oracle_results(out, tmp_path / "run", "route")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert len(results) == 24 and summary["vvd"]["decisions"] == 24
+    assert summary["overall"]["sr"] >= 0.9
+    assert summary["vvd"]["fallbacks"] <= len(results) / 8
+    assert summary["vvd"]["widened"] >= 1
+    assert summary["vvd"]["widened"] == sum(bool(r["vvd_widened"]) for r in results)
+    assert summary["vvd"]["fallbacks"] == sum(r["vvd_fallback"] for r in results)
 
 
 # ---------------------------------------------------------------- the reader's parts

@@ -6,19 +6,22 @@ from __future__ import annotations
 
 import gc
 import json
+import logging
 import multiprocessing
 import os
 import signal
 import subprocess
-import time
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from _openai_server import OpenAIServer
+from eval_fakes import make_result
 from test_eval_e2e import (
     FAKE_KEY,
     MODEL,
+    SAFETY_NET_S,
     assert_clean_exit,
     build_dataset,
     eval_args,
@@ -29,15 +32,17 @@ from test_eval_e2e import (
     scripted_vlm,
     start_eval,
     summary,
+    wait_while_running,
 )
 
 from msgnav_replay import processes
 from msgnav_replay.dataset import Episode, Goal, Subtask
-from msgnav_replay.eval import deterministic_summary
-from msgnav_replay.processes import WORKER_MODULE, resolve_parallelism, start_worker_server, worker_context
+from msgnav_replay.eval import EpisodeRecord, deterministic_summary
+from msgnav_replay.processes import resolve_parallelism
 from msgnav_replay.replay._executors import longest_first, worker_slots
+from msgnav_replay.replay._logs import LOG_FORMAT, _mark_subtask, _SubtaskFormatter, replaying
 from msgnav_replay.replay._run import _Tally
-from msgnav_replay.replay._workers import long_lived_objects_frozen
+from msgnav_replay.replay._workers import SubtaskDone, long_lived_objects_frozen
 from msgnav_replay.vlm import LedgerStatus
 
 PRICED_MODEL = "openai/gpt-4o-2024-08-06"
@@ -73,18 +78,38 @@ NEEDS_FORKSERVER = pytest.mark.skipif(
 )
 
 
-@NEEDS_FORKSERVER
-def test_worker_processes_start_with_the_worker_modules_already_imported():
-    start_worker_server(2, 2)
-    context = worker_context()
+PROBE = """
+import sys
+from msgnav_replay.processes import WORKER_MODULE, start_worker_server, worker_context
+
+def probe(answers, names):
+    answers.put([name in sys.modules for name in names])
+
+if __name__ == "__main__":
+    remote = sys.argv[1] == "remote"
+    start_worker_server(2, 2, remote_model=remote)
+    context = worker_context(remote_model=remote)
     answers = context.Queue()
-    probe = "import sys; answers.put([name in sys.modules for name in names])"
-    names = (WORKER_MODULE, "litellm", "msgnav_replay.vlm")
-    process = context.Process(target=exec, args=(probe, {"answers": answers, "names": names}))
+    process = context.Process(target=probe, args=(answers, (WORKER_MODULE, "litellm", "msgnav_replay.vlm")))
     process.start()
-    assert answers.get(timeout=60) == [True, True, True]
-    process.join(timeout=60)
-    assert context.get_start_method() == "forkserver" and process.exitcode == 0
+    print(context.get_start_method(), answers.get(), flush=True)
+    process.join()
+"""
+
+
+@NEEDS_FORKSERVER
+@pytest.mark.parametrize(("model", "litellm"), [("remote", True), ("local", False)])
+def test_worker_processes_start_with_the_worker_modules_and_litellm_only_for_a_remote_model(
+    tmp_path, model, litellm
+):
+    # a fresh process: a forkserver keeps the modules it was started with, whichever test started it
+    script = tmp_path / "probe.py"
+    script.write_text(PROBE)
+    ran = subprocess.run(
+        [sys.executable, str(script), model], capture_output=True, text=True, timeout=SAFETY_NET_S
+    )
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.split("\n")[0] == f"forkserver [True, {litellm}, True]"
 
 
 @NEEDS_FORKSERVER
@@ -135,6 +160,37 @@ def test_the_longest_episodes_start_first_ties_in_run_order():
         "short",
         "short-too",
     ]
+
+
+def test_the_progress_bar_counts_each_subtask_as_it_finishes_and_its_episode_once():
+    tally = _Tally(episodes_total=2, episodes_done=0)
+    tally.add_subtask(SubtaskDone("e0", success=True))
+    tally.add_subtask(SubtaskDone("e0", success=False))
+    assert (tally.subtasks, tally.successes) == (2, 1)
+    results = [make_result("e0", index, "object", None, 1.0, 1.0) for index in range(3)]
+    results[2] = make_result("e0", 2, "object", 0.1, 1.0, 1.0)  # within 1 m: a success
+    record = EpisodeRecord(episode_id="e0", scene="s0", results=results)
+    assert tally.add(record) == 1  # the bar moves on by the one subtask not counted yet
+    # SR so far: 2 successes (the first counted live, the third from the record) of 3 subtasks
+    assert (tally.subtasks, tally.successes, tally.episodes_done) == (3, 2, 1)
+    assert "episodes 1/2 SR 0.67" in tally.describe(LedgerStatus(0.0, 0, 0, None))
+
+
+def test_a_log_record_made_during_a_subtask_names_its_episode_and_subtask():
+    formatter = _SubtaskFormatter(LOG_FORMAT)
+    record = logging.LogRecord(
+        "msgnav_replay.navigation", logging.WARNING, __file__, 1, "no viewpoint", (), None
+    )
+    assert formatter.format(record) == "WARNING msgnav_replay.navigation: no viewpoint"
+    with replaying("s0-e3", 2):
+        made_during = logging.LogRecord(
+            "msgnav_replay.navigation", logging.WARNING, __file__, 1, "no viewpoint", (), None
+        )
+        assert _mark_subtask(made_during)  # a worker's queue handler marks it before pickling
+    assert (
+        formatter.format(made_during)
+        == "WARNING [episode s0-e3 subtask 2] msgnav_replay.navigation: no viewpoint"
+    )
 
 
 def test_the_progress_bar_shows_the_money_paid_so_far():
@@ -253,12 +309,9 @@ def test_a_killed_driver_takes_its_worker_processes_with_it(tmp_path):
         process = start_eval(
             *eval_args(dataset, tmp_path / "run", tmp_path / "cache", *options, *parallel), env=env
         )
-        deadline = time.monotonic() + 60
-        while server.request_count < 12:
-            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
-            time.sleep(0.05)
+        wait_while_running(process, lambda: server.request_count >= 12, "12 requests")
         process.send_signal(signal.SIGKILL)
         try:
-            process.communicate(timeout=30)
+            process.communicate(timeout=SAFETY_NET_S)
         except subprocess.TimeoutExpired:
-            pytest.fail("a worker process outlived its killed driver")
+            pytest.fail(f"a worker process outlived its killed driver by {SAFETY_NET_S:.0f} s")

@@ -1,16 +1,28 @@
-"""report.html: self-contained, escaped, drawn with or without the dataset's nav map."""
+"""The report: an index (report.html) and a page per episode, escaped, its images files that exist, drawn
+with or without the dataset's nav map."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
+import urllib.parse
+from html.parser import HTMLParser
+from pathlib import Path
 
 import numpy as np
-from eval_fakes import make_result, make_run
+from _tiny_dataset import write_tiny_dataset
+from eval_fakes import make_decision, make_result, make_run, make_trace
 
-from msgnav_replay.eval import TraceStep, subtask_anchor, write_report
+from msgnav_replay.eval import EpisodeRecord, RunFolder, TraceStep, subtask_anchor, write_report
 from msgnav_replay.eval._drawing import score_color
-from msgnav_replay.eval._report import frontier_summary, frontier_title, threshold_curve_svg
+from msgnav_replay.eval._report import (
+    call_answer,
+    format_number,
+    frontier_summary,
+    frontier_title,
+    threshold_curve_svg,
+)
 
 HOSTILE_REPLY = '<script>alert("x")</script> Object 1'
 
@@ -51,39 +63,59 @@ def fake_dataset(root):
     return root
 
 
-def test_report_is_self_contained_and_escapes_everything_from_the_run(tmp_path):
+def episode_html(run, episode_id: str = "s0-e0") -> str:
+    return (run.path / "report" / "episodes" / f"{episode_id}.html").read_text()
+
+
+def local_references(page: Path) -> list[Path]:
+    """The files a page's src and href attributes name (links within a page left out)."""
+    targets = re.findall(r'(?:src|href)="([^"#][^"]*)"', page.read_text())
+    return [page.parent / urllib.parse.unquote(t.split("#")[0]) for t in targets]
+
+
+def test_report_is_offline_escapes_everything_and_references_only_files_that_exist(tmp_path):
     run = small_run(tmp_path)
     run.finalize()
-    html = write_report(run.path).read_text()
-    assert "<script" not in html.lower()
-    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in html
-    assert "&lt;b&gt;sofa&lt;/b&gt;" in html and "<b>sofa</b>" not in html
-    # no external resource of any kind
-    assert not re.search(r"https?://|<link|@import|src=", html)
-    # each key image is embedded once, as a CSS class, however often it is shown
-    assert html.count("data:image/jpeg;base64,") == 2
-    assert html.count('class="thumb img-') > 2
+    index = write_report(run.path)
+    pages = [index, *sorted((run.path / "report" / "episodes").glob("*.html"))]
+    html = {page.name: page.read_text() for page in pages}
+    episode = html["s0-e0.html"]
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in episode
+    assert all('<script>alert("x")' not in text for text in html.values())
+    assert "&lt;b&gt;sofa&lt;/b&gt;" in html["report.html"] and "<b>sofa</b>" not in html["report.html"]
+    # the only script is the index's own table script, inline; no external resource, no inlined image
+    assert html["report.html"].count("<script") == 1 and "<script>" in html["report.html"]
+    assert all("<script" not in text for name, text in html.items() if name != "report.html")
+    for text in html.values():
+        assert not re.search(r"https?://|<link|@import|data:image", text)
+    # every image and link is a file that exists: the run's two stored images, the maps' PNGs
+    references = [target for page in pages for target in local_references(page)]
+    assert references and all(target.is_file() for target in references)
+    shown = {t.resolve() for t in references if t.suffix == ".jpg"}
+    assert shown == {p.resolve() for p in (run.path / "images").glob("*.jpg")} and len(shown) == 2
     # the per-subtask maps, the threshold curve and the note about the missing nav map
-    assert html.count('class="map"') >= 2 and 'class="curve"' in html
-    assert "manifest names no dataset_path" in html
-    assert 'id="navmap-0"' not in html
+    assert episode.count('class="map"') >= 2 and 'class="curve"' in html["report.html"]
+    assert "manifest names no dataset_path" in episode
+    assert 'id="navmap-0"' not in episode
 
 
-def test_report_draws_the_nav_map_once_per_scene(tmp_path):
+def test_report_draws_the_nav_map_once_per_episode_page(tmp_path):
     dataset = fake_dataset(tmp_path / "dataset")
     run = small_run(tmp_path, dataset_path=str(dataset))
     run.finalize()
-    html = write_report(run.path).read_text()
+    write_report(run.path)
+    html = episode_html(run)
     assert html.count('id="navmap-0"') == 1
     assert html.count('<use href="#navmap-0"/>') >= 2  # both subtasks' maps (and the snapshot strips)
     assert "nav map unavailable" not in html
+    assert len(list((run.path / "report" / "images").glob("*.png"))) >= 2  # nav map, explored grids
 
 
 def test_report_notes_an_unreadable_dataset_and_still_draws(tmp_path):
     run = small_run(tmp_path, dataset_path=str(tmp_path / "nowhere"))
-    html = write_report(run.path).read_text()  # no summary.json yet: computed from the episodes
-    assert "nav map unavailable" in html and "dataset folder not found" in html
-    assert html.count('class="map"') >= 2
+    index = write_report(run.path).read_text()  # no summary.json yet: computed from the episodes
+    assert "nav map unavailable" in index and "dataset folder not found" in index
+    assert episode_html(run).count('class="map"') >= 2
 
 
 def test_report_caps_the_subtasks_drawn(tmp_path):
@@ -91,10 +123,12 @@ def test_report_caps_the_subtasks_drawn(tmp_path):
         tmp_path / "run",
         episodes={f"e{i}": [make_result(f"e{i}", 0, "object", 0.1, 1.0, 1.0)] for i in range(5)},
     )
-    html = write_report(run.path, max_subtasks=2, out=tmp_path / "r.html").read_text()
-    assert html.count('<section class="subtask"') == 2
-    assert "3 more subtasks are listed above but not drawn" in html
-    assert len(html) < 200_000
+    index = write_report(run.path, max_subtasks=2, out=tmp_path / "r.html").read_text()
+    pages = sorted((tmp_path / "r" / "episodes").glob("*.html"))
+    assert [p.name for p in pages] == ["e0.html", "e1.html"]
+    assert sum(p.read_text().count('<section class="subtask"') for p in pages) == 2
+    assert "3 subtasks are listed but not drawn" in index
+    assert index.count("<tr id=") == 5
 
 
 def test_vvd_candidates_are_coloured_by_score():
@@ -112,14 +146,18 @@ def test_threshold_curve_places_points_by_rate():
 
 def test_only_objects_matched_to_a_target_are_drawn_as_targets(tmp_path):
     # The fake trace has object 1 matched to instance 5 (the target) and object 3 matched to instance 9 (not).
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "object 1: chair (matches target instance 5)" in html
     assert "object 3: sofa" in html and "matches target instance 9" not in html
 
 
 def test_report_numbers_frontiers_as_their_prompt_did(tmp_path):
     # The fake step 0 offered two frontiers, shown as Image 3 and Image 2, and chose the first.
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "2 offered, chose Frontier 3" in html and "chose 0" not in html
     assert "<title>step 0: Frontier 3 (chosen)</title>" in html
     assert "<title>step 0: Frontier 2</title>" in html
@@ -148,18 +186,21 @@ def test_frontiers_not_shown_and_runs_without_image_numbers_are_said_so():
 
 def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
     run = small_run(tmp_path)
-    html = write_report(run.path).read_text()
+    write_report(run.path)
+    html = episode_html(run)
     first, second = run.decisions()[0].image_hashes  # every fake call attaches the two images in this order
-    call = re.search(r'<div class="call"><span class="small">find_target</span><br>(.*?)</div>', html)
-    thumbnails = re.findall(r'class="thumb img-(\w+)".*?<figcaption>(Image \d+)</figcaption>', call.group(1))
-    assert thumbnails == [(first[:16], "Image 1"), (second[:16], "Image 2")]
+    call = re.search(r'<div class="call"><span class="small">find_target</span>(.*?)</div></div>', html)
+    shown = re.findall(r'<img src="../../images/(\w+).jpg"[^>]*><figcaption>(Image \d+)<', call.group(1))
+    assert shown == [(first, "Image 1"), (second, "Image 2")]
 
 
 def test_answers_wrap_between_words(tmp_path):
-    html = write_report(small_run(tmp_path).path).read_text()
+    run = small_run(tmp_path)
+    write_report(run.path)
+    html = episode_html(run)
     assert "word-break:break-word" not in html  # it lets a table squeeze a column down to single letters
     assert "pre{white-space:pre-wrap;overflow-wrap:break-word;" in html
-    assert "td.answers{min-width:16em}" in html and '<td class="t answers"><pre>' in html
+    assert "td.calls{min-width:20em" in html and '<td class="t calls"><div class="call">' in html
 
 
 def test_report_places_have_stable_anchors(tmp_path):
@@ -167,8 +208,229 @@ def test_report_places_have_stable_anchors(tmp_path):
         tmp_path / "run",
         episodes={f"e{i}": [make_result(f"e{i}", 0, "object", 0.1, 1.0, 1.0)] for i in range(3)},
     )
-    html = write_report(run.path, max_subtasks=1).read_text()
-    assert '<section class="subtask" id="subtask-e0-0">' in html and '<a href="#subtask-e0-0">' in html
-    assert '<tr id="subtask-e1-0">' in html and '<tr id="subtask-e2-0">' in html  # listed, not drawn
+    index = write_report(run.path, max_subtasks=1).read_text()
+    assert '<section class="subtask" id="subtask-e0-0">' in episode_html(run, "e0")
+    assert '<tr id="subtask-e0-0"><td class="t"><a href="report/episodes/e0.html#subtask-e0-0">' in index
+    assert '<tr id="subtask-e1-0">' in index and '<tr id="subtask-e2-0">' in index  # listed, not drawn
+    assert not (run.path / "report" / "episodes" / "e1.html").exists()
     odd = [subtask_anchor("../scene a/ep:1", 2), subtask_anchor("../scene a/ep;1", 2)]
     assert all(re.fullmatch(r"subtask-[A-Za-z0-9._-]+-2", a) for a in odd) and odd[0] != odd[1]
+
+
+# ------------------------------------------------------------------------------------- the story of a subtask
+
+
+class CollapsedText(HTMLParser):
+    """The text of a page, each piece with whether it lies inside a <details> (collapsed until clicked)."""
+
+    def __init__(self):
+        super().__init__()
+        self.depth = 0
+        self.pieces: list[tuple[str, bool]] = []
+
+    def handle_starttag(self, tag, attrs):
+        self.depth += tag == "details"
+
+    def handle_endtag(self, tag):
+        self.depth -= tag == "details"
+
+    def handle_data(self, data):
+        if data.strip():
+            self.pieces.append((data.strip(), self.depth > 0))
+
+
+def visible_text(html: str) -> str:
+    parser = CollapsedText()
+    parser.feed(html)
+    return " ".join(text for text, collapsed in parser.pieces if not collapsed)
+
+
+def tiny_story_run(tmp_path):
+    """A hand-made run over the tiny dataset's episodes: tiny0-e0 #0 (object goal, chair) succeeds, #1
+    (description goal, the table) stops at the chair, tiny0-e1 #0 (image goal) runs out of route."""
+    dataset = write_tiny_dataset(tmp_path / "tiny")
+    episodes = {
+        "tiny0-e0": [
+            make_result("tiny0-e0", 0, "object", 3.55e-16, 1.0, 1.0, goal_category="chair", target_ids=[1]),
+            make_result(
+                "tiny0-e0",
+                1,
+                "description",
+                1.2,
+                2.0,
+                2.0,
+                goal_category="table",
+                target_ids=[47],
+                target_seen=True,
+                chosen_object_id=1,
+                chosen_category="chair",
+                wall_time_s=1640.4,
+            ),
+        ],
+        "tiny0-e1": [
+            make_result("tiny0-e1", 0, "image", 0.8, 1.0, 3.0, goal_category="chair", stopped=False)
+        ],
+    }
+    replies = {
+        ("tiny0-e0", 1): [
+            ("1, 2", [1, 2]),
+            ("Object 1", {"kind": "object", "object_id": 1}),
+        ]
+    }
+    return make_run(tmp_path / "run", episodes=episodes, replies=replies, dataset_path=str(dataset))
+
+
+def test_each_subtask_opens_with_its_goal_outcome_failure_and_choice_by_name(tmp_path):
+    run = tiny_story_run(tmp_path)
+    write_report(run.path)
+    e0 = (run.path / "report" / "episodes" / "tiny0-e0.html").read_text()
+    description = e0.split('<section class="subtask" id="subtask-tiny0-e0-1">')[1]
+    head = description.split('<svg class="map"')[0]  # what comes before the map
+    # the description's text as the agent got it, not collapsed; the category marked as ground truth
+    assert "“the table next to the chair”" in head
+    assert "the table next to the chair" in visible_text(description)
+    assert "category: table (ground truth, not given to the agent)" in head
+    # the outcome, its failure kind (it stopped at a non-target), the choice by name, the targets as ids
+    assert '<span class="fail">failure</span> <span class="kind"' in head and ">wrong_choice</span>" in head
+    assert "chose <b>Object 1: chair</b>" in head and "target instances: #47 (table)" in head
+    # the answers name objects, KSS's list and find_target's one (the trace's 1 is a chair, 2 a table)
+    answers = re.findall(r'<span class="answer">([^<]*)</span>', description)
+    assert answers == ["Object 1: chair, Object 2: table", "Object 1: chair"]
+    # an object goal shows its category; an image goal its picture, Image 1 of its prompts
+    assert 'object goal, as the agent got it:</p>\n<p class="goal-text"><b>chair</b>' in e0
+    e1 = (run.path / "report" / "episodes" / "tiny0-e1.html").read_text()
+    goal_image = run.decisions()[-1].image_hashes[0]
+    assert re.search(rf'<figure class="goal-image"><img src="[./]*images/{goal_image}.jpg"', e1)
+
+
+def test_the_index_lists_every_subtask_and_links_each_to_its_episode_page(tmp_path):
+    run = tiny_story_run(tmp_path)
+    index = write_report(run.path).read_text()
+    rows = re.findall(r'<tr id="(subtask-[^"]+)"><td class="t"><a href="([^"]+)">', index)
+    assert [anchor for anchor, _ in rows] == [
+        "subtask-tiny0-e0-0",
+        "subtask-tiny0-e0-1",
+        "subtask-tiny0-e1-0",
+    ]
+    for anchor, href in rows:
+        page, fragment = href.split("#")
+        assert fragment == anchor and f'id="{anchor}"' in (run.path / page).read_text()
+    assert sorted(p.name for p in (run.path / "report" / "episodes").iterdir()) == [
+        "tiny0-e0.html",
+        "tiny0-e1.html",
+    ]
+    # the table sorts and filters in the page itself (an inline script, no library)
+    assert 'id="filter"' in index and 'class="sortable"' in index and "addEventListener" in index
+    # the description's text is in its row too, for the filter
+    assert "the table next to the chair" in index
+
+
+def test_answers_are_said_in_words():
+    names = {12: "sofa"}
+
+    def said(template, decision, valid=True):
+        call = make_decision("e", 0, 0, "reply", decision, template).model_copy(update={"valid": valid})
+        return call_answer(call, names)
+
+    assert said("kss_select", [12, 3]) == "Object 12: sofa, Object 3"  # 3 is not in the graph any more
+    assert said("find_target", {"kind": "object", "object_id": 12}) == "Object 12: sofa"
+    assert said("find_target", {"kind": "continue"}) == "continue exploring"
+    image = {"kind": "image", "image_index": 2, "category": "lamp"}
+    assert said("find_target", image) == 'new category "lamp" in Image 2'
+    assert said("explore_frontier", 3) == "Frontier 3"
+    assert (
+        said("verify", True) == "yes" and said("verify", False, valid=False) == "invalid answer; fallback: no"
+    )
+
+
+def test_numbers_are_rounded_for_people():
+    assert format_number(3.55e-16, unit="m") == "0.000 m"
+    assert format_number(-3.55e-16) == "0.000"  # no "-0.000"
+    assert format_number(1640.4, unit="s") == "1640 s"  # from 100 on, whole numbers
+    assert format_number(99.5) == "99.500" and format_number(0.12345, 2) == "0.12"
+    assert format_number(0.4567, percent=True) == "45.7%"
+    assert format_number(0.25, 4, signed=True) == "+0.2500" and format_number(-3, signed=True) == "-3"
+    assert format_number(12) == "12" and format_number(None) == "-" and format_number(True) == "yes"
+    assert format_number(1.64e20) == "164000000000000000000"  # never an exponent
+
+
+def test_the_pages_print_no_exponents(tmp_path):
+    run = tiny_story_run(tmp_path)
+    index = write_report(run.path).read_text()
+    e0 = (run.path / "report" / "episodes" / "tiny0-e0.html").read_text()
+    assert "distance to goal 0.000 m" in e0 and "e-16" not in e0
+    assert not re.search(r"\d\.?\d*e[+-]\d", visible_text(index) + visible_text(e0))
+
+
+# ------------------------------------------------------------------------------------- size
+
+
+SAMPLE_FRAMES = sorted((Path(__file__).parent.parent / "datasets/sample/scenes/s0/rgb").glob("*.jpg"))
+
+
+def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=10):
+    """Two episodes of three subtasks whose two calls (one per step of the fake trace) each attach ten of
+    the sample's 256 x 256 frames (20 distinct images a subtask) and carry a 3000-character prompt."""
+    run = RunFolder(path)
+    episode_ids = [f"e{e}" for e in range(episodes)]
+    run.write_manifest({"success_distance": 0.25, "episode_ids": episode_ids, "status": "done"})
+    frames = iter(SAMPLE_FRAMES * 10)
+    for episode_id in episode_ids:
+        results, decisions, traces = [], [], []
+        for index in range(subtasks):
+            results.append(make_result(episode_id, index, "object", 0.1, 2.0, 4.0))
+            hashes = []
+            for step in range(calls):
+                shown = []
+                for frame in [next(frames) for _ in range(images_per_call)]:
+                    data = frame.read_bytes()
+                    shown.append(hashlib.sha256(data).hexdigest())
+                    run.store_image(shown[-1], data)
+                reply = ("Object 1", {"kind": "object", "object_id": 1})
+                decisions.append(
+                    make_decision(episode_id, index, step, *reply, image_hashes=shown, text="x" * 3000)
+                )
+                hashes += shown
+            traces.append(make_trace(episode_id, index, hashes[:2], ["Object 1"] * calls))
+        run.write_episode(
+            EpisodeRecord(
+                episode_id=episode_id, scene="s0", results=results, decisions=decisions, traces=traces
+            )
+        )
+    return run
+
+
+def report_bytes(index: Path) -> int:
+    """The report's size: its index, episode pages and image files (the run's own images/ not counted: the
+    run stores them, once each, whether or not a report is built)."""
+    folder = index.with_suffix("")
+    return index.stat().st_size + sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+
+
+def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask(tmp_path):
+    # The report as it was before (one page; thumbnails 160 px wide inlined as data URIs, prompts up to
+    # 4000 characters, the maps' rasters inlined) weighed 757906 bytes for this run: 126318 a subtask.
+    run = sample_sized_run(tmp_path / "run")
+    index = write_report(run.path)
+    assert report_bytes(index) / 6 <= 126318 / 10
+    # and every image it shows is a file that exists
+    pages = [index, *(run.path / "report" / "episodes").glob("*.html")]
+    references = [target for page in pages for target in local_references(page)]
+    # each call's first 8 images drawn, its other 2 linked: 6 subtasks x 2 calls x 10 images
+    assert sum(t.suffix == ".jpg" for t in references) == 6 * 2 * 10 and all(t.is_file() for t in references)
+
+
+def test_a_long_subtask_keeps_its_steps_collapsed(tmp_path):
+    # STEPS_SHOWN_OPEN = 4: two steps are shown open, six behind a click (its calls' images with them)
+    run = small_run(tmp_path)
+    record = run.read_episodes()[0]
+    trace = record.traces[0]
+    steps = [trace.steps[i % 2].model_copy(update={"step": i}) for i in range(6)]
+    long = record.model_copy(update={"traces": [trace.model_copy(update={"steps": steps}), record.traces[1]]})
+    run.write_episode(long)
+    write_report(run.path)
+    sections = episode_html(run).split('<section class="subtask"')[1:]
+    assert (
+        "<details><summary>6 decision steps, 2 VLM calls: answers and images</summary><table>" in sections[0]
+    )
+    assert "decision steps" not in sections[1] and "<table><tr><th>step</th>" in sections[1]

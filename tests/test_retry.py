@@ -41,7 +41,7 @@ def test_retry_errors_sends_exactly_the_failed_calls(tmp_path):
         first = run_cli(*eval_args(dataset, run, cache, *common, "--set", "vlm.max_retries=1"))
         assert_clean_exit(first, 1)
         rows = results(run)
-        assert [r["vlm_error"] for r in rows] == [False, True, True]
+        assert [r["error_source"] for r in rows] == [None, "vlm", "vlm"]
         overall = summary(run)["overall"]
         # e0's chair is verified (success within 0.25 m is not the point here: SR over 1 subtask)
         assert overall["vlm_error_subtasks"] == 2

@@ -10,6 +10,7 @@ import click
 
 from ..config import (
     CACHE_POLICIES,
+    DEFAULT_PROTOCOL,
     DEFAULT_STOP_AFTER,
     GRAPH_VARIANTS,
     REPLAY_MODES,
@@ -18,7 +19,10 @@ from ..config import (
 )
 from ..dataset import Dataset, DatasetError
 from ..processes import start_worker_server
+from ..questions import check_question_templates
+from ..templates import PromptError
 from ._options import config_options
+from ._prompts import print_template_problems
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
@@ -95,6 +99,13 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     default=None,
     help="Stop cleanly (exit 3; --resume continues, paid replies are in the cache) before a request would "
     "take what the run paid past this many USD.",
+)
+@click.option(
+    "--max-invalid-rate",
+    type=click.FloatRange(min=0.0, max=1.0),
+    default=None,
+    help="Stop (exit 2, the template named; --resume continues) once a template's answers that stayed "
+    "invalid exceed this share of its calls (default 0.2, vlm.max_invalid_rate; 1 never stops).",
 )
 @click.option(
     "--price-in",
@@ -183,6 +194,12 @@ def _default_run_dir(dataset: str, model: str) -> Path:
 @click.option("--no-kss", is_flag=True, help="Send the full graph instead of the key subgraph.")
 @click.option("--fail-fast", is_flag=True, help="Stop at the first failure instead of recording it.")
 @click.option(
+    "--skip-broken",
+    is_flag=True,
+    help="Replay the episodes whose images are sound; those with a missing or broken image are skipped "
+    "and reported apart from SR (default: exit 2 before the run, naming the file).",
+)
+@click.option(
     "--stop-after-errors",
     type=click.IntRange(min=1),
     default=None,
@@ -207,6 +224,7 @@ def eval_command(
     rpm: int | None,
     tpm: int | None,
     max_cost: float | None,
+    max_invalid_rate: float | None,
     price_in: float | None,
     price_out: float | None,
     dry_run: bool,
@@ -218,6 +236,7 @@ def eval_command(
     cache_dir: str | None,
     cache_file: str | None,
     prompts_dir: str | None,
+    protocol: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
     graph_variant: str | None,
@@ -226,13 +245,15 @@ def eval_command(
     no_clr: bool,
     no_kss: bool,
     fail_fast: bool,
+    skip_broken: bool,
     stop_after_errors: int | None,
     overwrite: bool,
     quiet: bool,
 ) -> None:
     """Replay DATASET and run MSGNav on it. Exit 0 done, 1 some episodes failed, 2 bad input or a model
-    that cannot be asked (checked before the run starts, and stopping it when it stops answering), 3 stopped
-    at --max-cost, 4 a call that --cache read-only has no reply for."""
+    that cannot be asked (checked before the run starts, and stopping it when it stops answering), a template
+    error or a template whose answers mostly fail to parse (--max-invalid-rate), 3 stopped at --max-cost, 4 a
+    call that --cache read-only has no reply for."""
     flags = []
     for value, key in (
         (model, "vlm.model"),
@@ -244,6 +265,7 @@ def eval_command(
         (price_out, "vlm.price_out_per_mtok"),
         (prompts_dir, "prompts.templates_dir"),
         (graph_variant, "graph.variant"),
+        (max_invalid_rate, "vlm.max_invalid_rate"),
     ):
         if value is not None:
             flags.append((key, value))
@@ -256,31 +278,40 @@ def eval_command(
         if flag:
             flags.append((key, False))
     try:  # options and paths first: the replay's imports (torch, litellm, open3d) take seconds
-        if resume_dir is not None and (flags or overrides or config_file):
+        if resume_dir is not None and (flags or overrides or config_file or protocol):
             raise ConfigError(
                 "--resume continues a run with its recorded configuration: drop the configuration options"
             )
-        config = load_config(config_file, overrides)
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
         for key, value in flags:
             section, name = key.split(".")
             setattr(getattr(config, section), name, value)
         Dataset(dataset)
-    except (ConfigError, DatasetError) as error:
+        if resume_dir is None:  # a resumed run's templates are checked with its recorded configuration
+            check_templates(config)
+    except (ConfigError, DatasetError, PromptError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
 
     if executor == "local":  # before the replay's imports: the workers' imports run beside them
-        start_worker_server(concurrency, workers)
+        start_worker_server(concurrency, workers, remote_model=not config.vlm.model.startswith("local/"))
+    from tqdm import tqdm
+
+    # The first of the bar's phases (loading, checking images, subtasks): the imports take seconds.
+    loading = tqdm(desc="loading", bar_format="{desc} ({elapsed})", disable=quiet, file=sys.stderr)
     from ..eval import RecordError
     from ..replay import (
         EpisodeFailure,
         EvalInputError,
         EvalOptions,
+        TooManyInvalidAnswers,
         logs_above_progress_bar,
         run_epochs,
         run_evaluation,
     )
     from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
+
+    loading.close()
 
     options = EvalOptions(
         mode=mode,
@@ -291,6 +322,7 @@ def eval_command(
         ray_address=ray_address,
         limits=RequestLimits(rpm=rpm, tpm=tpm, max_cost_usd=max_cost),
         fail_fast=fail_fast,
+        skip_broken=skip_broken,
         overwrite=overwrite,
         progress=not quiet,
         **({} if stop_after_errors is None else {"stop_after_errors": stop_after_errors}),
@@ -325,6 +357,13 @@ def eval_command(
                 outcome = run_evaluation(dataset, run_dir, config, options, **run_arguments)
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except TooManyInvalidAnswers as error:
+        click.echo(
+            f"error: {error}; the run stopped, finished episodes are in {run_dir} and paid replies in the "
+            f"cache: msgnav-replay eval {dataset} --resume {run_dir} continues it",
+            err=True,
+        )
         sys.exit(EXIT_BAD_INPUT)
     except VLMUnrecoverableError as error:
         click.echo(
@@ -362,9 +401,13 @@ def eval_command(
         sys.exit(EXIT_STOPPED)
     overall = outcome.summary["overall"]
     vlm = outcome.summary["vlm"]
+    from ..eval import RunFolder, rooms_line, run_description
+
+    manifest = RunFolder(outcome.run_dir).read_manifest()
     click.echo(f"run: {outcome.run_dir}")
     click.echo(
-        f"SR {overall['sr']:.3f}  SPL {overall['spl']:.3f}  subtasks {overall['subtasks']}  "
+        f"SR {overall['sr']:.3f} (any-stop {overall['sr_any_stop']:.3f})  SPL {overall['spl']:.3f}  "
+        f"subtasks {overall['subtasks']}  "
         f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
         f"cost ${vlm['cost_usd']:.4f} (paid ${outcome.paid_usd:.4f})"
     )
@@ -379,10 +422,16 @@ def eval_command(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
             f"subtasks {figures['subtasks']}"
         )
-    from ..eval import RunFolder, rooms_line
-
-    click.echo(rooms_line(RunFolder(outcome.run_dir).read_manifest()) or "rooms: not recorded")
+    click.echo(rooms_line(manifest) or "rooms: not recorded")
     click.echo(f"report: {outcome.run_dir / 'report.html'}")
+    click.echo(f"what SR is: {run_description(manifest)}")
+
+    if outcome.skipped_episodes:
+        click.echo(
+            f"skipped episodes (a broken image; not in SR): {', '.join(outcome.skipped_episodes)}", err=True
+        )
+        for episode_id, problem in outcome.skipped_episodes.items():
+            click.echo(f"  {episode_id}: {problem}", err=True)
     for epoch in across.get("epochs", []):
         figures = f"SR {epoch['sr']:.3f}  SPL {epoch['spl']:.3f}"
         click.echo(f"  epoch {epoch['epoch']:<3} {figures}  ({epoch['run_dir']})")
@@ -398,6 +447,15 @@ def eval_command(
             click.echo(f"  {episode_id}: {error}", err=True)
         click.echo(f"after fixing: msgnav-replay eval {dataset} --resume {outcome.run_dir}", err=True)
         sys.exit(EXIT_EPISODES_FAILED)
+
+
+def check_templates(config) -> None:
+    """``prompts check`` on the templates the run will use: warnings printed, an error raised as
+    PromptError (exit 2 before any request)."""
+    problems = check_question_templates(config.prompts)
+    if print_template_problems(problems):
+        errors = sum(p.severity == "error" for p in problems)
+        raise PromptError(f"{errors} template problem(s) above; no request was sent")
 
 
 def first_errors(run_dir: Path, episode_ids: list[str]) -> dict[str, str]:

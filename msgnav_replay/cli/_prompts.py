@@ -1,4 +1,14 @@
-"""``msgnav-replay prompts render``: the prompt engineer's view of one MSGNav question, with no model called.
+"""``msgnav-replay prompts``: the prompt engineer's commands.
+
+``prompts check`` compiles and renders every question template (``--prompts DIR`` over the bundled ones)
+against synthetic variables and, with ``--run``, the variables a run recorded, and reads each template's
+output declaration: one line per problem with file and line, exit 2 on an error (``eval`` runs the same
+check before its first request).
+
+``prompts bench`` re-asks one template over the calls a run recorded and scores the answers against the
+ground truth recorded beside them, without replaying navigation (``replay._bench``).
+
+``prompts render`` is the view of one MSGNav question, with no model called.
 
 The episode's recorded routes are replayed up to a station (earlier subtasks in full, the chosen subtask up to
 and including the station): the station's views go into the scene graph (perception plugin from the config,
@@ -16,18 +26,200 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 
 import click
 
-from ..config import QUESTION_TEMPLATES, ConfigError, load_config
+from ..config import DEFAULT_PROTOCOL, QUESTION_TEMPLATES, ConfigError, load_config
 from ..dataset import DatasetError
 from ._options import config_options
 
 
 @click.group()
 def prompts() -> None:
-    """Show what MSGNav would send to the VLM (no model is called)."""
+    """Check, show and benchmark what MSGNav sends to the VLM."""
+
+
+PROMPTS_OPTION = click.option(
+    "--prompts",
+    "prompts_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A folder of templates overriding the bundled ones by file name.",
+)
+RECORDED_PER_TEMPLATE = 20
+"""``prompts check --run``: the recorded variable sets rendered per template (the first calls)."""
+
+
+def print_template_problems(problems) -> bool:
+    """One line per problem on stderr (errors first); True when there is an error."""
+    ordered = sorted(problems, key=lambda p: (p.severity != "error", str(p.path), p.line))
+    for problem in ordered:
+        click.echo(problem.describe(), err=True)
+    return any(p.severity == "error" for p in problems)
+
+
+@prompts.command("check")
+@PROMPTS_OPTION
+@click.option(
+    "--run",
+    "run_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="Also render against the variables this run recorded (decisions.jsonl).",
+)
+@config_options("reasoning.avu=false")
+def check(
+    prompts_dir: str | None,
+    run_dir: str | None,
+    protocol: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+):
+    """Check every question template before any request: syntax, undefined variables, render errors and
+    output declarations, with file and line. Exit 0 (warnings only) or 2."""
+    from ..questions import check_question_templates
+    from ..templates import PromptError
+
+    try:
+        config = load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL)
+        if prompts_dir is not None:
+            config.prompts.templates_dir = prompts_dir
+        recorded = _recorded_variables(Path(run_dir)) if run_dir else None
+        problems = check_question_templates(config.prompts, recorded)
+    except (ConfigError, PromptError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    if print_template_problems(problems):
+        sys.exit(2)
+    where = config.prompts.templates_dir or "the bundled templates"
+    click.echo(f"{len(QUESTION_TEMPLATES)} templates checked ({where}): no error")
+
+
+def _recorded_variables(run_dir: Path) -> dict[str, list[dict]]:
+    """{template: the first RECORDED_PER_TEMPLATE recorded variable sets} from ``decisions.jsonl``
+    (calls recorded without their variables are skipped)."""
+    path = run_dir / "decisions.jsonl"
+    if not path.is_file():
+        raise click.ClickException(f"{path} not found (not a finished run folder?)")
+    recorded: dict[str, list[dict]] = {}
+    with path.open(encoding="utf-8") as lines:
+        for number, line in enumerate(lines, start=1):
+            try:
+                call = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise click.ClickException(f"{path}:{number}: not JSON ({error.msg})") from None
+            kept = recorded.setdefault(call.get("template", ""), [])
+            if isinstance(call.get("variables"), dict) and len(kept) < RECORDED_PER_TEMPLATE:
+                kept.append(call["variables"])
+    return recorded
+
+
+@prompts.command("bench")
+@click.argument("run_dir", metavar="RUN", type=click.Path(file_okay=False, exists=True))
+@click.option("--template", type=click.Choice(QUESTION_TEMPLATES), required=True, help="The question.")
+@PROMPTS_OPTION
+@click.option("--model", default=None, help="Ask this model instead of the run's.")
+@click.option("--api-base", default=None, help="Base URL of an OpenAI-compatible server for --model.")
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Only the run's first N such calls.")
+@click.option(
+    "--concurrency", type=click.IntRange(min=1), default=4, show_default=True, help="Calls in flight at once."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+@click.option(
+    "--cache-dir",
+    default=None,
+    help="Reply-cache folder (default: the run's, else $MSGNAV_CACHE_DIR, else the per-user folder).",
+)
+def bench(
+    run_dir: str,
+    template: str,
+    prompts_dir: str | None,
+    model: str | None,
+    api_base: str | None,
+    limit: int | None,
+    concurrency: int,
+    as_json: bool,
+    cache_dir: str | None,
+) -> None:
+    """Re-ask TEMPLATE over the calls RUN recorded (with --prompts' template, else the run's) and score
+    the answers and the run's own against ground truth, paired per call. Exit 0, or 2 on bad input."""
+    from ..config import config_from_dict
+    from ..eval import RecordError, RunFolder
+    from ..questions import check_question_templates
+    from ..templates import PromptError
+
+    try:
+        manifest = RunFolder(run_dir).read_manifest()
+        if "config" not in manifest:
+            raise RecordError(Path(run_dir) / "manifest.json", "not a run folder (no config)")
+        config = config_from_dict(manifest["config"])
+        for value, section, key in (
+            (prompts_dir, "prompts", "templates_dir"),
+            (model, "vlm", "model"),
+            (api_base, "vlm", "api_base"),
+            (cache_dir, "vlm", "cache_dir"),
+        ):
+            if value is not None:
+                setattr(getattr(config, section), key, value)
+        if model is not None and api_base is None:
+            config.vlm.api_base = None
+        problems = check_question_templates(config.prompts, templates=(template,))
+    except (ConfigError, PromptError, RecordError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    if print_template_problems(problems):
+        sys.exit(2)
+    from ..replay import EvalInputError, bench_template
+    from ..vlm import VLMError
+
+    try:
+        result = bench_template(run_dir, template, config, limit=limit, concurrency=concurrency)
+    except (EvalInputError, PromptError, RecordError) as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(2)
+    except VLMError as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(1)
+    figures = result.to_json()
+    if as_json:
+        click.echo(json.dumps(figures, indent=2, sort_keys=True))
+        return
+    click.echo(_bench_table(figures))
+
+
+def _bench_table(figures: dict) -> str:
+    """The bench's figures as a two-column table and the paired line."""
+    reference, bench = figures["reference"], figures["bench"]
+
+    def cell(value) -> str:
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.4f}" if abs(value) < 1 else f"{value:.2f}"
+        if isinstance(value, dict):
+            return " ".join(f"{k} {v}" for k, v in value.items())
+        return str(value)
+
+    keys = [k for k in reference if k not in ("calls",)]
+    lines = [
+        f"{figures['template']} over {reference['calls']} recorded calls of {figures['run']} "
+        f"(templates: {figures['templates_dir'] or 'bundled'}; model {figures['model']})",
+        f"{'':<18}{'reference run':>26}{'this template':>26}",
+        *(f"{k:<18}{cell(reference[k]):>26}{cell(bench[k]):>26}" for k in keys),
+    ]
+    paired = figures["paired"]
+    if paired["delta"] is None:
+        lines.append("paired: no call scored by both")
+    else:
+        low, high = paired["ci95"]
+        lines.append(
+            f"paired accuracy, this template - reference: {paired['delta']:+.4f} "
+            f"(95% CI {low:+.4f} .. {high:+.4f}, bootstrap over {paired['episodes']} episodes; "
+            f"{paired['calls']} calls, {paired['better']} better, {paired['worse']} worse)"
+        )
+    return "\n".join(lines)
 
 
 @prompts.command()
@@ -60,6 +252,7 @@ def prompts() -> None:
 @click.option(
     "--candidate", type=int, default=None, help="verify: the candidate object id (default: ground truth)."
 )
+@PROMPTS_OPTION
 @config_options("prompts.overlay_ids=true")
 def render(
     dataset: str,
@@ -70,6 +263,8 @@ def render(
     out_dir: str,
     related: str | None,
     candidate: int | None,
+    protocol: str | None,
+    prompts_dir: str | None,
     config_file: str | None,
     overrides: tuple[str, ...],
 ) -> None:
@@ -80,7 +275,9 @@ def render(
 
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     try:
-        config = resolve_rooms(load_config(config_file, overrides))
+        config = resolve_rooms(load_config(config_file, overrides, protocol=protocol or DEFAULT_PROTOCOL))
+        if prompts_dir is not None:
+            config.prompts.templates_dir = prompts_dir
         related_ids = _parse_ids(related) if related is not None else None
         replay = _replay_to_station(dataset, episode_id, subtask_index, station_id, config)
         prompt = _render(replay, template, related_ids, candidate)
@@ -128,9 +325,10 @@ class _Replay:
 
     def __init__(self, dataset, episode, subtask_index: int, station_id: int, config):
         from ..reasoning import MSGNavAgent
-        from ..replay import ReplayWorld, episode_routes
+        from ..replay import ReplayWorld, episode_routes, resolve_admission
         from ..vlm import VLMClient
 
+        config = resolve_admission(config, dataset.info)
         self.dataset, self.episode, self.config = dataset, episode, config
         self.subtask = episode.subtasks[subtask_index]
         self.scene = dataset.scene(episode.scene)
@@ -202,7 +400,7 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=[],
         frontiers=replay.world.explored.frontiers(position, replay.world.frames_seen),
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     if template == "kss_select":
         return agent.kss_prompt(inputs)[0]
@@ -243,6 +441,6 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
         recent_frame_ids=replay.recent_frame_ids(),
         frontiers=[],
         step_index=len(replay.route_so_far) - 1,
-        max_steps=len(replay.route),
+        max_steps=None,  # route mode: the recorded route's length is not told
     )
     return agent.verify_prompt(candidate, inputs)[0]

@@ -13,12 +13,12 @@ from collections.abc import Sequence
 from functools import cached_property, lru_cache
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import _schema as schema
+from ._lfs import reject_lfs_pointer
 from ._types import (
     DatasetError,
     DatasetInfo,
@@ -59,6 +59,7 @@ def read_dataset_info(root: Path) -> DatasetInfo:
     path = root / schema.DATASET_JSON
     if not path.is_file():
         raise DatasetError(path, "missing (not a msgnav-replay dataset folder?)")
+    reject_lfs_pointer(path)
     try:
         raw = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -207,6 +208,7 @@ def read_episodes(root: Path) -> list[Episode]:
     path = root / schema.EPISODES_JSONL
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     return [
         parse_episode_line(line, file=path, row=row)
         for row, line in enumerate(path.read_text().splitlines(), 1)
@@ -217,6 +219,7 @@ def read_table(path: Path, expected: pa.Schema) -> pa.Table:
     """A parquet table, with every column of ``expected`` present and of its type."""
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     try:
         table = pq.read_table(path)
     except Exception as error:  # pyarrow raises several unrelated types for a corrupt file
@@ -355,6 +358,7 @@ def parse_object(item: dict, *, file: str | Path, row: int) -> ObjectRecord:
 def read_navmap(path: Path) -> NavMap:
     if not path.is_file():
         raise DatasetError(path, "missing")
+    reject_lfs_pointer(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
@@ -384,9 +388,12 @@ def read_navmap(path: Path) -> NavMap:
 
 def read_image(path: Path, *, kind: str) -> np.ndarray:
     """kind 'rgb' -> uint8 [H, W, 3] RGB; 'depth' / 'instances' -> uint16 [H, W] as stored."""
+    import cv2  # here, not at the top: opening a dataset (a command's first check) decodes nothing
+
     flags = cv2.IMREAD_COLOR if kind == "rgb" else cv2.IMREAD_UNCHANGED
     image = cv2.imread(str(path), flags) if path.is_file() else None
     if image is None:
+        reject_lfs_pointer(path)
         raise DatasetError(path, "missing or unreadable image", field=kind)
     if kind == "rgb":
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
@@ -448,23 +455,6 @@ class Scene:
             self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
         )
 
-    def missing_images(self) -> list[DatasetError]:
-        """Every frame image file (rgb; depth unless depth_scale is 0; instances if named) that does not
-        exist, by existence alone (no decoding: ``validate_dataset`` reads them)."""
-        path = self.root / schema.FRAMES_PARQUET
-        missing = []
-        for row, record in enumerate(self.frames.values()):  # in row order
-            for kind, relative in (
-                ("rgb", record.rgb),
-                ("depth", record.depth if record.depth_scale > 0 else None),
-                ("instances", record.instances or None),
-            ):
-                if relative is not None and not self.path_of(relative, field=kind, row=row).is_file():
-                    missing.append(
-                        DatasetError(path, f"'{relative}': image file missing", row=row, field=kind)
-                    )
-        return missing
-
     def load_frame(self, record: FrameRecord | int) -> Frame:
         """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
         if not isinstance(record, FrameRecord):
@@ -502,41 +492,15 @@ class Dataset:
         return self._scenes[scene_id]
 
     def check_files_exist(self, episodes: Sequence[Episode]) -> None:
-        """Every file ``episodes`` reference exists: their scenes' tables and nav maps (read), every frame
-        image of those scenes (an explore-mode agent may observe any station) and every goal image.
-        Existence only, no decoding, so that it takes a fraction of a second.
+        """The tables and nav maps of the scenes ``episodes`` play in exist and read (their images are
+        checked by ``check_replay_images``, with ``datasets validate``'s code).
 
         Raises:
-            DatasetError: the first missing (or unreadable) file, with how many more are missing.
+            DatasetError: the first missing (or unreadable) table.
         """
-        missing: list[DatasetError] = []
         for scene_id in dict.fromkeys(episode.scene for episode in episodes):
             scene = self.scene(scene_id)
-            _ = scene.stations, scene.navmap, scene.objects  # read now: a missing table fails here
-            missing += scene.missing_images()
-        path = self.root / schema.EPISODES_JSONL
-        line_of = {episode.episode_id: line for line, episode in enumerate(self.episodes, start=1)}
-        for episode in episodes:
-            for index, subtask in enumerate(episode.subtasks):
-                goal = subtask.goal
-                if goal.type == "image" and not self.goal_image_path(goal).is_file():
-                    missing.append(
-                        DatasetError(
-                            path,
-                            f"'{goal.image}': image file missing",
-                            row=line_of[episode.episode_id],
-                            field=f"subtasks[{index}].goal.image",
-                        )
-                    )
-        if missing:
-            more = f" (and {len(missing) - 1} more missing files)" if len(missing) > 1 else ""
-            first = missing[0]
-            raise DatasetError(
-                first.file,
-                f"{first.message}{more}; msgnav-replay datasets validate lists every problem",
-                row=first.row,
-                field=first.field,
-            )
+            _ = scene.stations, scene.navmap, scene.objects, scene.frames  # read now: a missing table fails
 
     def goal_image_path(self, goal: Goal) -> Path:
         """The image of an image goal, inside the dataset folder."""

@@ -6,11 +6,13 @@ finite are dropped), then voxel down-sampled and denoised (the largest DBSCAN
 cluster is kept). A frame that cannot be lifted (no depth, all-zero depth,
 non-finite pose or intrinsics) and a detection that cannot (wrong mask size,
 non-finite feature, empty mask, no valid depth) are reported by reason, never
-raised; too few points after denoising is a rejection by design.
+raised; too few points after denoising is a rejection by design, and so are the admission filters of the
+public code (``graph.background_categories``, ``max_box_fraction``, ``inclusion_radius``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +42,19 @@ class Rejection:
     reason: str
     bad_input: bool
     """True for bad input (counted as a warning), False for a rejection by design (too few points)."""
+
+
+@dataclass(frozen=True)
+class LiftedFrame:
+    """A frame's detections lifted (:func:`lift_detections`), or why the frame cannot be lifted."""
+
+    problem: str | None = None
+    """Why the frame cannot be lifted (:func:`frame_problem`); then nothing else is set."""
+    detections: tuple[LiftedDetection, ...] = ()
+    bad_input: tuple[str, ...] = ()
+    """The reasons of the detections rejected as bad input, in detection order (counted as warnings)."""
+    filtered: tuple[str, ...] = ()
+    """The reasons of the detections rejected by design (too few points), in detection order."""
 
 
 def frame_problem(frame: Frame) -> str | None:
@@ -89,6 +104,17 @@ def pixel_box(mask: np.ndarray) -> Box | None:
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
+def box_fraction(box: Box, shape: tuple[int, ...]) -> float:
+    """Share of the image a pixel box covers: (x1 - x0) (y1 - y0) / (H W)."""
+    x0, y0, x1, y1 = box
+    return (x1 - x0) * (y1 - y0) / float(shape[0] * shape[1])
+
+
+def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
+    """Median Euclidean distance (m) of world points [N, 3] from the camera centre [3]."""
+    return float(np.median(np.linalg.norm(points - camera[None, :], axis=1)))
+
+
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
     """World points of the mask inside its box, every ``stride`` pixels (automatic: from the detection's
     median depth), finite and in the depth range."""
@@ -121,9 +147,13 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     if detection.feature is not None and not np.all(np.isfinite(detection.feature)):
         return Rejection("feature with NaN or inf", bad_input=True)
     mask = mask if mask.dtype == bool else mask != 0
+    if detection.category in config.background_categories:
+        return Rejection("background category", bad_input=False)
     box = pixel_box(mask)
     if box is None:
         return Rejection("empty mask", bad_input=True)
+    if config.max_box_fraction is not None and box_fraction(box, mask.shape) > config.max_box_fraction:
+        return Rejection("box over max_box_fraction of the image", bad_input=False)
     points = lift_box(frame, mask, box, config)
     if len(points) == 0:
         return Rejection("detection without valid depth", bad_input=True)
@@ -132,7 +162,23 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     )
     if len(points) < config.min_points:
         return Rejection("too few points after denoising", bad_input=False)
+    radius = config.inclusion_radius
+    if radius is not None and median_distance(points, frame.record.pose[:3, 3]) > radius:
+        return Rejection("beyond the inclusion radius", bad_input=False)
     feature = None if detection.feature is None else np.asarray(detection.feature, dtype=np.float32)
     return LiftedDetection(
         points, detection.category, float(detection.confidence), feature, detection.room, box
     )
+
+
+def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
+    """:func:`lift_detection` of each detection (frame already checked by :func:`frame_problem`): those
+    that lift, in order, and the reasons of those that do not."""
+    lifted, bad_input, filtered = [], [], []
+    for detection in detections:
+        result = lift_detection(frame, detection, config)
+        if isinstance(result, LiftedDetection):
+            lifted.append(result)
+        else:
+            (bad_input if result.bad_input else filtered).append(result.reason)
+    return LiftedFrame(detections=tuple(lifted), bad_input=tuple(bad_input), filtered=tuple(filtered))

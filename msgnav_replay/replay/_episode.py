@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from ..config import MSGNavConfig, ReplayMode
 from ..dataset import Dataset, Episode, Subtask
 from ..eval import EpisodeRecord, ExploredSnapshot, SubtaskResult, SubtaskTrace
+from ..graph import GroundTruthMatcher
 from ..navigation import (
     DistanceField,
     Frontier,
@@ -43,11 +44,21 @@ from ..navigation import (
     with_camera_height,
 )
 from ..reasoning import DecisionError, MSGNavAgent, OracleTruth, StepInputs, StepOutcome
-from ..vlm import CacheMissError, LedgerHandle, ReplyCache, VLMClient, VLMError
+from ..vlm import CacheMissError, LedgerHandle, PromptError, ReplyCache, VLMClient
 from ._explore import explore_step_budget, nearest_unobserved_station, station_nearest
 from ._ground_truth import oracle_truth, target_object_ids
 from ._last_mile import last_mile, leg_steps, leg_until, occluder_points
-from ._recording import ImageStore, frontier_regret, record_calls, subtask_outcome, trace_step
+from ._logs import replaying
+from ._recording import (
+    ImageStore,
+    call_truths,
+    frontier_regret,
+    record_calls,
+    rejected_targets,
+    subtask_outcome,
+    trace_step,
+)
+from ._replay_cache import ReplayCache
 from ._route import subtask_route
 from ._state import SubtaskState
 from ._world import ReplayWorld, views_of_last_stations
@@ -72,14 +83,24 @@ class EpisodeReplay:
         cache: ReplyCache | None,
         store_image: ImageStore | None = None,
         ledger: LedgerHandle | None = None,
+        replay_cache: ReplayCache | None = None,
+        dataset_hash: str | None = None,
     ):
+        """``replay_cache`` (with the dataset's content hash ``dataset_hash``): where the world reuses
+        per-frame work from (``ReplayWorld``)."""
         self.dataset = dataset
         self.episode = episode
         self.config = config
         self.mode = mode
         self.scene = dataset.scene(episode.scene)
         self.client = VLMClient(config.vlm, cache=cache, ledger=ledger)
-        self.world = ReplayWorld(self.scene, config, track_visibility=self.client.sees_ground_truth)
+        self.world = ReplayWorld(
+            self.scene,
+            config,
+            track_visibility=self.client.sees_ground_truth,
+            replay_cache=replay_cache,
+            dataset_hash=dataset_hash,
+        )
         self.agent = MSGNavAgent(
             config,
             self.client,
@@ -87,6 +108,8 @@ class EpisodeReplay:
             load_frame=self.world.load_frame,
             follows_frontiers=mode == "explore",  # route mode keeps to the recorded route
         )
+        self.ground_truth = GroundTruthMatcher(self.scene.objects)
+        """The graph's objects matched to the scene's instances (analysis and the oracle only)."""
         self.store_image = store_image
         """Where prompt images go (the run folder's store); None keeps none."""
 
@@ -107,7 +130,9 @@ class EpisodeReplay:
     # -- ground truth -----------------------------------------------------------------------------------
     def target_object_ids(self, subtask: Subtask) -> list[int]:
         """Graph objects matched to the subtask's ground-truth instances (analysis and oracle only)."""
-        return target_object_ids(self.world.graph, self.scene.objects, subtask.target_ids)
+        return target_object_ids(
+            self.world.graph, self.scene.objects, subtask.target_ids, matcher=self.ground_truth
+        )
 
     def oracle_truth(
         self, state: SubtaskState, frontiers: Sequence[Frontier], distances: Sequence[float]
@@ -117,10 +142,12 @@ class EpisodeReplay:
             self.world.graph,
             self.scene.objects,
             subtask.target_ids,
+            subtask.viewpoints,
             subtask.goal.category,
             frontiers,
             distances,
             self.world.frames_showing(set(subtask.target_ids)),
+            matcher=self.ground_truth,
         )
 
     # -- one decision step ---------------------------------------------------------------------------------
@@ -130,7 +157,8 @@ class EpisodeReplay:
         station = state.station
         position = self.scene.stations[station].position
         frontiers = self.world.explored.frontiers(position, self.world.frames_seen)
-        state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
+        targets_before = self.target_object_ids(state.subtask)
+        state.target_seen = state.target_seen or bool(targets_before)
         distances = (
             [float(d) for d in state.goal_field.distance(np.stack([f.position for f in frontiers]))]
             if frontiers
@@ -165,7 +193,7 @@ class EpisodeReplay:
             raise
         if outcome.vocabulary_update is not None:  # AVU may have just brought the target into the graph
             state.target_seen = state.target_seen or bool(self.target_object_ids(state.subtask))
-        self.record_step(state, position, frontiers, distances, outcome)
+        self.record_step(state, position, frontiers, distances, outcome, targets_before)
         state.steps += 1
         return outcome
 
@@ -176,10 +204,13 @@ class EpisodeReplay:
         frontiers: Sequence[Frontier],
         distances: list[float],
         outcome: StepOutcome,
+        targets_before: Sequence[int],
     ) -> None:
         station = state.station
+        truths = call_truths(outcome, targets_before, self.target_object_ids(state.subtask), distances)
+        state.rejected_targets += rejected_targets(truths, outcome.calls)
         image_hashes, answers = record_calls(
-            state, self.episode.episode_id, station, outcome.calls, self.store_image
+            state, self.episode.episode_id, station, outcome.calls, self.store_image, truths
         )
         chosen = None
         if outcome.kind == "frontier" and outcome.frontier_index is not None:
@@ -283,8 +314,7 @@ class EpisodeReplay:
             self.run_explore(state, goal_image)
 
     def run_route(self, state: SubtaskState, goal_image: np.ndarray | None) -> None:
-        route = subtask_route(state.subtask, state.start_station)
-        state.step_budget = len(route)
+        route = subtask_route(state.subtask, state.start_station)  # no step budget: its length would tell
         for position_in_route, station in enumerate(route):
             if position_in_route > 0:
                 self.move(state, station)
@@ -337,12 +367,17 @@ class EpisodeReplay:
             graph=self.world.graph,
             success_distance=self.dataset.info.success_distance,
             wall_time_s=wall_time_s,
+            success_rule=self.config.scoring.success_rule,
         )
 
-    def run(self, *, fail_fast: bool = False) -> EpisodeRecord:
-        """All subtasks in order; a failing subtask is recorded with its reason and the episode goes on
-        from where the agent stands (``fail_fast`` re-raises instead). A read-only cache's miss is not a
-        failure of the episode: its ``CacheMissError`` stops the run, naming the episode and station."""
+    def run(
+        self, *, fail_fast: bool = False, on_subtask: Callable[[SubtaskResult], object] | None = None
+    ) -> EpisodeRecord:
+        """All subtasks in order, each result passed to ``on_subtask`` as it is known (a progress bar); a
+        failing subtask is recorded with its reason and the episode goes on from where the agent stands
+        (``fail_fast`` re-raises instead). Log records made during a subtask name it (``replaying``). A
+        read-only cache's miss is not a failure of the episode: its ``CacheMissError`` stops the run, naming
+        the episode and station."""
         results, decisions, traces = [], [], []
         station = self.episode.start_station
         stop = self.scene.stations[station].position
@@ -350,7 +385,8 @@ class EpisodeReplay:
             started = time.perf_counter()
             state = self.new_state(index, subtask, *self.subtask_start(subtask, station, stop))
             try:
-                self.run_subtask(state)
+                with replaying(self.episode.episode_id, index):
+                    self.run_subtask(state)
             except Exception as error:
                 if isinstance(getattr(error, "cause", None), CacheMissError):  # read-only: the run stops
                     raise error.cause.at(self.episode.episode_id, state.station) from None
@@ -358,11 +394,14 @@ class EpisodeReplay:
                     raise
                 state.end_reason = "error"
                 state.error = f"{type(error).__name__}: {error}"
-                state.vlm_error = isinstance(getattr(error, "cause", None), VLMError)
+                failed_call = isinstance(error, DecisionError) and not isinstance(error.cause, PromptError)
+                state.error_source = "vlm" if failed_call else "replay"
                 logger.error("episode %s subtask %d failed: %s", self.episode.episode_id, index, state.error)
                 logger.debug("episode %s subtask %d failed", self.episode.episode_id, index, exc_info=True)
             result, trace = self.outcome_of(state, time.perf_counter() - started)
             results.append(result)
+            if on_subtask is not None:
+                on_subtask(result)
             decisions.extend(state.decisions)
             traces.append(trace)
             station = state.station

@@ -29,10 +29,12 @@ from typing import Literal
 from tqdm import tqdm
 
 from ..config import MSGNavConfig, ReplayMode, config_from_dict
-from ..dataset import Dataset, Episode
-from ..eval import EPOCH_FIGURES, EpisodeRecord, RunFolder, across_epochs, write_report
+from ..dataset import Dataset, DatasetError, Episode, check_replay_images, count_replay_images
+from ..eval import EPOCH_FIGURES, EpisodeRecord, RunFolder, across_epochs, is_vlm_error, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
+from ..questions import check_question_templates
+from ..templates import PromptError
 from ..vlm import (
     DEFAULT_STOP_AFTER,
     UNRECOVERABLE_STREAK,
@@ -58,8 +60,8 @@ from ._executors import (
     run_episodes,
     worker_slots,
 )
-from ._workers import RunSetup, long_lived_objects_frozen
-from ._world import resolve_rooms
+from ._workers import RunSetup, SubtaskDone, long_lived_objects_frozen
+from ._world import resolve_admission, resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
 RetryKind = Literal["errors", "invalid"]
@@ -73,6 +75,47 @@ _OPTIONAL_MARKER = re.compile(r";.*\bextra\s*==")
 
 class EvalInputError(ValueError):
     """Bad options or a dataset that does not fit them (exit code 2)."""
+
+
+class TooManyInvalidAnswers(RuntimeError):
+    """A template's answers mostly failed to parse (``vlm.max_invalid_rate``): the run stopped, resumable,
+    the finished episodes and every paid reply kept (exit code 2)."""
+
+    def __init__(self, template: str, invalid: int, calls: int, limit: float) -> None:
+        super().__init__(
+            f"template '{template}': {invalid} of {calls} answers stayed invalid after their repairs "
+            f"({invalid / calls:.0%} > vlm.max_invalid_rate {limit:.0%}): does the template declare the "
+            "format it asks for (msgnav-replay prompts check)?"
+        )
+        self.template, self.invalid, self.calls = template, invalid, calls
+
+
+@dataclass
+class InvalidAnswerGuard:
+    """Per template, the calls of the finished episodes and those whose answer stayed invalid after its
+    repairs (``DecisionRecord.valid`` false: the fallback decision was used)."""
+
+    max_rate: float | None
+    min_calls: int
+    calls: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+
+    def add(self, record: EpisodeRecord) -> None:
+        """Count ``record``'s calls; raise once a template with ``min_calls`` calls has
+        invalid / calls > ``max_rate``.
+
+        Raises:
+            TooManyInvalidAnswers: naming the template.
+        """
+        for decision in record.decisions:
+            self.calls[decision.template] = self.calls.get(decision.template, 0) + 1
+            self.invalid[decision.template] = self.invalid.get(decision.template, 0) + int(not decision.valid)
+        if self.max_rate is None:
+            return
+        for template, calls in sorted(self.calls.items()):
+            invalid = self.invalid[template]
+            if calls >= self.min_calls and invalid / calls > self.max_rate:
+                raise TooManyInvalidAnswers(template, invalid, calls, self.max_rate)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,6 +146,9 @@ class EvalOptions:
     stop_after_errors: int = DEFAULT_STOP_AFTER
     """Stop the run after this many VLM requests in a row failed in a way retrying cannot mend
     (authentication, permission, unknown model, connection refused); ``--resume`` finishes it."""
+    skip_broken: bool = False
+    """Replay the episodes whose images are sound and record the others as skipped (outside SR), instead
+    of refusing to start when an image is missing or broken."""
     estimate_from: str | None = None
     """A reference run folder the estimate before the run takes its calls, tokens and latency from
     (:mod:`._estimate`); None: the routes' stations."""
@@ -124,6 +170,8 @@ class RunOutcome:
     """Why the run stopped before its end (the cost limit); ``--resume`` finishes it."""
     paid_usd: float = 0.0
     """What the run's requests cost so far, earlier invocations of a resumed run included."""
+    skipped_episodes: dict[str, str] = field(default_factory=dict)
+    """{episode_id: why} of the episodes not replayed for a broken image (``skip_broken``), not in SR."""
     estimate: RunEstimate | None = None
     """What the run was expected to ask and cost (``dry_run``: all it did)."""
 
@@ -252,6 +300,8 @@ def build_manifest(
         "dataset_path": str(dataset.root.resolve()),
         "dataset_hash": dataset_content_hash(dataset.root),
         "success_distance": dataset.info.success_distance,
+        "success_rule": config.scoring.success_rule,
+        "protocol": config.protocol,
         "episode_ids": [e.episode_id for e in episodes],
         "template_hashes": {
             name: load_template_source(name, config.prompts).sha256
@@ -279,24 +329,76 @@ def build_manifest(
 
 
 def check_before_run(
-    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, *, ask_model: bool = True
-) -> None:
+    dataset: Dataset,
+    episodes: Sequence[Episode],
+    config: MSGNavConfig,
+    *,
+    skip_broken: bool = False,
+    checked: Callable[[int], object] | None = None,
+    ask_model: bool = True,
+) -> dict[str, str]:
     """What can be checked before anything is spent or written: every file the episodes reference exists
-    (``Dataset.check_files_exist``), the model can be asked (``vlm.check_model``) and the reply cassette,
-    if any, can be read.
+    (``Dataset.check_files_exist``), the question templates compile, render and declare a readable output
+    (``questions.check_question_templates``), every image the episodes can read is sound by its header and
+    structure (``dataset.check_replay_images``, as ``datasets validate --quick``; ``checked`` counts them),
+    the model can be asked (``vlm.check_model``) and the reply cassette, if any, can be read.
+
+    Returns:
+        {episode_id: its first image problem} of the episodes to skip (only with ``skip_broken``).
 
     Raises:
-        DatasetError: a file is missing.
-        EvalInputError: the model cannot be asked (unknown provider, missing key, endpoint refused), or the
-            cassette cannot be read.
+        DatasetError: a table is missing, or (without ``skip_broken``) an image is missing or broken.
+        EvalInputError: a template error (each named with file and line), the model cannot be asked
+            (unknown provider, missing key, endpoint refused), or the cassette cannot be read.
     """
     dataset.check_files_exist(episodes)
+    try:
+        problems = check_question_templates(config.prompts)
+    except PromptError as error:
+        raise EvalInputError(str(error)) from None
+    errors = [p.describe() for p in problems if p.severity == "error"]
+    if errors:
+        raise EvalInputError("; ".join(errors))
+    broken = check_replay_images(dataset, episodes, checked=checked)
+    if broken and not skip_broken:
+        first = next(iter(broken.values()))[0]
+        problems = len({id(problem) for found in broken.values() for problem in found})
+        more = f" (and {problems - 1} more problems)" if problems > 1 else ""
+        raise DatasetError(
+            first.file,
+            f"{first.message}{more}, in {len(broken)} episode(s): nothing was replayed; --skip-broken "
+            "replays the others, msgnav-replay datasets validate lists every problem",
+            row=first.row,
+            field=first.field,
+        )
     try:
         if ask_model:  # not for a dry run, which sends nothing, not even the model list
             check_model(config.vlm)
         open_cassette(config.vlm)
     except (ModelUnavailableError, CassetteError) as error:
         raise EvalInputError(str(error)) from None
+    return {episode_id: str(found[0]) for episode_id, found in broken.items()}
+
+
+def _progress_bar(options: EvalOptions, **settings) -> tqdm:
+    """A bar on stderr (none with ``options.progress`` off) that fits the terminal."""
+    return tqdm(disable=not options.progress, file=sys.stderr, dynamic_ncols=True, **settings)
+
+
+def check_with_progress(
+    dataset: Dataset, episodes: Sequence[Episode], config: MSGNavConfig, options: EvalOptions
+) -> dict[str, str]:
+    """:func:`check_before_run` under a ``checking images`` bar."""
+    total = count_replay_images(dataset, episodes)
+    with _progress_bar(options, total=total, desc="checking images", unit="image") as checking:
+        return check_before_run(
+            dataset,
+            episodes,
+            config,
+            skip_broken=options.skip_broken,
+            checked=checking.update,
+            ask_model=not options.dry_run,
+        )
 
 
 def run_evaluation(
@@ -317,6 +419,8 @@ def run_evaluation(
     Raises:
         VLMUnrecoverableError: ``options.stop_after_errors`` requests in a row failed unrecoverably; the
             finished episodes are kept (manifest status ``stopped``) for ``--resume``.
+        TooManyInvalidAnswers: a template's answers mostly stayed invalid (``vlm.max_invalid_rate``);
+            stopped and resumable in the same way.
     """
     dataset = Dataset(dataset_path)
     folder = RunFolder(run_dir)
@@ -333,6 +437,7 @@ def run_evaluation(
                 f"(content hash differs from {folder.manifest_path})"
             )
         config = resolve_rooms(config_from_dict(manifest["config"]))  # an older manifest records no rooms
+        config = resolve_admission(config, dataset.info)
         options = dataclasses.replace(
             options, mode=manifest.get("mode", "route"), limit=None, episode_ids=None, overwrite=False
         )
@@ -340,8 +445,9 @@ def run_evaluation(
         check_options(config, options)
         known = {e.episode_id: e for e in dataset.episodes}
         episodes = [known[e] for e in manifest["episode_ids"]]
-        check_before_run(dataset, episodes, config, ask_model=not options.dry_run)
-        done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
+        check_with_progress(dataset, episodes, config, options)  # the same dataset (its hash) as before
+        skipped = dict(manifest.get("skipped_episodes") or {})
+        done = folder.completed_episodes(include_failed=False)
         if options.retry is not None:
             retried, reask_keys = retry_selection(folder.read_episodes(), options.retry)
             done = {e.episode_id for e in episodes} - retried
@@ -365,19 +471,25 @@ def run_evaluation(
         if not episodes:
             raise EvalInputError(f"no episodes selected in {dataset.root}")
         check_options(config, options)
-        check_before_run(dataset, episodes, config, ask_model=not options.dry_run)
+        skipped = check_with_progress(dataset, episodes, config, options)
+        episodes = [e for e in episodes if e.episode_id not in skipped]
+        if not episodes:
+            raise EvalInputError(
+                f"--skip-broken: every episode selected in {dataset.root} has a broken image"
+            )
         rooms_explicit = config.perception.rooms is not None
-        config = resolve_rooms(config)
+        config = resolve_admission(resolve_rooms(config), dataset.info)
         estimate = estimate_before_run(dataset, episodes, config, options)
         if announce is not None:
             announce(estimate)
         if options.dry_run:
-            return RunOutcome(folder.path, {}, [], estimate=estimate)
+            return RunOutcome(folder.path, {}, [], estimate=estimate, skipped_episodes=skipped)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
         folder.write_manifest(
             build_manifest(dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit)
+            | {"skipped_episodes": skipped}
         )
         paid_before = 0.0
         done = set()
@@ -385,14 +497,7 @@ def run_evaluation(
     UNRECOVERABLE_STREAK.reset()  # a new run's failures count from 0 (worker processes start at 0)
     pending = longest_first([e for e in episodes if e.episode_id not in done], options.mode)
     total_subtasks = sum(len(e.subtasks) for e in episodes)
-    progress = tqdm(
-        total=total_subtasks,
-        desc="subtasks",
-        unit="subtask",
-        disable=not options.progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
+    progress = _progress_bar(options, total=total_subtasks, desc="subtasks", unit="subtask")
     progress.update(sum(len(e.subtasks) for e in episodes if e.episode_id in done))
     tally = _Tally(len(episodes), len(episodes) - len(pending))
     setup = RunSetup(
@@ -402,15 +507,21 @@ def run_evaluation(
         run_dir=str(folder.path.resolve()),
         fail_fast=options.fail_fast,
         stop_after_errors=options.stop_after_errors,
+        dataset_hash=folder.read_manifest()["dataset_hash"],
         reask_keys=tuple(sorted(reask_keys)),
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
+    guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
+
+    def subtask_done(done: SubtaskDone) -> None:
+        tally.add_subtask(done)
+        progress.update(1)
 
     def finished(record: EpisodeRecord) -> None:
         folder.write_episode(record)
-        tally.add(record)
-        progress.update(len(record.results))
+        progress.update(tally.add(record))
         folder.update_manifest({"paid_usd": executor.ledger_status().paid_usd})
+        guard.add(record)
 
     def tick() -> None:
         nonlocal status
@@ -429,14 +540,18 @@ def run_evaluation(
                 }
             )
             try:
-                stopped = run_episodes(executor, [e.episode_id for e in pending], finished, tick)
+                stopped = run_episodes(
+                    executor, [e.episode_id for e in pending], finished, tick, subtask_done
+                )
             finally:
                 tick()
                 executor.stop("the run ended")
     except KeyboardInterrupt:
         interrupted = True
-    except VLMUnrecoverableError:  # the model cannot be asked any more: stop, resumable
-        folder.update_manifest({"status": "stopped", "ended_at": _now(), "paid_usd": status.paid_usd})
+    except (VLMUnrecoverableError, TooManyInvalidAnswers) as error:  # stop, resumable
+        folder.update_manifest(
+            {"status": "stopped", "ended_at": _now(), "paid_usd": status.paid_usd, "stop_reason": str(error)}
+        )
         progress.close()
         raise
     except Exception:
@@ -465,7 +580,9 @@ def run_evaluation(
         {"status": "done" if not failed else "failed", "ended_at": _now(), "paid_usd": status.paid_usd}
     )
     write_report(folder.path)
-    return RunOutcome(folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate)
+    return RunOutcome(
+        folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate, skipped_episodes=skipped
+    )
 
 
 EPOCHS_FILE = "epochs.json"
@@ -519,7 +636,7 @@ def retry_selection(records: Sequence[EpisodeRecord], kind: RetryKind) -> tuple[
     ``invalid``, the episodes with a call whose replies all failed to parse (its fallback was used, not a
     refusal), and those replies' keys."""
     if kind == "errors":
-        return {r.episode_id for r in records if any(s.vlm_error for s in r.results)}, set()
+        return {r.episode_id for r in records if any(is_vlm_error(s) for s in r.results)}, set()
     invalid = [
         d for r in records for d in r.decisions if not d.valid and d.raw_reply is not None and d.cache_keys
     ]
@@ -621,21 +738,33 @@ def open_executor(options: EvalOptions, setup: RunSetup, *, paid_usd: float) -> 
 
 
 class _Tally:
-    """Running figures for the progress bar: episodes done, SR so far, VLM calls, cache hits, spend."""
+    """Running figures for the progress bar: episodes done, SR so far (over the subtasks finished, episodes
+    in progress included), VLM calls, cache hits, spend."""
 
     def __init__(self, episodes_total: int, episodes_done: int) -> None:
         self.episodes_total, self.episodes_done = episodes_total, episodes_done
         self.subtasks = self.successes = self.calls = self.hits = 0
         self.cost = 0.0
+        self._counted: dict[str, int] = {}
+        """Subtasks of episodes in progress counted already (``add_subtask``)."""
 
-    def add(self, record: EpisodeRecord) -> None:
+    def add_subtask(self, done: SubtaskDone) -> None:
+        self._counted[done.episode_id] = self._counted.get(done.episode_id, 0) + 1
+        self.subtasks += 1
+        self.successes += int(done.success)
+
+    def add(self, record: EpisodeRecord) -> int:
+        """Count a finished episode; returns how many of its subtasks ``add_subtask`` had not counted."""
         self.episodes_done += 1
-        for result in record.results:
+        counted = self._counted.pop(record.episode_id, 0)
+        for result in record.results[counted:]:
             self.subtasks += 1
             self.successes += int(result.success)
+        for result in record.results:
             self.calls += result.vlm_calls
             self.hits += result.cache_hits
             self.cost += result.cost_usd
+        return len(record.results) - counted
 
     def describe(self, status: LedgerStatus) -> str:
         """``cost``: the price of the finished episodes' replies (cached or not); ``paid``: what the requests

@@ -40,10 +40,12 @@ from ..vlm import (
     VLMUnrecoverableError,
     open_cassette,
     open_reply_cache,
+    resolve_cache_dir,
     stop_after_unrecoverable,
 )
 from ._episode import EpisodeReplay
 from ._recording import ImageStore
+from ._replay_cache import open_replay_cache
 
 logger = logging.getLogger(__name__)
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
@@ -62,6 +64,15 @@ class EpisodeStopped:
     reason: str
 
 
+@dataclass(frozen=True)
+class SubtaskDone:
+    """A subtask finished inside an episode still in progress (for the progress bar; the episode's record
+    brings its result)."""
+
+    episode_id: str
+    success: bool
+
+
 EpisodeOutcome = EpisodeRecord | EpisodeStopped | EpisodeFailure | VLMUnrecoverableError | CacheMissError
 """What a worker hands back; the last three stop the run (the driver raises them)."""
 
@@ -78,6 +89,8 @@ class RunSetup:
     fail_fast: bool
     stop_after_errors: int
     """Unrecoverable VLM failures in a row (in one worker) that stop the run."""
+    dataset_hash: str
+    """The dataset's content hash (the manifest's), part of the replay cache's keys."""
     reask_keys: tuple[str, ...] = ()
     """Reply-cache keys asked again rather than read from the cache (``--retry invalid``)."""
 
@@ -118,6 +131,7 @@ def failed_episode_record(episode: Episode, message: str) -> EpisodeRecord:
             target_ids=list(subtask.target_ids),
             end_reason="error",
             error=message,
+            error_source="replay",
         )
         for index, subtask in enumerate(episode.subtasks)
     ]
@@ -153,6 +167,10 @@ class EpisodeWorker:
         self._dataset_lock = threading.Lock()
         self._cassette: Cassette | None = None
         self._cassette_lock = threading.Lock()
+        self.replay_cache = open_replay_cache(
+            self.config.replay_cache, resolve_cache_dir(self.config.vlm.cache_dir)
+        )
+        """Per-frame work shared by this worker's episodes and kept for later runs (None: switched off)."""
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -181,8 +199,11 @@ class EpisodeWorker:
             cache.reask = frozenset(self.setup.reask_keys)
         return cache
 
-    def run(self, episode_id: str) -> EpisodeOutcome:
-        """Replay one episode (see the module docstring for what comes back)."""
+    def run(
+        self, episode_id: str, on_subtask: Callable[[SubtaskResult], object] | None = None
+    ) -> EpisodeOutcome:
+        """Replay one episode (see the module docstring for what comes back), each subtask's result passed
+        to ``on_subtask`` as it finishes."""
         dataset = self.dataset()
         episode = next(e for e in dataset.episodes if e.episode_id == episode_id)
         cache = self.open_cache()
@@ -195,8 +216,10 @@ class EpisodeWorker:
                 cache=cache,
                 store_image=self.store_image,
                 ledger=self.ledger,
+                replay_cache=self.replay_cache,
+                dataset_hash=self.setup.dataset_hash,
             )
-            return replay.run(fail_fast=self.setup.fail_fast)
+            return replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
         except CostLimitReached as stop:
             return EpisodeStopped(episode_id, str(stop))
         except (VLMUnrecoverableError, CacheMissError) as error:
@@ -214,7 +237,7 @@ class EpisodeWorker:
 
 
 def serve_slots(
-    run: Callable[[str], EpisodeOutcome],
+    run: Callable[..., EpisodeOutcome],
     inbox: Any,
     outbox: Any,
     *,
@@ -222,13 +245,18 @@ def serve_slots(
     slots: int,
 ) -> list[threading.Thread]:
     """Start ``slots`` daemon threads that take episode ids from ``inbox`` (a queue; None ends one thread)
-    and put ``(worker_index, outcome)`` on ``outbox``; an unexpected error is put in place of the outcome.
-    Daemon threads: an interrupted run does not wait for its episodes in flight."""
+    and put ``(worker_index, SubtaskDone)`` on ``outbox`` as each subtask finishes, then ``(worker_index,
+    outcome)``; an unexpected error is put in place of the outcome. Daemon threads: an interrupted run does
+    not wait for its episodes in flight."""
 
     def serve() -> None:
         while (episode_id := inbox.get()) is not None:
+
+            def done(result: SubtaskResult, episode_id: str = episode_id) -> None:
+                outbox.put((worker_index, SubtaskDone(episode_id, result.success)))
+
             try:
-                outbox.put((worker_index, run(episode_id)))
+                outbox.put((worker_index, run(episode_id, done)))
             except Exception as error:  # a bug: the driver raises it
                 outbox.put(
                     (worker_index, RuntimeError(f"episode {episode_id}: {type(error).__name__}: {error}"))

@@ -12,10 +12,6 @@ import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")  # before litellm is imported: no network
 
-import litellm  # noqa: E402
-
-litellm.suppress_debug_info = True
-
 from ._accounting import call_price_usd, count_prompt_tokens, count_text_tokens, price_usd  # noqa: E402
 from ._cache import (  # noqa: E402
     CACHE_DIR_ENV,
@@ -64,6 +60,7 @@ from ._providers import (  # noqa: E402
     get_local_provider,
     is_local_model,
     local_provider_names,
+    model_prompt_tokens,
     provider_info,
     register_local_provider,
     unregister_local_provider,
@@ -75,6 +72,7 @@ from ._templates import (  # noqa: E402
     check_image_indices,
     load_template_source,
     render_prompt,
+    render_recorded_prompt,
     template_hashes,
 )
 
@@ -133,9 +131,11 @@ __all__ = [
     "open_reply_cache",
     "open_reply_store",
     "price_usd",
+    "model_prompt_tokens",
     "provider_info",
     "register_local_provider",
     "render_prompt",
+    "render_recorded_prompt",
     "reply_cache_key",
     "resolve_cache_dir",
     "stop_after_unrecoverable",

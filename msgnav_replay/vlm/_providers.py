@@ -1,17 +1,15 @@
-"""Embedded local providers: models named ``local/<name>`` answered by Python code through litellm.
+"""Embedded local providers: models named ``local/<name>`` answered by Python code.
 
-One litellm custom provider ``local`` (``litellm.custom_provider_map``) dispatches on the model name to a
-registered provider, so local providers travel the same render, cache and parse path as any VLM and
-answer in the same text format. A provider is any object with
-``complete(messages: list[dict], request: ProviderRequest) -> str``, and may declare as class attributes
-a ``label`` (how reports name it), a ``version`` (part of the reply cache key: bump it when the answers
-change) and ``sees_ground_truth`` (True only for a provider that is given ground truth, such as an
-oracle: the one place that decides who may see it, :func:`provider_info`).
+The client asks a local model through :func:`complete_locally` where it would send a remote model's
+request through litellm, with the same messages, so local providers travel the same render, cache and
+parse path as any VLM and answer in the same text format; litellm's HTTP stack is never loaded for them.
+A provider is any object with ``complete(messages: list[dict], request: ProviderRequest) -> str``, and
+may declare as class attributes a ``label`` (how reports name it), a ``version`` (part of the reply cache
+key: bump it when the answers change) and ``sees_ground_truth`` (True only for a provider that is given
+ground truth, such as an oracle: the one place that decides who may see it, :func:`provider_info`).
 
-How a provider receives its :class:`ProviderRequest`: the client passes it to ``litellm.completion`` as
-``metadata={"msgnav_context": request}``; litellm hands ``litellm_params["metadata"]`` to the custom
-handler, which calls ``provider.complete(messages, request)``. Only local providers get it: remote models
-receive messages only.
+A provider receives its :class:`ProviderRequest` beside the messages (``provider.complete(messages,
+request)``); remote models receive messages only.
 
 Providers are found by name: ``register_local_provider`` first, then the entry point group
 ``msgnav_replay.vlm`` (entry ``local/<name> = module:Class``; the class is built with no arguments).
@@ -21,21 +19,15 @@ from __future__ import annotations
 
 import dataclasses
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Protocol
 
-import litellm
-from litellm import CustomLLM
-from litellm.types.utils import Choices, Message, ModelResponse, Usage
-
-from ._accounting import count_prompt_tokens, count_text_tokens
+from ._accounting import count_prompt_tokens, count_text_tokens, local_prompt_tokens, local_text_tokens
 
 LOCAL_PREFIX = "local/"
 ENTRY_POINT_GROUP = "msgnav_replay.vlm"
-CONTEXT_METADATA_KEY = "msgnav_context"
 
 
 @dataclass(frozen=True)
@@ -50,12 +42,25 @@ class ProviderRequest:
     """The caller's typed context record (a dataclass instance), or None."""
 
     def key_material(self) -> dict[str, Any]:
-        """The request as plain JSON values (a dataclass context by ``dataclasses.asdict``): the reply cache
-        key covers it, since it changes a local provider's answer."""
+        """The request as plain JSON values (a dataclass context as ``dataclasses.asdict`` gives it): the
+        reply cache key covers it, since it changes a local provider's answer."""
         context = self.context
         if dataclasses.is_dataclass(context) and not isinstance(context, type):
-            context = dataclasses.asdict(context)
+            context = plain_values(context)
         return {"template": self.template, "variables": self.variables, "context": context}
+
+
+def plain_values(value: Any) -> Any:
+    """``dataclasses.asdict`` for what is then written as JSON: dataclasses as dicts of their fields, lists,
+    tuples and dicts converted item by item, without ``asdict``'s deep copy of every other value (a key's
+    material is read once, never changed), which took most of a cached step's time."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain_values(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, list | tuple):
+        return [plain_values(item) for item in value]
+    if isinstance(value, dict):
+        return {key: plain_values(item) for key, item in value.items()}
+    return value
 
 
 class LocalProvider(Protocol):
@@ -76,6 +81,9 @@ class ProviderInfo:
     """A local provider's answer-rules version (part of the reply cache key)."""
     sees_ground_truth: bool = False
     """The provider is given ground truth (an oracle). False for every remote model."""
+    token_encoding: str | None = None
+    """A local provider's tiktoken encoding, when litellm counts its tokens with one (``cl100k_base`` for a
+    model name it does not know): its replies are then counted as litellm would, without importing it."""
 
 
 class LocalProviderError(RuntimeError):
@@ -101,7 +109,6 @@ def register_local_provider(name: str, factory: Callable[[], LocalProvider]) -> 
     with _registry_lock:
         _factories[short] = factory
         _instances.pop(short, None)
-    register_local_handler()
 
 
 def unregister_local_provider(name: str) -> None:
@@ -182,68 +189,49 @@ def provider_info(model: str) -> ProviderInfo:
         local=True,
         version=None if version is None else str(version),
         sees_ground_truth=getattr(factory, "sees_ground_truth", False) is True,
+        token_encoding=getattr(factory, "token_encoding", None),
     )
 
 
-class _LocalHandler(CustomLLM):
-    """litellm custom handler of provider ``local``: ``model`` arrives without the ``local/`` prefix."""
-
-    def completion(
-        self,
-        model: str,
-        messages: list,
-        api_base: str,
-        custom_prompt_dict: dict,
-        model_response: ModelResponse,
-        print_verbose: Callable,
-        encoding: Any,
-        api_key: Any,
-        logging_obj: Any,
-        optional_params: dict,
-        acompletion: Any = None,
-        litellm_params: dict | None = None,
-        logger_fn: Any = None,
-        headers: dict | None = None,
-        timeout: Any = None,
-        client: Any = None,
-    ) -> ModelResponse:
-        metadata = (litellm_params or {}).get("metadata") or {}
-        request = metadata.get(CONTEXT_METADATA_KEY)
-        if not isinstance(request, ProviderRequest):
-            raise LocalProviderError(f"local provider '{LOCAL_PREFIX}{model}' was called without a request")
-        provider = get_local_provider(model)
-        try:
-            text = provider.complete(messages, request)
-        except (
-            Exception
-        ) as error:  # reported, never retried: a deterministic provider fails the same way again
-            raise LocalProviderError(f"local provider '{LOCAL_PREFIX}{model}' failed: {error}") from error
-        if not isinstance(text, str):
-            raise LocalProviderError(
-                f"local provider '{LOCAL_PREFIX}{model}' returned {type(text).__name__}, not str"
-            )
-        full_name = LOCAL_PREFIX + model
-        tokens_in = count_prompt_tokens(full_name, messages)
-        tokens_out = count_text_tokens(full_name, text)
-        model_response.choices = [
-            Choices(index=0, finish_reason="stop", message=Message(role="assistant", content=text))
-        ]
-        model_response.model = full_name
-        model_response.created = int(time.time())
-        model_response.usage = Usage(
-            prompt_tokens=tokens_in, completion_tokens=tokens_out, total_tokens=tokens_in + tokens_out
-        )
-        return model_response
+def model_prompt_tokens(model: str, messages: list[dict[str, Any]]) -> int:
+    """Tokens of ``messages`` as a call to ``model`` is counted: by a local provider's declared
+    ``token_encoding`` (``_accounting.local_prompt_tokens``, no litellm), else by litellm's counter."""
+    encoding = provider_info(model).token_encoding
+    counted = local_prompt_tokens(encoding, messages) if encoding else None
+    return count_prompt_tokens(model, messages) if counted is None else counted
 
 
-_handler = _LocalHandler()
-_handler_lock = threading.Lock()
+@dataclass(frozen=True)
+class LocalReply:
+    """A local provider's answer and its token counts (litellm's counter: as a server would report them)."""
+
+    text: str
+    tokens_in: int
+    tokens_out: int
 
 
-def register_local_handler() -> None:
-    """Add provider ``local`` to ``litellm.custom_provider_map`` once (other entries are kept)."""
-    with _handler_lock:
-        current = list(litellm.custom_provider_map or [])
-        if any(entry.get("provider") == "local" for entry in current):
-            return
-        litellm.custom_provider_map = [*current, {"provider": "local", "custom_handler": _handler}]
+def complete_locally(
+    model: str, messages: list[dict[str, Any]], request: ProviderRequest, *, token_encoding: str | None = None
+) -> LocalReply:
+    """Ask the provider of ``local/<name>`` ``model``: the client's request for a local model, in place of a
+    litellm completion (the same messages, the reply counted as litellm counts it: by ``token_encoding``
+    where the provider declares one, ``_accounting.local_prompt_tokens``, else by litellm's counter).
+
+    Raises:
+        LocalProviderError: no such provider, or it failed or returned no text (never retried: a
+            deterministic provider fails the same way again).
+    """
+    provider = get_local_provider(model)
+    try:
+        text = provider.complete(messages, request)
+    except Exception as error:  # a provider may fail in any way
+        raise LocalProviderError(f"local provider '{model}' failed: {error}") from error
+    if not isinstance(text, str):
+        raise LocalProviderError(f"local provider '{model}' returned {type(text).__name__}, not str")
+    tokens_in = local_prompt_tokens(token_encoding, messages) if token_encoding else None
+    tokens_out = local_text_tokens(token_encoding, text) if token_encoding else None
+    return LocalReply(
+        text,
+        count_prompt_tokens(model, messages) if tokens_in is None else tokens_in,
+        count_text_tokens(model, text) if tokens_out is None else tokens_out,
+    )
