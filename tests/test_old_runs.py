@@ -87,7 +87,10 @@ def upgraded_summary(old: dict) -> dict:
         return {**group, "sr_stop": group["sr"], "sr_any_stop": any_stop(goal_type)}
 
     by_goal_type = {g: with_rules(group, g) for g, group in old["by_goal_type"].items()}
-    overall = with_rules(old["overall"], None)
+    overall = with_rules(old["overall"], None) | {
+        "vlm_error_subtasks": 0,
+        "sr_without_vlm_errors": old["overall"]["sr"],
+    }
     return {
         **old,
         "format": 3,

@@ -137,6 +137,21 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="Finish an interrupted run in this folder with its recorded configuration.",
 )
 @click.option(
+    "--epochs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Repeat the run N times, each epoch with its own replies (the epoch in the cache key from 1 on; "
+    "epoch k in OUT/epochs/k), and report each epoch's SR and SPL with their mean, std and interval.",
+)
+@click.option(
+    "--retry",
+    type=click.Choice(["errors", "invalid"]),
+    default=None,
+    help="With --resume: re-ask only the calls that failed (errors: HTTP errors after retries) or whose "
+    "replies failed to parse (invalid); every other call replays from the cache.",
+)
+@click.option(
     "--cache",
     "cache_policy",
     type=click.Choice(CACHE_POLICIES),
@@ -215,6 +230,8 @@ def eval_command(
     dry_run: bool,
     estimate_from: str | None,
     resume_dir: str | None,
+    epochs: int,
+    retry: str | None,
     cache_policy: str | None,
     cache_dir: str | None,
     cache_file: str | None,
@@ -289,6 +306,7 @@ def eval_command(
         EvalOptions,
         TooManyInvalidAnswers,
         logs_above_progress_bar,
+        run_epochs,
         run_evaluation,
     )
     from ..vlm import CacheMissError, RequestLimits, VLMUnrecoverableError
@@ -311,6 +329,7 @@ def eval_command(
         episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
         estimate_from=estimate_from,
         dry_run=dry_run,
+        retry=retry,
     )
     run_dir = (
         Path(resume_dir)
@@ -319,19 +338,23 @@ def eval_command(
         if out_dir
         else _default_run_dir(dataset, config.vlm.model)
     )
+    run_arguments = {
+        "command_line": sys.argv,
+        "resume": resume_dir is not None,
+        "announce": lambda estimate: click.echo("\n".join(estimate.table()) if dry_run else estimate.line()),
+    }
+    across: dict = {}
     try:
-        with logs_above_progress_bar():
-            outcome = run_evaluation(
-                dataset,
-                run_dir,
-                config,
-                options,
-                command_line=sys.argv,
-                resume=resume_dir is not None,
-                announce=lambda estimate: click.echo(
-                    "\n".join(estimate.table()) if dry_run else estimate.line()
-                ),
+        if epochs > 1 and resume_dir is not None:
+            raise EvalInputError(
+                "--epochs starts a run: resume each epoch's folder (OUT/epochs/k) on its own"
             )
+        with logs_above_progress_bar():
+            if epochs > 1:
+                outcomes, across = run_epochs(dataset, run_dir, config, options, epochs, **run_arguments)
+                outcome = outcomes[-1] if not across else outcomes[0]
+            else:
+                outcome = run_evaluation(dataset, run_dir, config, options, **run_arguments)
     except (ConfigError, DatasetError, EvalInputError, RecordError) as error:
         click.echo(f"error: {error}", err=True)
         sys.exit(EXIT_BAD_INPUT)
@@ -388,6 +411,12 @@ def eval_command(
         f"VLM calls {vlm['calls']} (requests {vlm['requests']}, cache hits {vlm['cache_hits']})  "
         f"cost ${vlm['cost_usd']:.4f} (paid ${outcome.paid_usd:.4f})"
     )
+    if overall.get("vlm_error_subtasks"):
+        click.echo(
+            f"  {overall['vlm_error_subtasks']} subtasks ended by a VLM error; SR without them "
+            f"{overall['sr_without_vlm_errors'] or 0:.3f} "
+            f"(--resume {outcome.run_dir} --retry errors re-asks them)"
+        )
     for goal_type, figures in outcome.summary["by_goal_type"].items():
         click.echo(
             f"  {goal_type:<12} SR {figures['sr'] or 0:.3f}  SPL {figures['spl'] or 0:.3f}  "
@@ -403,6 +432,15 @@ def eval_command(
         )
         for episode_id, problem in outcome.skipped_episodes.items():
             click.echo(f"  {episode_id}: {problem}", err=True)
+    for epoch in across.get("epochs", []):
+        figures = f"SR {epoch['sr']:.3f}  SPL {epoch['spl']:.3f}"
+        click.echo(f"  epoch {epoch['epoch']:<3} {figures}  ({epoch['run_dir']})")
+    for figure, statistics in across.get("across", {}).items():
+        low, high = statistics["interval"]
+        click.echo(
+            f"  {figure.upper()} over {statistics['epochs']} epochs: mean {statistics['mean']:.3f}  "
+            f"std {statistics['std']:.3f}  {statistics['confidence']:.0%} interval [{low:.3f}, {high:.3f}]"
+        )
     if outcome.failed_episodes:
         click.echo(f"failed episodes: {', '.join(outcome.failed_episodes)}", err=True)
         for episode_id, error in first_errors(outcome.run_dir, outcome.failed_episodes).items():

@@ -27,10 +27,12 @@ from ._diagnostics import (
     verify_cell,
     verify_diagnostics,
 )
-from ._failures import FAILURE_KINDS, failure_counts, failure_kind
+from ._failures import FAILURE_KINDS, failure_counts, failure_kind, is_vlm_error
 from ._metrics import (
+    EPOCH_FIGURES,
     SR_THRESHOLDS,
     MetricError,
+    across_epochs,
     check_geodesic_bound,
     check_path_invariants,
     check_recorded_scores,
@@ -117,6 +119,7 @@ __all__ = [
     "FAILURE_KINDS",
     "failure_counts",
     "failure_kind",
+    "is_vlm_error",
     "CallTruth",
     "NONDETERMINISTIC_DECISION_FIELDS",
     "NONDETERMINISTIC_RESULT_COLUMNS",
@@ -167,6 +170,8 @@ __all__ = [
     "subtask_anchor",
     "success_rate",
     "summarize",
+    "EPOCH_FIGURES",
+    "across_epochs",
     "threshold_key",
     "to_json",
     "vlm_totals",

@@ -46,7 +46,7 @@ def failure_kind(result: SubtaskResult) -> str | None:
     if result.success:
         return None
     if result.error is not None:
-        return "vlm_error" if _vlm_error(result) else "error"
+        return "vlm_error" if is_vlm_error(result) else "error"
     if result.fallbacks > 0:
         return "invalid_answer"
     if result.stopped:
@@ -60,8 +60,11 @@ def failure_kind(result: SubtaskResult) -> str | None:
     return "not_chosen"
 
 
-def _vlm_error(result: SubtaskResult) -> bool:
-    """The error came from a VLM call: its ``error_source``, else (older runs) its message's type."""
+def is_vlm_error(result: SubtaskResult) -> bool:
+    """The subtask ended on an error from a VLM call: its ``error_source``, else (older runs) its message's
+    type."""
+    if not result.error:
+        return False
     if result.error_source is not None:
         return result.error_source == "vlm"
     message = result.error or ""

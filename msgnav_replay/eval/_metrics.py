@@ -21,7 +21,7 @@ import numpy as np
 from ..config import SUCCESS_RULES, SuccessRule
 from ..dataset import GOAL_TYPES
 from ._diagnostics import template_diagnostics
-from ._failures import failure_counts, failure_kind
+from ._failures import failure_counts, failure_kind, is_vlm_error
 from ._records import DecisionRecord, SubtaskResult
 
 SR_THRESHOLDS = (0.25, 0.35, 0.45, 0.55, 0.65, 0.75, 0.85, 1.0)
@@ -331,6 +331,9 @@ def summarize(
     }
     overall = navigation_metrics(results, success_distance, thresholds, rule=rule)
     overall["episodes"] = len({r.episode_id for r in results})
+    answered = [r for r in results if not is_vlm_error(r)]
+    overall["vlm_error_subtasks"] = len(results) - len(answered)
+    overall["sr_without_vlm_errors"] = sum(r.success for r in answered) / len(answered) if answered else None
     regret = weighted_frontier_regret(results)
     return {
         "format": SUMMARY_FORMAT,
@@ -359,3 +362,27 @@ def summarize(
 def deterministic_summary(summary: dict[str, Any]) -> dict[str, Any]:
     """The summary without its nondeterministic ``timing`` figures: equal across identical re-runs."""
     return {key: value for key, value in summary.items() if key != "timing"}
+
+
+EPOCH_FIGURES = ("sr", "spl")
+"""The overall figures ``eval --epochs`` reports across epochs."""
+
+
+def across_epochs(values: Sequence[float], confidence: float = 0.95) -> dict[str, Any]:
+    """Mean, sample standard deviation s (ddof 1) and the Student-t interval mean -/+ t_{(1+c)/2, n-1} *
+    s / sqrt(n) of one figure over n epochs (s and the interval None for one epoch)."""
+    from scipy import stats
+
+    n = len(values)
+    mean_value = float(np.mean(values)) if n else None
+    if n < 2:
+        return {"epochs": n, "mean": mean_value, "std": None, "interval": None, "confidence": confidence}
+    std = float(np.std(values, ddof=1))
+    half = float(stats.t.ppf((1 + confidence) / 2, n - 1)) * std / math.sqrt(n)
+    return {
+        "epochs": n,
+        "mean": mean_value,
+        "std": std,
+        "interval": [mean_value - half, mean_value + half],
+        "confidence": confidence,
+    }

@@ -10,7 +10,7 @@ from ._ground_truth import target_object_ids
 from ._logs import logs_above_progress_bar
 from ._replay_cache import ReplayCache, open_replay_cache, replay_cache_folder
 from ._route import episode_routes, route_stations, subtask_route
-from ._run import EvalInputError, EvalOptions, RunOutcome, TooManyInvalidAnswers, run_evaluation
+from ._run import EvalInputError, EvalOptions, RunOutcome, TooManyInvalidAnswers, run_epochs, run_evaluation
 from ._workers import EpisodeFailure
 from ._world import ReplayWorld, graph_builder, resolve_admission, resolve_rooms, views_of_last_stations
 
@@ -34,6 +34,7 @@ __all__ = [
     "resolve_admission",
     "resolve_rooms",
     "route_stations",
+    "run_epochs",
     "run_evaluation",
     "subtask_route",
     "target_object_ids",

@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import importlib.metadata
 import importlib.util
+import json
 import re
 import shutil
 import subprocess
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from ..config import MSGNavConfig, ReplayMode, config_from_dict
 from ..dataset import Dataset, DatasetError, Episode, check_replay_images, count_replay_images
-from ..eval import EpisodeRecord, RunFolder, write_report
+from ..eval import EPOCH_FIGURES, EpisodeRecord, RunFolder, across_epochs, is_vlm_error, write_report
 from ..perception import perception_source
 from ..processes import available_cores, resolve_parallelism
 from ..questions import check_question_templates
@@ -63,6 +64,7 @@ from ._workers import RunSetup, SubtaskDone, long_lived_objects_frozen
 from ._world import resolve_admission, resolve_rooms
 
 ExecutorKind = Literal["local", "ray"]
+RetryKind = Literal["errors", "invalid"]
 
 TOOL_DISTRIBUTION = "msgnav-replay"
 """The installed distribution of this package: its metadata lists the packages a manifest records."""
@@ -152,6 +154,10 @@ class EvalOptions:
     (:mod:`._estimate`); None: the routes' stations."""
     dry_run: bool = False
     """Estimate, check and stop: nothing is asked or written."""
+    retry: RetryKind | None = None
+    """With ``resume``: replay only the episodes with calls that failed (``errors``: HTTP errors after
+    retries) or whose replies failed to parse (``invalid``, those replies asked again, not read from the
+    cache); every other call replays from the cache (:func:`retry_selection`)."""
 
 
 @dataclass(frozen=True)
@@ -418,6 +424,9 @@ def run_evaluation(
     """
     dataset = Dataset(dataset_path)
     folder = RunFolder(run_dir)
+    reask_keys: set[str] = set()
+    if options.retry is not None and not resume:
+        raise EvalInputError("--retry re-asks calls of a run: give the run with --resume RUN")
     if resume:
         manifest = folder.read_manifest()
         if not manifest:
@@ -439,6 +448,9 @@ def run_evaluation(
         check_with_progress(dataset, episodes, config, options)  # the same dataset (its hash) as before
         skipped = dict(manifest.get("skipped_episodes") or {})
         done = folder.completed_episodes(include_failed=False)
+        if options.retry is not None:
+            retried, reask_keys = retry_selection(folder.read_episodes(), options.retry)
+            done = {e.episode_id for e in episodes} - retried
         pending = [e for e in episodes if e.episode_id not in done]
         estimate = estimate_before_run(dataset, pending, config, options)
         if announce is not None:
@@ -480,9 +492,9 @@ def run_evaluation(
             | {"skipped_episodes": skipped}
         )
         paid_before = 0.0
+        done = set()
 
     UNRECOVERABLE_STREAK.reset()  # a new run's failures count from 0 (worker processes start at 0)
-    done = folder.completed_episodes(include_failed=False)  # a resumed run retries the failed episodes
     pending = longest_first([e for e in episodes if e.episode_id not in done], options.mode)
     total_subtasks = sum(len(e.subtasks) for e in episodes)
     progress = _progress_bar(options, total=total_subtasks, desc="subtasks", unit="subtask")
@@ -496,6 +508,7 @@ def run_evaluation(
         fail_fast=options.fail_fast,
         stop_after_errors=options.stop_after_errors,
         dataset_hash=folder.read_manifest()["dataset_hash"],
+        reask_keys=tuple(sorted(reask_keys)),
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
     guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
@@ -570,6 +583,64 @@ def run_evaluation(
     return RunOutcome(
         folder.path, summary, failed, paid_usd=status.paid_usd, estimate=estimate, skipped_episodes=skipped
     )
+
+
+EPOCHS_FILE = "epochs.json"
+
+
+def epoch_folder(run_dir: Path, epoch: int) -> Path:
+    """Where epoch ``epoch`` of ``eval --epochs`` goes: epoch 0 in the run folder itself, epoch k >= 1 in
+    its ``epochs/k``."""
+    return run_dir if epoch == 0 else run_dir / "epochs" / str(epoch)
+
+
+def run_epochs(
+    dataset_path: str | Path,
+    run_dir: str | Path,
+    config: MSGNavConfig,
+    options: EvalOptions,
+    epochs: int,
+    **run_arguments,
+) -> tuple[list[RunOutcome], dict]:
+    """``epochs`` runs of the evaluation, epoch k with ``vlm.epoch = k`` (its own replies: the epoch is in
+    the cache key from 1 on), each a complete run folder (:func:`epoch_folder`), then ``epochs.json`` in
+    ``run_dir``: per epoch its overall figures, and across epochs each of :data:`EPOCH_FIGURES`'s mean,
+    standard deviation and interval (``eval.across_epochs``). Each epoch is a whole replay: the navigation
+    is replayed again even where its decisions agree with epoch 0's, and only its VLM calls come from the
+    cache on a warm re-run. A stopped or interrupted epoch ends the loop."""
+    outcomes = []
+    for epoch in range(epochs):
+        epoch_config = config_from_dict(config.to_dict())
+        epoch_config.vlm.epoch = epoch
+        outcome = run_evaluation(
+            dataset_path, epoch_folder(Path(run_dir), epoch), epoch_config, options, **run_arguments
+        )
+        outcomes.append(outcome)
+        if outcome.interrupted or outcome.stopped or options.dry_run:
+            return outcomes, {}
+    per_epoch = [
+        {"epoch": k, "run_dir": str(o.run_dir), **{f: o.summary["overall"][f] for f in EPOCH_FIGURES}}
+        for k, o in enumerate(outcomes)
+    ]
+    report = {
+        "epochs": per_epoch,
+        "across": {f: across_epochs([e[f] for e in per_epoch]) for f in EPOCH_FIGURES},
+    }
+    (Path(run_dir) / EPOCHS_FILE).write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
+    return outcomes, report
+
+
+def retry_selection(records: Sequence[EpisodeRecord], kind: RetryKind) -> tuple[set[str], set[str]]:
+    """The episodes ``--retry kind`` replays and the reply-cache keys it asks again: ``errors``, the episodes
+    with a subtask ended by a VLM request that failed after its retries (never cached, so nothing to skip);
+    ``invalid``, the episodes with a call whose replies all failed to parse (its fallback was used, not a
+    refusal), and those replies' keys."""
+    if kind == "errors":
+        return {r.episode_id for r in records if any(is_vlm_error(s) for s in r.results)}, set()
+    invalid = [
+        d for r in records for d in r.decisions if not d.valid and d.raw_reply is not None and d.cache_keys
+    ]
+    return {d.episode_id for d in invalid}, {key for d in invalid for key in d.cache_keys}
 
 
 def estimate_before_run(

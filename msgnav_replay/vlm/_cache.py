@@ -131,8 +131,11 @@ def reply_cache_key(
     parameters: dict[str, Any],
     messages: list[dict[str, Any]],
     local_context: dict[str, Any] | None,
+    epoch: int = 0,
 ) -> str:
-    """sha256(canonical JSON of the material above). ``messages`` must already hold image hashes, not data."""
+    """sha256(canonical JSON of the material above). ``messages`` must already hold image hashes, not data.
+    ``epoch`` (a repeat of the run, ``eval --epochs``) is part of the material from 1 on: epoch 0's keys are
+    those of a run without repeats."""
     material = {
         "schema": KEY_SCHEMA,
         "model": model,
@@ -140,7 +143,7 @@ def reply_cache_key(
         "parameters": parameters,
         "messages": messages,
         "local_context": local_context,
-    }
+    } | ({"epoch": epoch} if epoch else {})
     return hashlib.sha256(canonical_json(material).encode("ascii")).hexdigest()
 
 
@@ -222,6 +225,8 @@ class ReplyCache:
         self._remote = store
         self._store: diskcache.Cache | None = None
         self.cassette = cassette
+        self.reask: frozenset[str] = frozenset()
+        """Keys looked up as misses (asked again; the new reply is stored over the old one)."""
 
     def _open(self) -> diskcache.Cache:
         if self._store is None:
@@ -241,14 +246,15 @@ class ReplyCache:
         """
         if self.policy in ("refresh", "off"):
             return None
-        if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
-            return recorded
-        stored = self._replies().get(key)
-        if stored is not None:
-            try:
-                return CachedReply.from_json(stored)
-            except (TypeError, ValueError):
-                pass
+        if key not in self.reask:
+            if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
+                return recorded
+            stored = self._replies().get(key)
+            if stored is not None:
+                try:
+                    return CachedReply.from_json(stored)
+                except (TypeError, ValueError):
+                    pass
         if self.policy == "read-only":
             raise self._miss(key, template, prompt) from None
         return None
