@@ -116,7 +116,7 @@ def test_oracle_names_targets_and_never_verifies_a_non_target(tmp_path):
     # the report lists each subtask's failure and the prompts' figures
     report = (tmp_path / "oracle" / "report.html").read_text()
     assert '<th class="t">failure</th>' in report and "target kept 100.0%" in report
-    assert all(f'>{r["failure"]}</span></td>' in report for r in rows if r["failure"])
+    assert all(f">{r['failure']}</span></td>" in report for r in rows if r["failure"])
 
 
 def test_a_model_that_rejects_every_candidate_shows_false_negatives(tmp_path, monkeypatch):
