@@ -21,7 +21,7 @@ from ..dataset import Dataset, DatasetError
 from ..processes import start_worker_server
 from ..questions import check_question_templates
 from ..templates import PromptError
-from ._options import config_options
+from ._options import PROMPTS_OPTION, config_options
 from ._prompts import print_template_problems
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
@@ -171,13 +171,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="A reply cassette (msgnav-replay cache export) read in front of the cache, never written; "
     "with --cache read-only a CI fixture.",
 )
-@click.option(
-    "--prompts",
-    "prompts_dir",
-    type=click.Path(file_okay=False, exists=True),
-    default=None,
-    help="A folder of templates overriding the bundled ones by file name.",
-)
+@PROMPTS_OPTION
 @config_options("vvd.radii=[0.5,1.0]")
 @click.option(
     "--graph",

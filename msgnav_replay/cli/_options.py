@@ -1,10 +1,19 @@
-"""Options shared by the commands that build a configuration (``eval``, ``graph``, ``prompts render``)."""
+"""Options shared by the commands that build a configuration (``eval``, ``graph``, ``prompts``)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
 import click
+
+PROMPTS_OPTION = click.option(
+    "--prompts",
+    "prompts_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A folder of templates overriding the bundled ones by file name.",
+)
+"""``--prompts DIR`` (``prompts_dir``): ``eval``'s and the ``prompts`` commands' template folder."""
 
 
 def config_options(example: str) -> Callable:

@@ -33,7 +33,7 @@ import click
 
 from ..config import DEFAULT_PROTOCOL, QUESTION_TEMPLATES, ConfigError, load_config
 from ..dataset import DatasetError
-from ._options import config_options
+from ._options import PROMPTS_OPTION, config_options
 
 
 @click.group()
@@ -41,13 +41,6 @@ def prompts() -> None:
     """Check, show and benchmark what MSGNav sends to the VLM."""
 
 
-PROMPTS_OPTION = click.option(
-    "--prompts",
-    "prompts_dir",
-    type=click.Path(file_okay=False, exists=True),
-    default=None,
-    help="A folder of templates overriding the bundled ones by file name.",
-)
 RECORDED_PER_TEMPLATE = 20
 """``prompts check --run``: the recorded variable sets rendered per template (the first calls)."""
 
