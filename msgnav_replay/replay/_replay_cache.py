@@ -37,6 +37,7 @@ import numpy as np
 from .. import __version__
 from ..graph import LiftedDetection, LiftedFrame
 from ..navigation import FrameContribution
+from ..vlm import NoPickleDisk
 
 KEY_SCHEMA = "msgnav-replay/replay-frame/1"
 """Part of every key: bump it when a cached kind of work changes its results."""
@@ -182,28 +183,12 @@ def _freeze(*arrays: np.ndarray | None) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- cache
-class _BytesOnlyDisk(diskcache.Disk):
-    """diskcache storage of ``str`` keys and ``bytes`` values only: nothing is ever pickled or unpickled."""
+class _BytesOnlyDisk(NoPickleDisk):
+    """The reply cache's storage rule for the replay cache: ``str`` keys and ``bytes`` values only."""
 
-    def put(self, key: Any) -> tuple[Any, bool]:
-        if type(key) is not str:
-            raise TypeError(f"replay cache keys must be str, got {type(key).__name__}")
-        return super().put(key)
-
-    def get(self, key: Any, raw: bool) -> Any:
-        if not raw:
-            raise ValueError("replay cache holds a pickled key; refusing to unpickle")
-        return super().get(key, raw)
-
-    def store(self, value: Any, read: bool, key: Any = diskcache.core.UNKNOWN) -> tuple[Any, ...]:
-        if type(value) is not bytes:
-            raise TypeError(f"replay cache values must be bytes, got {type(value).__name__}")
-        return super().store(value, read, key=key)
-
-    def fetch(self, mode: int, filename: str | None, value: Any, read: bool) -> Any:
-        if mode == diskcache.core.MODE_PICKLE:
-            raise ValueError("replay cache holds a pickled value; refusing to unpickle")
-        return super().fetch(mode, filename, value, read)
+    cache_name = "replay cache"
+    value_type = bytes
+    value_name = "bytes"
 
 
 def open_replay_store(directory: str | os.PathLike) -> diskcache.Cache:

@@ -73,27 +73,32 @@ class CacheMissError(LookupError):
         return CacheMissError, (*fields, self.episode_id, self.station_id)
 
 
-class _TextOnlyDisk(diskcache.Disk):
-    """diskcache storage that accepts only ``str`` keys and values: nothing is ever pickled or unpickled."""
+class NoPickleDisk(diskcache.Disk):
+    """diskcache storage of ``str`` keys and ``value_type`` values only: nothing is ever pickled or
+    unpickled. A cache names itself (``cache_name``) and its values (``value_name``) in the errors."""
+
+    cache_name = "reply cache"
+    value_type: type = str
+    value_name = "JSON text"
 
     def put(self, key: Any) -> tuple[Any, bool]:
         if type(key) is not str:
-            raise TypeError(f"reply cache keys must be str, got {type(key).__name__}")
+            raise TypeError(f"{self.cache_name} keys must be str, got {type(key).__name__}")
         return super().put(key)
 
     def get(self, key: Any, raw: bool) -> Any:
         if not raw:
-            raise ValueError("reply cache holds a pickled key; refusing to unpickle")
+            raise ValueError(f"{self.cache_name} holds a pickled key; refusing to unpickle")
         return super().get(key, raw)
 
     def store(self, value: Any, read: bool, key: Any = diskcache.core.UNKNOWN) -> tuple[Any, ...]:
-        if type(value) is not str:
-            raise TypeError(f"reply cache values must be JSON text, got {type(value).__name__}")
+        if type(value) is not self.value_type:
+            raise TypeError(f"{self.cache_name} values must be {self.value_name}, got {type(value).__name__}")
         return super().store(value, read, key=key)
 
     def fetch(self, mode: int, filename: str | None, value: Any, read: bool) -> Any:
         if mode == diskcache.core.MODE_PICKLE:
-            raise ValueError("reply cache holds a pickled value; refusing to unpickle")
+            raise ValueError(f"{self.cache_name} holds a pickled value; refusing to unpickle")
         return super().fetch(mode, filename, value, read)
 
 
@@ -198,7 +203,7 @@ class ReplyStore(Protocol):
 def open_reply_store(directory: str | os.PathLike) -> diskcache.Cache:
     """The diskcache folder of a reply cache (text keys and values only)."""
     try:
-        return diskcache.Cache(str(directory), disk=_TextOnlyDisk)
+        return diskcache.Cache(str(directory), disk=NoPickleDisk)
     except OSError as error:
         raise OSError(f"cannot open VLM cache {directory}: {error}") from None
 
