@@ -29,17 +29,22 @@ def _children_cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def median_seconds(arguments: list[str], repeats: int, expected_code: int) -> tuple[float, float]:
+def median_seconds(
+    arguments: list[str], repeats: int, expected_code: int, expected_text: str = ""
+) -> tuple[float, float]:
     """Median wall and CPU time of ``msgnav-replay ARGUMENTS`` over ``repeats`` runs, each checked to exit
-    ``expected_code``."""
+    ``expected_code`` with ``expected_text`` in its output."""
     walls, cpus = [], []
     for _ in range(repeats):
         start, cpu_start = time.perf_counter(), _children_cpu_seconds()
         done = subprocess.run([str(COMMAND), *arguments], capture_output=True, text=True)
         walls.append(time.perf_counter() - start)
         cpus.append(_children_cpu_seconds() - cpu_start)
-        if done.returncode != expected_code:
-            raise SystemExit(f"msgnav-replay {' '.join(arguments)} exited {done.returncode}: {done.stderr}")
+        if done.returncode != expected_code or expected_text not in done.stdout + done.stderr:
+            raise SystemExit(
+                f"msgnav-replay {' '.join(arguments)}: exit {done.returncode}, expected {expected_code}: "
+                f"{done.stderr}"
+            )
     return statistics.median(walls), statistics.median(cpus)
 
 

@@ -16,15 +16,11 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
-import resource
-import statistics
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-COMMAND = Path(sys.executable).parent / "msgnav-replay"
+from cli_errors import median_seconds  # benchmarks/ is on the path of a script run from it
+
 POINTER = (
     "version https://git-lfs.github.com/spec/v1\n"
     "oid sha256:4d7a214614ab2935c943f9e0ff69d22eadbb8f32b1258daaa5e2ca24d17e2393\n"
@@ -32,27 +28,6 @@ POINTER = (
 )
 HASH = "TEEsavR23oF"
 SCAN = "scene0000_00"
-
-
-def _children_cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
-
-
-def median_seconds(
-    arguments: list[str], repeats: int, expected_code: int, expected_text: str
-) -> tuple[float, float]:
-    """Median wall and CPU time of ``msgnav-replay ARGUMENTS``, each run checked to exit ``expected_code``
-    with ``expected_text`` in its output."""
-    walls, cpus = [], []
-    for _ in range(repeats):
-        start, cpu_start = time.perf_counter(), _children_cpu_seconds()
-        done = subprocess.run([str(COMMAND), *arguments], capture_output=True, text=True)
-        walls.append(time.perf_counter() - start)
-        cpus.append(_children_cpu_seconds() - cpu_start)
-        if done.returncode != expected_code or expected_text not in done.stdout + done.stderr:
-            raise SystemExit(f"{arguments}: exit {done.returncode}, expected {expected_code}: {done.stderr}")
-    return statistics.median(walls), statistics.median(cpus)
 
 
 def cases(root: Path) -> dict[str, tuple[list[str], Path]]:
