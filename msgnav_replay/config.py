@@ -464,8 +464,10 @@ class MSGNavConfig:
     replay_cache: bool = True
     """Reuse the work that does not depend on the VLM's replies (a frame's lifted detections, its part of the
     explored map, the ground truth it shows): computed once per run in memory and kept on disk beside the
-    reply cache for later runs (``replay/`` in its folder; ``cache stats``, ``cache prune --replay``).
-    Results are identical either way; false computes everything every time."""
+    reply cache for later runs (``replay/`` in its folder; ``cache stats``, ``cache prune --replay``); and a
+    whole episode read back from there when its code, configuration, templates, dataset and every reply it
+    read are those of a run before (the episode memo, ``replay._episode_memo``). Results are identical
+    either way; false computes everything every time."""
     protocol: Name = DEFAULT_PROTOCOL
     """The name of the protocol profile the configuration was built from (``--protocol NAME`` loads
     ``configs/NAME.toml``, which sets it); recorded in the manifest, the summary and the report."""

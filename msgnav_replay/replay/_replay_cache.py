@@ -240,6 +240,17 @@ class ReplayCache:
                 self._memory.popitem(last=False)
         return value
 
+    def read(self, key: str) -> bytes | None:
+        """The bytes stored on disk under ``key`` (None: none, or no disk folder); not kept in memory."""
+        disk = self._disk()
+        return None if disk is None else disk.get(key)
+
+    def write(self, key: str, blob: bytes) -> None:
+        """Store ``blob`` on disk under ``key`` (nothing without a disk folder)."""
+        disk = self._disk()
+        if disk is not None:
+            disk.set(key, blob, tag=int(time.time()))
+
     def _existing_disk(self) -> diskcache.Cache | None:
         """The disk folder if there is one already (statistics and pruning create none)."""
         return self._disk() if self.directory is not None and self.directory.is_dir() else None

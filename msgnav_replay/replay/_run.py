@@ -230,6 +230,14 @@ def recorded_packages(distribution: str = TOOL_DISTRIBUTION) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def template_hashes(config: MSGNavConfig) -> dict[str, str]:
+    """Each template's sha256 in the run's template folders (``prompts.templates_dir`` over the bundled)."""
+    return {
+        name: load_template_source(name, config.prompts).sha256
+        for name in available_templates(config.prompts)
+    }
+
+
 def package_versions() -> dict[str, str | None]:
     """Python's version and the installed version of each recorded package (None when it is missing)."""
     return {"python": sys.version.split()[0], **{n: _installed_version(n) for n in recorded_packages()}}
@@ -303,10 +311,7 @@ def build_manifest(
         "success_rule": config.scoring.success_rule,
         "protocol": config.protocol,
         "episode_ids": [e.episode_id for e in episodes],
-        "template_hashes": {
-            name: load_template_source(name, config.prompts).sha256
-            for name in available_templates(config.prompts)
-        },
+        "template_hashes": template_hashes(config),
         "model": config.vlm.model,
         "api_base": config.vlm.api_base,
         "generation": {
@@ -509,6 +514,8 @@ def run_evaluation(
         stop_after_errors=options.stop_after_errors,
         dataset_hash=folder.read_manifest()["dataset_hash"],
         reask_keys=tuple(sorted(reask_keys)),
+        template_hashes=template_hashes(config),
+        packages=package_versions(),
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
     guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)

@@ -23,7 +23,7 @@ import os
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any
 
@@ -44,6 +44,7 @@ from ..vlm import (
     stop_after_unrecoverable,
 )
 from ._episode import EpisodeReplay
+from ._episode_memo import EpisodeMemo, code_digest, collecting, episode_memo_key, memo_applies
 from ._recording import ImageStore
 from ._replay_cache import open_replay_cache
 
@@ -93,6 +94,10 @@ class RunSetup:
     """The dataset's content hash (the manifest's), part of the replay cache's keys."""
     reask_keys: tuple[str, ...] = ()
     """Reply-cache keys asked again rather than read from the cache (``--retry invalid``)."""
+    template_hashes: dict[str, str] = field(default_factory=dict)
+    """Each template's sha256 (the manifest's), part of the episode memo's key."""
+    packages: dict[str, str | None] = field(default_factory=dict)
+    """The installed libraries' versions (the manifest's), part of the episode memo's key."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -199,27 +204,49 @@ class EpisodeWorker:
             cache.reask = frozenset(self.setup.reask_keys)
         return cache
 
+    def memo(self, episode_id: str, cache: ReplyCache | None) -> EpisodeMemo | None:
+        """The episode's memo in the replay cache (``_episode_memo``); None where it does not apply."""
+        if not memo_applies(cache, self.replay_cache, self.setup.reask_keys):
+            return None
+        key = episode_memo_key(
+            config=self.setup.config,
+            mode=self.setup.mode,
+            dataset_hash=self.setup.dataset_hash,
+            episode_id=episode_id,
+            template_hashes=self.setup.template_hashes,
+            code=code_digest(self.config.perception.plugin),
+            packages=self.setup.packages,
+        )
+        return EpisodeMemo(self.replay_cache, key)
+
     def run(
         self, episode_id: str, on_subtask: Callable[[SubtaskResult], object] | None = None
     ) -> EpisodeOutcome:
         """Replay one episode (see the module docstring for what comes back), each subtask's result passed
-        to ``on_subtask`` as it finishes."""
+        to ``on_subtask`` as it finishes; read back from its memo where nothing it depends on changed."""
         dataset = self.dataset()
         episode = next(e for e in dataset.episodes if e.episode_id == episode_id)
         cache = self.open_cache()
         try:
+            memo = self.memo(episode_id, cache)
+            if memo is not None and (kept := memo.read_back(cache, self.store_image, on_subtask)) is not None:
+                return kept
+            images: dict[str, bytes] = {}
             replay = EpisodeReplay(
                 dataset,
                 episode,
                 self.config,
                 mode=self.setup.mode,
                 cache=cache,
-                store_image=self.store_image,
+                store_image=collecting(self.store_image, images),
                 ledger=self.ledger,
                 replay_cache=self.replay_cache,
                 dataset_hash=self.setup.dataset_hash,
             )
-            return replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
+            record = replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
+            if memo is not None:
+                memo.keep(record, cache, images)
+            return record
         except CostLimitReached as stop:
             return EpisodeStopped(episode_id, str(stop))
         except (VLMUnrecoverableError, CacheMissError) as error:

@@ -123,6 +123,11 @@ class CachedReply:
     def from_json(cls, text: str) -> CachedReply:
         return cls(**json.loads(text))
 
+    def digest(self) -> str:
+        """sha256 of the canonical JSON of every field but ``created``: what a call reads from the reply."""
+        fields = {k: v for k, v in asdict(self).items() if k != "created"}
+        return hashlib.sha256(canonical_json(fields).encode("ascii")).hexdigest()
+
 
 def canonical_json(value: Any) -> str:
     """Sorted keys, no whitespace, ASCII: the same value always gives the same text."""
@@ -263,6 +268,21 @@ class ReplyCache:
         if self.policy == "read-only":
             raise self._miss(key, template, prompt) from None
         return None
+
+    def peek(self, key: str) -> CachedReply | None:
+        """The reply a call of ``key`` would read (cassette, else folder) without raising on a miss; None
+        under ``refresh`` and ``off``, for a re-asked key and for a miss."""
+        if self.policy in ("refresh", "off") or key in self.reask:
+            return None
+        if self.cassette is not None and (recorded := self.cassette.get(key)) is not None:
+            return recorded
+        if self._remote is None and not self.directory.is_dir():
+            return None
+        stored = self._replies().get(key)
+        try:
+            return None if stored is None else CachedReply.from_json(stored)
+        except (TypeError, ValueError):
+            return None
 
     def holds(self, key: str) -> bool:
         """Whether the cassette or the folder has a reply for ``key`` (whatever the policy; a folder not
