@@ -8,7 +8,8 @@ cache folder under a temporary one:
     cold        --set replay_cache=false, empty reply cache      (every reply asked, every frame worked)
     cached      --set replay_cache=false, that reply cache again (no reply asked, every frame worked)
     cold_reuse  replay cache on, empty caches                    (frames worked once per run)
-    cached_reuse  replay cache on, both caches filled            (nothing asked, nothing worked again)
+    cached_reuse  replay cache on, both caches filled            (nothing asked: every episode read back
+                                                                  from its memo, ``replay._episode_memo``)
 
 and, with ``--baseline COMMAND`` (another checkout's ``msgnav-replay``, e.g. the main branch's), that
 command's cold run of the ``two`` case. The four runs' results must be identical (``results.parquet``
