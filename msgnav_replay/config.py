@@ -37,6 +37,20 @@ from pydantic import BeforeValidator, ConfigDict, ValidationError
 from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from .entry_points import PERCEPTION_GROUP, PluginError, load_plugin
+from .names import (  # noqa: F401 (re-exported: the package reads its vocabularies from here)
+    CACHE_POLICIES,
+    DEFAULT_PROTOCOL,
+    DEFAULT_STOP_AFTER,
+    GRAPH_VARIANTS,
+    QUESTION_TEMPLATES,
+    REPLAY_MODES,
+    SUCCESS_RULES,
+    CachePolicy,
+    GraphVariant,
+    QuestionTemplate,
+    ReplayMode,
+    SuccessRule,
+)
 
 SECTION_RULES = ConfigDict(
     strict=True, extra="forbid", validate_assignment=True, use_attribute_docstrings=True
@@ -82,37 +96,6 @@ Lengths = Annotated[tuple[Positive, ...], BeforeValidator(_list_as_tuple), MinLe
 """One or more lengths, each > 0, also set by a JSON or TOML list."""
 Names = Annotated[tuple[Name, ...], BeforeValidator(_list_as_tuple), MinLen(1)]
 """One or more names, also set by a JSON or TOML list."""
-
-GraphVariant = Literal["m3dsg", "node-only", "text"]
-"""Scene-graph variants (paper Table 4): image edges, no edges, text relations."""
-GRAPH_VARIANTS: tuple[str, ...] = typing.get_args(GraphVariant)
-
-QuestionTemplate = Literal["kss_select", "find_target", "explore_frontier", "verify"]
-"""MSGNav's four VLM questions (supplementary prompts 1-4), each a template ``prompts/<name>.j2``."""
-QUESTION_TEMPLATES: tuple[str, ...] = typing.get_args(QuestionTemplate)
-
-ReplayMode = Literal["route", "explore"]
-"""How the agent moves over a dataset (DESIGN.md section 4): along the recorded routes, or by its own
-decisions over the nav graph."""
-REPLAY_MODES: tuple[str, ...] = typing.get_args(ReplayMode)
-
-CachePolicy = Literal["read-write", "read-only", "refresh", "off"]
-"""Reply-cache policies (see ``VLMConfig.cache_policy``)."""
-CACHE_POLICIES: tuple[str, ...] = typing.get_args(CachePolicy)
-
-SuccessRule = Literal["stop", "any-stop"]
-"""When a subtask succeeds (``ScoringConfig.success_rule``): ``stop``, the agent stopped (STOP) within the
-success distance, as GOAT-Bench and Habitat score; ``any-stop``, the distance where the subtask ended is
-within it, STOP or not (a route or step budget that runs out near the goal counts), as MSGNav's public code
-scores."""
-SUCCESS_RULES: tuple[str, ...] = typing.get_args(SuccessRule)
-
-DEFAULT_PROTOCOL = "default"
-"""The protocol profile a run without ``--protocol`` is made under (``configs/default.toml``)."""
-
-DEFAULT_STOP_AFTER = 3
-"""VLM requests failing in a row in a way retrying cannot mend that stop a run (``--stop-after-errors``)."""
-
 
 RoomSource = Literal["observed", "ground-truth", "none"]
 """Where the rooms of the graph's objects (and of the prompts) come from (``PerceptionConfig.rooms``)."""

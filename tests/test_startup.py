@@ -21,22 +21,25 @@ from msgnav_replay.cli import COMMANDS, main
 
 HEAVY = ("litellm", "openai", "httpx", "torch", "open3d", "ray")
 
-IMPORTED_AFTER = f"""
-HEAVY = {HEAVY!r}
+IMPORTED_AFTER = """
 import json, sys
+WATCHED = json.loads(sys.argv.pop(1))
 from msgnav_replay.cli import main
 try:
     main(sys.argv[1:], prog_name="msgnav-replay")
 except SystemExit as exit_request:
     code = exit_request.code
-print(json.dumps({{"code": code, "heavy": sorted(m for m in HEAVY if m in sys.modules)}}))
+print(json.dumps({"code": code, "heavy": sorted(m for m in WATCHED if m in sys.modules)}))
 """
 
 
-def imported_by(*args: str) -> dict:
-    """Exit code and the heavy modules loaded by ``msgnav-replay ARGS`` run in a fresh interpreter."""
+def imported_by(*args: str, watched: tuple[str, ...] = HEAVY) -> dict:
+    """Exit code and the ``watched`` modules loaded by ``msgnav-replay ARGS`` run in a fresh interpreter."""
     done = subprocess.run(
-        [sys.executable, "-c", IMPORTED_AFTER, *args], capture_output=True, text=True, check=True
+        [sys.executable, "-c", IMPORTED_AFTER, json.dumps(watched), *args],
+        capture_output=True,
+        text=True,
+        check=True,
     )
     return json.loads(done.stdout.splitlines()[-1])
 
@@ -53,6 +56,21 @@ def imported_by(*args: str) -> dict:
 )
 def test_help_and_mistakes_import_no_model_library(args, code):
     assert imported_by(*args) == {"code": code, "heavy": []}
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("eval", "/nonexistent/dataset"),
+        ("compare", "/nonexistent/a", "/nonexistent/b"),
+        ("report", "/nonexistent/run"),
+        ("score", "/nonexistent/run"),
+        ("graph", "/nonexistent/dataset"),
+        ("prompts", "bench", "/nonexistent/run", "--template", "verify"),
+    ],
+)
+def test_a_missing_input_answers_before_numpy_or_pydantic(args):
+    assert imported_by(*args, watched=("numpy", "pydantic", "pyarrow")) == {"code": 2, "heavy": []}
 
 
 def test_the_command_listing_shows_each_commands_own_first_sentence():

@@ -8,21 +8,9 @@ from pathlib import Path
 
 import click
 
-from ..config import (
-    CACHE_POLICIES,
-    DEFAULT_PROTOCOL,
-    DEFAULT_STOP_AFTER,
-    GRAPH_VARIANTS,
-    REPLAY_MODES,
-    ConfigError,
-    load_config,
-)
-from ..dataset import Dataset, DatasetError
-from ..processes import start_worker_server
-from ..questions import check_question_templates
-from ..templates import PromptError
+from ..errors import DatasetError, check_dataset_folder
+from ..names import CACHE_POLICIES, DEFAULT_PROTOCOL, DEFAULT_STOP_AFTER, GRAPH_VARIANTS, REPLAY_MODES
 from ._options import PROMPTS_OPTION, config_options
-from ._prompts import print_template_problems
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
@@ -271,7 +259,17 @@ def eval_command(
     ):
         if flag:
             flags.append((key, False))
-    try:  # options and paths first: the replay's imports (torch, litellm, open3d) take seconds
+    try:  # the dataset folder before any import: pydantic and numpy alone take half a second
+        check_dataset_folder(dataset)
+    except DatasetError as error:
+        click.echo(f"error: {error}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    from ..config import ConfigError, load_config
+    from ..dataset import Dataset
+    from ..processes import start_worker_server
+    from ..templates import PromptError
+
+    try:  # options and paths next: the replay's imports (torch, litellm, open3d) take seconds
         if resume_dir is not None and (flags or overrides or config_file or protocol):
             raise ConfigError(
                 "--resume continues a run with its recorded configuration: drop the configuration options"
@@ -446,6 +444,10 @@ def eval_command(
 def check_templates(config) -> None:
     """``prompts check`` on the templates the run will use: warnings printed, an error raised as
     PromptError (exit 2 before any request)."""
+    from ..questions import check_question_templates
+    from ..templates import PromptError
+    from ._prompts import print_template_problems
+
     problems = check_question_templates(config.prompts)
     if print_template_problems(problems):
         errors = sum(p.severity == "error" for p in problems)

@@ -8,8 +8,7 @@ import logging
 
 import click
 
-from ..config import DEFAULT_PROTOCOL, GRAPH_VARIANTS, ConfigError, load_config
-from ..dataset import DatasetError
+from ..names import DEFAULT_PROTOCOL, GRAPH_VARIANTS
 from ._options import config_options
 
 
@@ -59,7 +58,8 @@ def graph(
     as_json: bool,
 ) -> None:
     """Build the scene graph of a scene of DATASET over a replay and print its statistics."""
-    from ..dataset import Dataset
+    from ..config import ConfigError, load_config
+    from ..dataset import Dataset, DatasetError
     from ..graph import (
         association_quality,
         count_instance_views,

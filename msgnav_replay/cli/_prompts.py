@@ -31,8 +31,7 @@ from pathlib import Path
 
 import click
 
-from ..config import DEFAULT_PROTOCOL, QUESTION_TEMPLATES, ConfigError, load_config
-from ..dataset import DatasetError
+from ..names import DEFAULT_PROTOCOL, QUESTION_TEMPLATES
 from ._options import PROMPTS_OPTION, config_options
 
 
@@ -72,6 +71,7 @@ def check(
 ):
     """Check every question template before any request: syntax, undefined variables, render errors and
     output declarations, with file and line. Exit 0 (warnings only) or 2."""
+    from ..config import ConfigError, load_config
     from ..questions import check_question_templates
     from ..templates import PromptError
 
@@ -138,7 +138,7 @@ def bench(
 ) -> None:
     """Re-ask TEMPLATE over the calls RUN recorded (with --prompts' template, else the run's) and score
     the answers and the run's own against ground truth, paired per call. Exit 0, or 2 on bad input."""
-    from ..config import config_from_dict
+    from ..config import ConfigError, config_from_dict
     from ..eval import RecordError, RunFolder
     from ..questions import check_question_templates
     from ..templates import PromptError
@@ -262,6 +262,8 @@ def render(
     overrides: tuple[str, ...],
 ) -> None:
     """Render TEMPLATE for EPISODE's subtask at STATION of DATASET: print the text, write the images."""
+    from ..config import ConfigError, load_config
+    from ..dataset import DatasetError
     from ..perception import PerceptionError
     from ..replay import resolve_rooms
     from ..vlm import LocalProviderError, PromptError

@@ -1,34 +1,18 @@
-"""``msgnav-replay eval|score|report|compare``."""
+"""``msgnav-replay score|report|compare``. The run modules (pyarrow, numpy, pydantic) are imported in the
+commands' bodies: a usage error or a missing run folder answers before them."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from ..config import SUCCESS_RULES
-from ..dataset import DatasetError
-from ..eval import (
-    MetricError,
-    ProtocolMismatch,
-    RecordError,
-    RunComparison,
-    RunFolder,
-    compare_runs,
-    data_mismatch,
-    default_html_path,
-    format_comparison,
-    format_runs,
-    format_summary,
-    paired_json,
-    read_manifest,
-    rooms_line,
-    run_description,
-    write_comparison_html,
-    write_report,
-)
-from ..eval._runfolder import dumps_json
+from ..names import SUCCESS_RULES
+
+if TYPE_CHECKING:
+    from ..eval import RunComparison
 
 _RUN_DIR = click.Path(exists=True, file_okay=False, path_type=Path)
 
@@ -41,6 +25,9 @@ class BadRunInput(click.ClickException):
 
 def _run_errors(action):
     """Run ``action()``: record problems exit 2, broken metric invariants exit 1, each as one line."""
+    from ..dataset import DatasetError
+    from ..eval import MetricError, RecordError
+
     try:
         return action()
     except (RecordError, DatasetError) as error:
@@ -75,6 +62,9 @@ def score(
 ) -> None:
     """Recompute the metrics of RUN_DIR from its own records (no VLM); writes nothing unless --write.
     Exit 1 when the run is incomplete (the figures then cover the finished subtasks only)."""
+    from ..eval import RunFolder, format_summary, rooms_line, run_description
+    from ..eval._runfolder import dumps_json
+
     folder = RunFolder(run_dir)
     results, decisions, summary = _run_errors(
         lambda: folder.score(success_distance=success_distance, success_rule=success_rule)
@@ -121,6 +111,8 @@ def score(
 )
 def report(run_dir: Path, dataset_path: Path | None, max_subtasks: int | None, out: Path | None) -> None:
     """Rebuild the report of RUN_DIR: report.html (the index) and its folder report/ (a page per episode)."""
+    from ..eval import write_report
+
     path = _run_errors(
         lambda: write_report(run_dir, out=out, dataset_path=dataset_path, max_subtasks=max_subtasks)
     )
@@ -173,6 +165,8 @@ def compare(
     Each run is compared with the first: what the runs vary, the paired differences, metric deltas, changed
     subtasks and their first differing decision. Runs on a different dataset or episode set are refused
     (exit 2) unless --allow-mismatch."""
+    from ..eval import compare_runs, default_html_path, format_comparison, format_runs, write_comparison_html
+
     mismatched = _protocol_check(run_a, runs, allow_mismatch)
     comparisons = [
         _run_errors(
@@ -199,6 +193,8 @@ def compare(
 def _protocol_check(run_a: Path, runs: tuple[Path, ...], allow_mismatch: bool) -> set[Path]:
     """Refuse (exit 2, one line) runs on other data than RUN_A's unless allowed; returns the runs that
     differ (then compared over the subtasks both hold). Reads the manifests only, so a refusal is quick."""
+    from ..eval import ProtocolMismatch, data_mismatch, read_manifest
+
     mismatched = set()
     try:
         base = read_manifest(run_a)
@@ -218,6 +214,8 @@ def _protocol_check(run_a: Path, runs: tuple[Path, ...], allow_mismatch: bool) -
 
 def _comparison_json(comparison: RunComparison) -> dict:
     """Metric deltas and changed subtasks as plain JSON (first differing call: index, reason, replies)."""
+    from ..eval import paired_json
+
     changes = []
     for change in comparison.changes:
         difference = change.first_difference

@@ -17,6 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..errors import check_dataset_folder
 from . import _schema as schema
 from ._lfs import reject_lfs_pointer
 from ._types import (
@@ -475,8 +476,7 @@ class Dataset:
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
-        if not self.root.is_dir():
-            raise DatasetError(self.root, "dataset folder not found")
+        check_dataset_folder(self.root)
         self.info = read_dataset_info(self.root)
         self._scenes: dict[str, Scene] = {}
 
