@@ -75,3 +75,36 @@ def test_an_eval_names_mode_perception_and_protocol_and_gives_both_success_rules
     ]  # route mode: no route length
     report = (out / "report.html").read_text()
     assert "protocol msgnav-code" in report
+
+
+def test_msgnav_code_verifies_on_the_views_of_the_last_stations_before_the_leg(tiny, tmp_path, monkeypatch):
+    # The public code verifies on the last 5 steps' views (verify_views = "recent", verify_steps = 5): each
+    # verify call's views are the current views of the stations the subtask stood at up to the call, oldest
+    # first, as that subtask's find_target calls showed them there (the same frames give the same JPEGs).
+    monkeypatch.setenv("MSGNAV_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "run"
+    args = ["eval", str(tiny.root), "--model", "local/oracle", "--protocol", "msgnav-code", "--out", str(out)]
+    small = ["--set", "perception.min_mask_pixels=4", "--set", "graph.dbscan_min_points=2"]
+    result = CliRunner().invoke(main, [*args, "--quiet", *small, "--set", "graph.min_points=2"])
+    assert result.exit_code == 0, result.output
+    decisions = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+
+    def views(call: dict) -> list[str]:
+        return [call["image_hashes"][view["index"] - 1] for view in call["variables"]["views"]]
+
+    verified = 0
+    for call in (d for d in decisions if d["template"] == "verify"):
+        before = [
+            d
+            for d in decisions
+            if d["template"] == "find_target"
+            and (d["episode_id"], d["subtask_index"]) == (call["episode_id"], call["subtask_index"])
+            and d["step"] <= call["step"]
+        ]
+        stations = list(dict.fromkeys(d["station_id"] for d in before))[-5:]
+        shown = {d["station_id"]: views(d) for d in before}
+        assert views(call) == [h for station in stations for h in shown[station]]
+        verified += 1
+    # tiny0-e1 verifies at its second station (route 2-1-0): the views of stations 2 and 1, 2 each
+    e1 = next(d for d in decisions if d["template"] == "verify" and d["episode_id"] == "tiny0-e1")
+    assert (e1["station_id"], len(views(e1))) == (1, 4) and verified == 3
