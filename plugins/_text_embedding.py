@@ -5,11 +5,15 @@ The texts every run embeds, the initial vocabulary (ScanNet-200) and the default
 table (``data/minilm_l6_v2_embeddings.npz``, written by ``python -m msgnav_plugins._text_embedding``), so a
 run whose texts are all in it never loads the model (about 5 s and 0.45 GB a process). Any other text is
 encoded on first use, alone: an embedding never depends on which texts were encoded with it (batching pads
-to the longest text, which moves the last digits), so tables, threads and processes agree.
+to the longest text, which moves the last digits), so tables, threads and processes agree. Each is kept in
+``embeddings/`` of the cache folder (``$MSGNAV_CACHE_DIR``, else the per-user one; diskcache, the vector's
+float32 bytes under the sha256 of the model, torch's version and the text), where the next process finds
+it: a re-run, ``prompts bench`` or another protocol's run embeds nothing it embedded before.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import threading
@@ -27,6 +31,10 @@ _model_lock = threading.Lock()
 _model: Any = None
 _embeddings: dict[str, np.ndarray] = {}
 _table_loaded = False
+_store: Any = None
+STORE_FOLDER = "embeddings"
+"""The folder of encoded texts inside the cache folder."""
+MODEL_ID = "all-MiniLM-L6-v2"
 
 
 def bundled_texts() -> list[str]:
@@ -75,13 +83,47 @@ def _load_table() -> None:
         _table_loaded = True
 
 
+def _embedding_store() -> Any:
+    """The diskcache of encoded texts (module docstring), opened once per process."""
+    global _store
+    if _store is None:
+        import diskcache
+
+        from msgnav_replay.vlm import resolve_cache_dir
+
+        _store = diskcache.Cache(str(resolve_cache_dir() / STORE_FOLDER))
+    return _store
+
+
+def store_key(text: str) -> str:
+    """sha256 of the model, torch's version and ``text``: what an encoding depends on."""
+    from importlib.metadata import version
+
+    material = f"{MODEL_ID}\0torch {version('torch')}\0{text}"
+    return hashlib.sha256(material.encode("utf-8")).hexdigest()
+
+
+def encode_stored(texts: Sequence[str]) -> list[np.ndarray]:
+    """Embeddings of ``texts`` from the store, the others encoded (:func:`encode_each`) and stored."""
+    store = _embedding_store()
+    found = {text: store.get(store_key(text)) for text in texts}
+    missing = [text for text, blob in found.items() if blob is None]
+    encoded = dict(zip(missing, encode_each(missing), strict=True)) if missing else {}
+    for text, vector in encoded.items():
+        store.set(store_key(text), np.asarray(vector, dtype=np.float32).tobytes())
+    return [
+        encoded[text] if text in encoded else np.frombuffer(found[text], dtype=np.float32).copy()
+        for text in texts
+    ]
+
+
 def embed(texts: Sequence[str]) -> np.ndarray:
-    """Unit-norm embeddings float32 [N, 384]: the shipped table's, else encoded once per process."""
+    """Unit-norm embeddings float32 [N, 384]: the shipped table's, else the store's, else encoded once."""
     with _model_lock:
         _load_table()
         missing = sorted({text for text in texts if text not in _embeddings})
     if missing:
-        vectors = encode_each(missing)
+        vectors = encode_stored(missing)
         with _model_lock:
             _embeddings.update(zip(missing, vectors, strict=True))
     with _model_lock:

@@ -4,6 +4,7 @@ encoded alone (its embedding does not depend on what it was asked with)."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -50,3 +51,20 @@ def test_a_text_outside_the_table_is_encoded_alone_and_kept_for_the_process():
         np.testing.assert_array_equal(vector, encode_each([text])[0])
     mixed = embed(["kitchen", new_texts[0]])
     np.testing.assert_array_equal(mixed, np.stack([vectors[texts.index("kitchen")], new_vectors[0]]))
+    stored = _text_embedding._embedding_store().get(_text_embedding.store_key(new_texts[0]))
+    np.testing.assert_array_equal(np.frombuffer(stored, np.float32), new_vectors[0])  # kept for the next
+
+
+def test_a_text_encoded_by_an_earlier_process_is_read_from_the_store_without_the_model(tmp_path):
+    # One process stores a vector for a text outside the table under $MSGNAV_CACHE_DIR/embeddings (a
+    # stand-in: 0, 1, ..., 383); a new process embeds the text from there and never loads the model.
+    text = "a stand-in text no process encodes"
+    store = "from msgnav_plugins import _text_embedding as e\nimport numpy as np\nimport sys\n"
+    written = (
+        store + f"e._embedding_store().set(e.store_key({text!r}), np.arange(384, dtype=np.float32).tobytes())"
+    )
+    read = store + f"v = e.embed([{text!r}])[0]\nprint(v.sum(), e._model is None, 'torch' in sys.modules)"
+    env = {**os.environ, "MSGNAV_CACHE_DIR": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", written], check=True, env=env)
+    done = subprocess.run([sys.executable, "-c", read], capture_output=True, text=True, check=True, env=env)
+    assert done.stdout.split() == [str(np.float32(383 * 384 / 2)), "True", "False"]  # sum of 0..383
