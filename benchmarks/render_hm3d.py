@@ -181,18 +181,27 @@ def build_meshes(
     return render, semantic, table
 
 
-def baseline_render(
+def reference_render(
     mesh: SceneMesh, render_mesh: TexturedMesh, camera: Camera
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The previous renderer, kept as the baseline: one ray cast of the whole view on the calling thread
-    and the exact numpy texture lookup (``shade_rgb``); RGB, z-depth (m, 0 = no hit) and instance ids of
-    the view's pixels, row-major."""
+    """The literal reference the renderer must match: one ray cast of the whole view on the calling thread,
+    the exact numpy texture lookup (``shade_rgb``), the depth in millimetres rounded as the renderer's
+    (z-depth t: floor(1000 t + 0.5), 0 for a miss or at ``MAX_DEPTH`` and beyond) and the hit triangle's
+    instance id (0 for a miss); uint8 RGB [H*W, 3], uint16 depth and instance ids [H*W], row-major."""
     hits = mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(camera_rays(camera)))
     triangle, distance = hits["primitive_ids"].numpy(), hits["t_hit"].numpy()
     rgb = shade_rgb(render_mesh, triangle, hits["primitive_uvs"].numpy())
     hit = np.isfinite(distance)
+    near = hit & (distance < MAX_DEPTH)
+    depth_mm = np.where(near, distance * np.float32(1000.0) + np.float32(0.5), np.float32(0.0))
     instances = np.where(hit, mesh.instance[np.where(hit, triangle, 0)], np.uint16(0))
-    return rgb, np.where(hit, distance, np.float32(0.0)), instances
+    return rgb, depth_mm.astype(np.uint16), instances
+
+
+RGB_TOLERANCE = (5, 1.0)
+"""(largest, mean) RGB difference from the reference allowed, in levels: the bilinear weights in 1/32 texel
+steps place a sample within 1/64 texel of the exact position, which moves a colour by at most 255 / 64
+(about 4) levels between two neighbouring texels, plus one of rounding."""
 
 
 def station_cameras(stations: int) -> list[Camera]:
@@ -207,6 +216,21 @@ def station_cameras(stations: int) -> list[Camera]:
     return cameras
 
 
+class Clock:
+    """Wall-clock and CPU seconds (all of the process's threads: the time on one core) of timed blocks."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = 0.0, 0.0
+
+    def __enter__(self) -> Clock:
+        self._wall, self._cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall += time.perf_counter() - self._wall
+        self.cpu += time.process_time() - self._cpu
+
+
 def write_view(submit, folder: Path, index: int, view) -> None:
     """The view's images as the pipeline writes them, each handed to ``submit(write, *args)``."""
     submit(write_jpeg, folder / f"{index}.jpg", view.rgb, 88)
@@ -214,25 +238,39 @@ def write_view(submit, folder: Path, index: int, view) -> None:
     submit(write_png, folder / f"{index}-instances.png", view.instances)
 
 
-def write_station_views(mesh: SceneMesh, cameras: list[Camera]) -> tuple[float, float]:
-    """Seconds to render and write every view, station by station, in turn: the writing on the render
-    thread, then by ImageWriter (encoders on threads of their own) while the next views render."""
-    serial_s, overlapped_s = 0.0, 0.0
+def write_station_views(mesh: SceneMesh, cameras: list[Camera]) -> tuple[Clock, Clock, Clock]:
+    """Clocks of rendering and writing every view, station by station, in turn: the writing on the render
+    thread, then by ImageWriter (encoders on threads of their own) while the next views render; and of the
+    writing alone (within the first)."""
+    serial, overlapped, writing = Clock(), Clock(), Clock()
     with tempfile.TemporaryDirectory(prefix="render_hm3d_") as name:
         folder = Path(name)
         for station in range(0, len(cameras), 7):
             views = cameras[station : station + 7]
-            start = time.perf_counter()
-            for index, camera in enumerate(views):
-                write_view(lambda write, *args: write(*args), folder, index, render(mesh, camera, MAX_DEPTH))
-            serial_s += time.perf_counter() - start
-            start = time.perf_counter()
-            writer = ImageWriter()
-            for index, camera in enumerate(views):
-                write_view(writer.submit, folder, index, render(mesh, camera, MAX_DEPTH))
-            writer.finish()
-            overlapped_s += time.perf_counter() - start
-    return serial_s, overlapped_s
+            with serial:
+                for index, camera in enumerate(views):
+                    view = render(mesh, camera, MAX_DEPTH)
+                    with writing:
+                        write_view(lambda write, *args: write(*args), folder, index, view)
+            with overlapped:
+                writer = ImageWriter()
+                for index, camera in enumerate(views):
+                    write_view(writer.submit, folder, index, render(mesh, camera, MAX_DEPTH))
+                writer.finish()
+    return serial, overlapped, writing
+
+
+def batched_cast_ratio(mesh: SceneMesh, cameras: list[Camera]) -> float:
+    """CPU time of one ray cast of all of a station's views over that of a cast per view (same rays)."""
+    one, each = Clock(), Clock()
+    for station in range(0, len(cameras), 7):
+        rays = [camera_rays(camera) for camera in cameras[station : station + 7]]
+        with one:
+            mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(np.concatenate(rays)))
+        with each:
+            for view_rays in rays:
+                mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(view_rays))
+    return one.cpu / each.cpu
 
 
 def main() -> None:
@@ -257,37 +295,43 @@ def main() -> None:
     triangles = len(render_mesh.triangles)
     cameras = station_cameras(args.stations)
     render(mesh, cameras[0], MAX_DEPTH)  # warm-up: pools, caches
-    baseline_render(mesh, render_mesh, cameras[0])
+    reference_render(mesh, render_mesh, cameras[0])
 
-    # Per camera, in turn: the renderer, the baseline, and the renderer's parts (one ray cast of the view,
+    # Per camera, in turn: the renderer, the reference, and the renderer's parts (one ray cast of the view,
     # the fast and the exact shading of its hits), so that a burst of load on the machine hits all alike.
-    render_s, baseline_s, cast_s, shading_s, exact_s = 0.0, 0.0, 0.0, 0.0, 0.0
-    hit_pixels, same_instances = 0, True
+    rendering, reference, cast, shading, exact = Clock(), Clock(), Clock(), Clock(), Clock()
+    hit_pixels, same_depth, same_instances, rgb_max, rgb_sum = 0, True, True, 0, 0
     for camera in cameras:
-        start = time.perf_counter()
-        view = render(mesh, camera, MAX_DEPTH)
-        render_s += time.perf_counter() - start
-        start = time.perf_counter()
-        _, _, baseline_instances = baseline_render(mesh, render_mesh, camera)
-        baseline_s += time.perf_counter() - start
+        with rendering:
+            view = render(mesh, camera, MAX_DEPTH)
+        with reference:
+            reference_rgb, reference_depth, reference_instances = reference_render(mesh, render_mesh, camera)
         hit_pixels += int((view.depth_mm > 0).sum())
-        same_instances &= bool(np.array_equal(view.instances.ravel(), baseline_instances))
-        start = time.perf_counter()
-        found = mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(camera_rays(camera)))
-        cast_s += time.perf_counter() - start
+        same_depth &= bool(np.array_equal(view.depth_mm.ravel(), reference_depth))
+        same_instances &= bool(np.array_equal(view.instances.ravel(), reference_instances))
+        difference = np.abs(view.rgb.reshape(-1, 3).astype(np.int16) - reference_rgb)
+        rgb_max, rgb_sum = max(rgb_max, int(difference.max())), rgb_sum + int(difference.sum())
+        with cast:
+            found = mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(camera_rays(camera)))
         primitive = np.minimum(found["primitive_ids"].numpy(), triangles).astype(np.intp)
         barycentric = found["primitive_uvs"].numpy()
-        start = time.perf_counter()
-        mesh.shading.shade(SimpleNamespace(triangle=primitive, barycentric=barycentric))
-        shading_s += time.perf_counter() - start
-        start = time.perf_counter()
-        shade_rgb(render_mesh, primitive, barycentric)
-        exact_s += time.perf_counter() - start
-    assert same_instances, "instance images differ from the baseline's"
-    serial_s, overlapped_s = write_station_views(mesh, cameras)
-
+        with shading:
+            mesh.shading.shade(SimpleNamespace(triangle=primitive, barycentric=barycentric))
+        with exact:
+            shade_rgb(render_mesh, primitive, barycentric)
     frames = len(cameras)
-    ms_per_frame = 1000.0 * render_s / frames
+    rgb_mean = rgb_sum / (frames * WIDTH * HEIGHT * 3)
+    assert same_depth, "depth images differ from the reference's"
+    assert same_instances, "instance images differ from the reference's"
+    assert rgb_max <= RGB_TOLERANCE[0] and rgb_mean < RGB_TOLERANCE[1], (
+        f"RGB differs from the reference's by up to {rgb_max} levels, {rgb_mean:.3f} on average"
+    )
+    batched = batched_cast_ratio(mesh, cameras)
+    serial, overlapped, writing = write_station_views(mesh, cameras)
+
+    def per_frame_ms(seconds: float) -> float:
+        return 1000.0 * seconds / frames
+
     peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"mesh: {triangles} triangles, {TEXTURES} textures of {TEXTURE_SIZE}^2, built in {build_s:.1f} s")
     print(
@@ -295,26 +339,38 @@ def main() -> None:
         f"{transfer_agreement:.4f} of the triangles with their own surface's id"
     )
     hit_share = hit_pixels / (frames * WIDTH * HEIGHT)
-    print(f"{frames} frames of {WIDTH}x{HEIGHT}: {ms_per_frame:.1f} ms each, {hit_share:.3f} of pixels hit")
     print(
-        f"baseline (one ray cast, exact numpy lookup): {1000.0 * baseline_s / frames:.1f} ms each "
-        f"({baseline_s / render_s:.2f}x the renderer's time)"
-    )
-    print(f"one ray cast of a view against the renderer's frame time: {cast_s / render_s:.2f}")
-    print(
-        f"shading one frame: {1000.0 * shading_s / frames:.1f} ms, exact numpy lookup "
-        f"{1000.0 * exact_s / frames:.1f} ms ({exact_s / shading_s:.1f}x)"
+        f"{frames} frames of {WIDTH}x{HEIGHT}: {per_frame_ms(rendering.wall):.1f} ms each "
+        f"({per_frame_ms(rendering.cpu):.1f} ms of CPU), {hit_share:.3f} of pixels hit"
     )
     print(
-        f"views rendered and written (JPEG, two PNGs): {frames / serial_s:.2f} frames/s with the writing "
-        f"on the render thread, {frames / overlapped_s:.2f} with ImageWriter's threads "
-        f"({serial_s / overlapped_s:.2f}x)"
+        f"reference (one ray cast, exact numpy lookup): {per_frame_ms(reference.wall):.1f} ms each "
+        f"({per_frame_ms(reference.cpu):.1f} ms of CPU; {reference.wall / rendering.wall:.2f}x the "
+        f"renderer's time); same depth and instance images, RGB within {rgb_max} levels "
+        f"({rgb_mean:.4f} on average)"
     )
     print(
-        f"RESULT render_fps_640={frames / render_s:.2f} baseline_fps_640={frames / baseline_s:.2f} "
-        f"speedup={baseline_s / render_s:.2f} triangles={triangles} ms_per_frame={ms_per_frame:.1f} "
-        f"written_fps_640={frames / overlapped_s:.2f} written_serial_fps_640={frames / serial_s:.2f} "
-        f"peak_rss_mb={peak_rss_mb:.0f}"
+        f"CPU per frame: ray cast {per_frame_ms(cast.cpu):.1f} ms, texture lookup "
+        f"{per_frame_ms(shading.cpu):.1f} ms (exact numpy lookup {per_frame_ms(exact.cpu):.1f} ms, "
+        f"{exact.cpu / shading.cpu:.1f}x), writing the images {per_frame_ms(writing.cpu):.1f} ms; "
+        f"one ray cast of a station's 7 views takes {batched:.2f}x the CPU of 7 casts"
+    )
+    print(
+        f"views rendered and written (JPEG, two PNGs): {frames / serial.wall:.2f} frames/s with the writing "
+        f"on the render thread, {frames / overlapped.wall:.2f} with ImageWriter's threads "
+        f"({serial.wall / overlapped.wall:.2f}x); {frames / overlapped.cpu:.2f} frames per CPU second"
+    )
+    print(
+        f"RESULT render_fps_640={frames / rendering.wall:.2f} baseline_fps_640={frames / reference.wall:.2f} "
+        f"speedup={reference.wall / rendering.wall:.2f} triangles={triangles} "
+        f"ms_per_frame={per_frame_ms(rendering.wall):.1f} written_fps_640={frames / overlapped.wall:.2f} "
+        f"written_serial_fps_640={frames / serial.wall:.2f} peak_rss_mb={peak_rss_mb:.0f} "
+        f"render_fps_640_one_core={frames / rendering.cpu:.2f} "
+        f"baseline_fps_640_one_core={frames / reference.cpu:.2f} "
+        f"written_fps_640_one_core={frames / overlapped.cpu:.2f} "
+        f"cast_cpu_ms={per_frame_ms(cast.cpu):.1f} lookup_cpu_ms={per_frame_ms(shading.cpu):.1f} "
+        f"writing_cpu_ms={per_frame_ms(writing.cpu):.1f} batched_cast_cpu_ratio={batched:.2f} "
+        f"rgb_max_diff={rgb_max} rgb_mean_diff={rgb_mean:.4f}"
     )
 
 

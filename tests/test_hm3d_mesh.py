@@ -41,7 +41,13 @@ from msgnav_replay.dataset.sources.hm3d import (
     semantic_triangle_ids,
     shade_instances,
 )
-from msgnav_replay.dataset.sources.hm3d._shading import sample_bilinear, sample_nearest
+from msgnav_replay.dataset.sources.hm3d._gltf import TexturedMesh
+from msgnav_replay.dataset.sources.hm3d._shading import (
+    sample_bilinear,
+    sample_nearest,
+    shade_rgb,
+    texture_pages,
+)
 
 TRIANGLE = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
@@ -228,6 +234,71 @@ def test_bilinear_sample_is_exact_at_texel_centres_and_averages_between_them():
     # red (200+30+30+220) / 4 = 120, green (30+200+30+220) / 4 = 120, blue (30+30+200+40) / 4 = 75.
     np.testing.assert_allclose(samples[0], QUADRANTS[1, 0], atol=1e-4)
     np.testing.assert_allclose(samples[1], [120.0, 120.0, 75.0], atol=1e-4)
+
+
+def _packed(*images: np.ndarray) -> PackedTextures:
+    """Images [H, W, 3] one after another in one flat texel array."""
+    sizes = [image.shape[0] * image.shape[1] for image in images]
+    return PackedTextures(
+        texels=np.concatenate([image.reshape(-1, 3) for image in images]),
+        offsets=np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64),
+        widths=np.array([image.shape[1] for image in images]),
+        heights=np.array([image.shape[0] for image in images]),
+    )
+
+
+def test_textures_of_one_width_stack_into_pages_without_a_copy():
+    textures = _packed(*(np.zeros((h, w, 3), np.uint8) for h, w in ((2, 4), (3, 4), (1, 8), (1, 8))))
+    pages = texture_pages(textures)
+    # 4 wide (rows 0-1, 2-4) in page 0, 8 wide (rows 0, 1) in page 1.
+    assert pages.page.tolist() == [0, 0, 1, 1] and pages.first_row.tolist() == [0, 2, 0, 1]
+    assert [image.shape for image in pages.images] == [(5, 4, 3), (2, 8, 3)]
+    assert all(np.shares_memory(image, textures.texels) for image in pages.images)
+    # At most 4 rows a page: the second 4-wide texture (2 + 3 rows) starts a page of its own.
+    assert texture_pages(textures, max_rows=4).page.tolist() == [0, 1, 2, 2]
+
+
+def test_fast_shading_wraps_a_textures_last_row_onto_its_own_first_row():
+    # Two 4x2 textures stacked in one page: texture 0 rows white (255) and black; texture 1 rows 100 and 60.
+    top = np.repeat([[255], [0]], 4 * 3, axis=1).reshape(2, 4, 3).astype(np.uint8)
+    bottom = np.repeat([[100], [60]], 4 * 3, axis=1).reshape(2, 4, 3).astype(np.uint8)
+    mesh = TexturedMesh(
+        vertices=np.zeros((9, 3), dtype=np.float32),
+        triangles=np.arange(9, dtype=np.uint32).reshape(3, 3),
+        # Texel coordinates (u W - 0.5, v H - 0.5): triangle 0 at (1, 1.5), triangle 1 at (1, 0.5).
+        uvs=np.array([[0.375, 1.0]] * 3 + [[0.375, 0.5]] * 3 + [[0.0, 0.0]] * 3, dtype=np.float32),
+        vertex_colours=np.array([[0, 0, 0]] * 6 + [[10, 20, 30]] * 3, dtype=np.uint8),
+        triangle_texture=np.array([0, 1, -1], dtype=np.int32),
+        textures=_packed(top, bottom),
+    )
+    hits = SimpleNamespace(triangle=np.array([0, 1, 2, 3]), barycentric=np.full((4, 2), 0.25, np.float32))
+    rgb = TextureShading(mesh).shade(hits)
+    # Triangle 0, y = 1.5: halfway between its last row (0) and, wrapped, its first (255): 127.5 -> 128 (not
+    # halfway to texture 1's first row, 50). Triangle 1, y = 0.5: (100 + 60) / 2 = 80. Triangle 2 is
+    # untextured: its vertex colour. Triangle 3 is a miss: black.
+    assert rgb.tolist() == [[128] * 3, [80] * 3, [10, 20, 30], [0, 0, 0]]
+
+
+def test_fast_shading_over_several_pages_matches_the_exact_lookup_within_its_weight_steps():
+    # A 16 x 12 and an 8 x 5 noise texture (two widths: two pages), UVs far outside [0, 1] (REPEAT).
+    rng = np.random.default_rng(1)
+    mesh = TexturedMesh(
+        vertices=np.zeros((6, 3), dtype=np.float32),
+        triangles=np.arange(6, dtype=np.uint32).reshape(2, 3),
+        uvs=np.array([[-1.3, 0.2], [2.7, -0.9], [0.4, 3.1]] * 2, dtype=np.float32),
+        vertex_colours=np.zeros((6, 3), dtype=np.uint8),
+        triangle_texture=np.array([0, 1], dtype=np.int32),
+        textures=_packed(*(rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for h, w in ((12, 16), (5, 8)))),
+    )
+    assert len(TextureShading(mesh).pages.images) == 2
+    barycentric = rng.random((3000, 2)).astype(np.float32) / 2.0
+    triangle = np.arange(3000) % 3  # triangles 0, 1 and a miss in turn
+    fast = TextureShading(mesh).shade(SimpleNamespace(triangle=triangle, barycentric=barycentric))
+    exact = shade_rgb(mesh, triangle, barycentric, "bilinear")
+    # As for one texture: within 255 / 64 levels (1/64 texel off the exact position) plus one of rounding.
+    difference = np.abs(fast.astype(int) - exact)
+    assert difference.max() <= 5 and difference.mean() < 1.0
+    assert (fast[triangle == 2] == 0).all()
 
 
 def test_instance_shading_maps_unknown_colours_and_misses_to_zero():

@@ -15,6 +15,7 @@ viewpoint visibility.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -105,6 +106,12 @@ class SceneMesh:
             shading=shading,
             raycasting=raycasting,
         )
+
+    @cached_property
+    def hit_instance(self) -> np.ndarray:
+        """uint16 [T + 1] instance id of each triangle, then 0 for a ray that hits nothing (the renderer's
+        miss index T)."""
+        return np.append(self.instance, 0).astype(np.uint16)
 
     def triangles_of(self, instance_id: int) -> np.ndarray:
         """Indices of the triangles of one instance."""

@@ -111,14 +111,12 @@ def camera_rays(camera: Camera, rows: slice = slice(None)) -> np.ndarray:
     return _rays(camera, _band_directions(camera, rows)[0])
 
 
-def _render_band(
-    mesh: SceneMesh, instance_table: np.ndarray, camera: Camera, max_depth: float, rows: slice, out: View
-) -> None:
+def _render_band(mesh: SceneMesh, camera: Camera, max_depth: float, rows: slice, out: View) -> None:
     """Render image rows ``rows`` into ``out``: depth in millimetres (0 beyond ``max_depth``), the hit
     triangles' instance ids and the shading's colours."""
     directions, inverse_length = _band_directions(camera, rows)
     hits = mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(_rays(camera, directions)))
-    miss_row = len(instance_table) - 1
+    miss_row = len(mesh.triangles)
     # Misses carry the id 2^32 - 1: clamped to the miss row. Pointer-sized indices make the gathers fastest.
     triangle = np.minimum(hits["primitive_ids"].numpy(), np.uint32(miss_row)).astype(np.intp)
     depth = np.where(triangle < miss_row, hits["t_hit"].numpy(), np.float32(0.0))
@@ -136,7 +134,7 @@ def _render_band(
     out.rgb[first:last] = mesh.shading.shade(ray_hits).reshape(*band, 3)
     millimetres = np.where(depth < max_depth, depth * np.float32(1000.0) + np.float32(0.5), np.float32(0.0))
     out.depth_mm[first:last] = millimetres.astype(np.uint16).reshape(band)
-    out.instances[first:last] = instance_table[triangle].reshape(band)
+    out.instances[first:last] = np.take(mesh.hit_instance, triangle).reshape(band)
 
 
 @lru_cache(maxsize=1)
@@ -152,12 +150,10 @@ def render(mesh: SceneMesh, camera: Camera, max_depth: float) -> View:
         depth_mm=np.empty((camera.height, camera.width), dtype=np.uint16),
         instances=np.empty((camera.height, camera.width), dtype=np.uint16),
     )
-    instance_table = np.append(mesh.instance, 0).astype(np.uint16)
     edges = np.linspace(0, camera.height, min(_BANDS, camera.height) + 1).astype(int)
     bands = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
     for job in [
-        _pool(os.getpid()).submit(_render_band, mesh, instance_table, camera, max_depth, rows, out)
-        for rows in bands
+        _pool(os.getpid()).submit(_render_band, mesh, camera, max_depth, rows, out) for rows in bands
     ]:
         job.result()
     return out

@@ -25,8 +25,10 @@ from ._gltf import PackedTextures, TexturedMesh
 from ._semantic_table import SemanticTable
 
 TextureFilter = Literal["nearest", "bilinear"]
+_REMAP_SIDE = 32766
+"""The longest side of an image or a coordinate map that cv2.remap takes (it needs them below 32767)."""
 _REMAP_COLUMNS = 1024
-"""Width of the coordinate maps handed to cv2.remap (which takes maps and images below 32767 a side)."""
+"""Width of the coordinate maps handed to cv2.remap."""
 
 
 @dataclass(frozen=True)
@@ -105,13 +107,20 @@ def sample_nearest(textures: PackedTextures, texture: np.ndarray, uv: np.ndarray
 
 
 def sample_bilinear(textures: PackedTextures, texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """float32 [N, C] bilinear texel values at UVs, texel centres at ((i + 0.5) / W, (j + 0.5) / H):
-    x = u W - 0.5, i = floor(x), a = x - i (same for y, j, b);
+    """float32 [N, C] bilinear texel values at UVs, texel centres at ((i + 0.5) / W, (j + 0.5) / H): the
+    texel coordinates (x, y) = (u W - 0.5, v H - 0.5) looked up by :func:`bilinear_at_texels`."""
+    width, height = np.take(textures.widths, texture), np.take(textures.heights, texture)
+    return bilinear_at_texels(textures, texture, uv[:, 0] * width - 0.5, uv[:, 1] * height - 0.5)
+
+
+def bilinear_at_texels(
+    textures: PackedTextures, texture: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> np.ndarray:
+    """float32 [N, C] bilinear texel values at texel coordinates (x, y) (texel centres at integers):
+    i = floor(x), a = x - i (same for y, j, b);
     value = (1-a)(1-b) t[j, i] + a(1-b) t[j, i+1] + (1-a) b t[j+1, i] + a b t[j+1, i+1], indices wrapped
     (REPEAT)."""
     width, height = np.take(textures.widths, texture), np.take(textures.heights, texture)
-    x = uv[:, 0] * width - 0.5
-    y = uv[:, 1] * height - 0.5
     column, row = np.floor(x), np.floor(y)
     a, b = (x - column).astype(np.float32)[:, None], (y - row).astype(np.float32)[:, None]
     column0 = np.mod(column.astype(np.int64), width)
@@ -181,13 +190,78 @@ def shade_instances(
 def texel_maps(mesh: TexturedMesh) -> np.ndarray:
     """float64 [T, 6] per triangle (a, b, c), each (x, y): the texel coordinates of the point at barycentric
     (u, v) are q = a + u b + v c, with q_k = (uv_k W - 0.5, uv_k H - 0.5) at its corners k (texel centres
-    at integers, as ``sample_bilinear`` places them) and a = q_0, b = q_1 - q_0, c = q_2 - q_0."""
-    texture = np.maximum(mesh.triangle_texture, 0)
+    at integers, as ``sample_bilinear`` places them) and a = q_0, b = q_1 - q_0, c = q_2 - q_0; zeros for
+    untextured triangles."""
+    maps = np.zeros((len(mesh.triangles), 6))
+    textured = np.flatnonzero(mesh.triangle_texture >= 0)
+    texture = mesh.triangle_texture[textured]
     size = np.stack([mesh.textures.widths[texture], mesh.textures.heights[texture]], axis=1)
-    corners = mesh.uvs[mesh.triangles].astype(np.float64) * size[:, None, :] - 0.5
-    return np.concatenate(
+    corners = mesh.uvs[mesh.triangles[textured]].astype(np.float64) * size[:, None, :] - 0.5
+    maps[textured] = np.concatenate(
         [corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=1
     )
+    return maps
+
+
+@dataclass(frozen=True)
+class TexturePages:
+    """The textures as images ``cv2.remap`` takes, without a copy: a page is a run of textures of one width
+    that lie one after another in the flat texel array, so that stacked they are one image (a view) of at
+    most ``_REMAP_SIDE`` rows."""
+
+    images: tuple[np.ndarray, ...]
+    """[rows, W, C] each page's image."""
+    page: np.ndarray
+    """int32 [K] page of each texture."""
+    first_row: np.ndarray
+    """int64 [K] row of each texture's top texel row in its page."""
+
+
+def texture_pages(textures: PackedTextures, max_rows: int = _REMAP_SIDE) -> TexturePages:
+    """Consecutive textures grouped into pages: a texture starts a new page when its width differs from the
+    previous one's, its texels do not follow the previous texture's, or the page would pass ``max_rows``."""
+    widths, heights, offsets = textures.widths, textures.heights, textures.offsets
+    page = np.zeros(len(widths), dtype=np.int32)
+    first_row = np.zeros(len(widths), dtype=np.int64)
+    starts: list[int] = []
+    rows = 0
+    for k in range(len(widths)):
+        follows = (
+            k > 0
+            and widths[k] == widths[k - 1]
+            and offsets[k] == offsets[k - 1] + widths[k - 1] * heights[k - 1]
+        )
+        if not (follows and rows + heights[k] <= max_rows):
+            starts.append(k)
+            rows = 0
+        page[k], first_row[k] = len(starts) - 1, rows
+        rows += int(heights[k])
+    images = []
+    for first, end in zip(starts, [*starts[1:], len(widths)], strict=True):
+        texels = textures.texels[offsets[first] : offsets[end - 1] + widths[end - 1] * heights[end - 1]]
+        images.append(texels.reshape(-1, int(widths[first]), *textures.texels.shape[1:]))
+    return TexturePages(tuple(images), page, first_row)
+
+
+def remap_points(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """[N, C] bilinear values of ``image`` at the points (x, y) (texel centres at integers, columns and
+    rows wrapped), by cv2.remap over the points laid out in rows of ``_REMAP_COLUMNS``."""
+    count = len(x)
+    rows = -(-count // _REMAP_COLUMNS)
+    grid = np.zeros((2, rows * _REMAP_COLUMNS), dtype=np.float32)
+    grid[0, :count], grid[1, :count] = x, y
+    looked_up = cv2.remap(
+        image,
+        grid[0].reshape(rows, _REMAP_COLUMNS),
+        grid[1].reshape(rows, _REMAP_COLUMNS),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_WRAP,
+    )
+    return looked_up.reshape(rows * _REMAP_COLUMNS, -1)[:count]
+
+
+def _rounded(values: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -197,63 +271,86 @@ class TextureShading:
     scene's captured light, so no lighting is added.
 
     The same colours as :func:`shade_rgb`, faster: each triangle's UV -> texel map is prepared once
-    (:func:`texel_maps`), and a bilinear lookup is OpenCV's ``remap`` per texture (REPEAT = its
-    ``BORDER_WRAP``; weights in 1/32 texel steps, so a colour may differ from the exact blend by one
-    level), over the hits grouped by texture."""
+    (:func:`texel_maps`), each hit's texel coordinates q = a + u b + v c are wrapped into its texture
+    (q - floor(q / size) size, REPEAT), moved to its row in its page (:func:`texture_pages`) and looked up
+    by one ``cv2.remap`` per page (weights in 1/32 texel steps, so a colour may move by up to 255 / 64
+    levels from the exact blend). Hits on a texture's last texel row, whose bilinear neighbours below lie
+    in its first row and not in the page's next row, take the exact lookup (:func:`bilinear_at_texels`)."""
 
     mesh: TexturedMesh
     texture_filter: TextureFilter = "bilinear"
     maps: np.ndarray = field(init=False, repr=False)
     """float32 [T + 1, 6] :func:`texel_maps`, a row of zeros for misses."""
     texture_of: np.ndarray = field(init=False, repr=False)
-    """int32 [T + 1] texture of each triangle, -1 for untextured triangles and misses."""
+    """intp [T + 1] texture of each triangle, -1 for untextured triangles and misses."""
+    pages: TexturePages = field(init=False, repr=False)
+    texture_table: np.ndarray = field(init=False, repr=False)
+    """float32 [4, K + 1] per texture its width, height, first row in its page and page (texture -1, the
+    last column: width and height 1, page -1)."""
 
     def __post_init__(self) -> None:
         maps = np.zeros((len(self.mesh.triangles) + 1, 6), dtype=np.float32)
         maps[:-1] = texel_maps(self.mesh)
+        pages = texture_pages(self.mesh.textures)
+        textures = self.mesh.textures
+        table = np.array([[1.0], [1.0], [0.0], [-1.0]], dtype=np.float32).repeat(len(textures.widths) + 1, 1)
+        table[:, :-1] = [textures.widths, textures.heights, pages.first_row, pages.page]
         object.__setattr__(self, "maps", maps)
-        object.__setattr__(self, "texture_of", np.append(self.mesh.triangle_texture, -1).astype(np.int32))
+        object.__setattr__(self, "texture_of", np.append(self.mesh.triangle_texture, -1).astype(np.intp))
+        object.__setattr__(self, "pages", pages)
+        object.__setattr__(self, "texture_table", table)
 
     def shade(self, hits) -> np.ndarray:
         """uint8 [N, 3] RGB of each ray hit (black for misses)."""
         if self.texture_filter != "bilinear":
             return shade_rgb(self.mesh, hits.triangle, hits.barycentric, self.texture_filter)
-        triangle = np.minimum(hits.triangle, len(self.mesh.triangles)).astype(np.intp)
-        rgb = np.zeros((len(triangle), 3), dtype=np.uint8)
+        count = len(self.mesh.triangles)
+        triangle = np.minimum(hits.triangle, count)
         texture = np.take(self.texture_of, triangle)
-        plain = (texture < 0) & (triangle < len(self.mesh.triangles))
-        if plain.any():
-            values = interpolate_vertices(
-                self.mesh.vertex_colours, self.mesh.triangles, triangle[plain], hits.barycentric[plain]
-            )
-            rgb[plain] = np.clip(np.rint(values), 0, 255).astype(np.uint8)
-        order = np.argsort(texture, kind="stable")
-        sorted_textures = texture[order]
-        starts = np.flatnonzero(np.diff(sorted_textures, prepend=-2))
-        for start, end in zip(starts, np.append(starts[1:], len(order)), strict=True):
-            index = int(sorted_textures[start])
-            if index >= 0:
-                chosen = order[start:end]
-                rgb[chosen] = self._bilinear(index, triangle[chosen], hits.barycentric[chosen])
+        width, height, first_row = (_at_textures(row, texture) for row in self.texture_table[:3])
+        maps = np.take(self.maps, triangle, axis=0)
+        u, v = hits.barycentric[:, 0], hits.barycentric[:, 1]
+        x = maps[:, 0] + u * maps[:, 2] + v * maps[:, 4]
+        y = maps[:, 1] + u * maps[:, 3] + v * maps[:, 5]
+        x -= np.floor(x / width) * width
+        y -= np.floor(y / height) * height
+        rgb = self._page_lookup(x, y + first_row, texture)
+        untextured = texture < 0
+        seam = ((y >= height - 1) | (y < 0)) & ~untextured
+        if seam.any():
+            rgb[seam] = _rounded(bilinear_at_texels(self.mesh.textures, texture[seam], x[seam], y[seam]))
+        if untextured.any():
+            rgb[untextured] = 0
+            plain = untextured & (triangle < count)
+            if plain.any():
+                values = interpolate_vertices(
+                    self.mesh.vertex_colours, self.mesh.triangles, triangle[plain], hits.barycentric[plain]
+                )
+                rgb[plain] = _rounded(values)
         return rgb
 
-    def _bilinear(self, index: int, triangle: np.ndarray, barycentric: np.ndarray) -> np.ndarray:
-        """uint8 [n, 3] bilinear colours of hits on triangles of texture ``index``: q = a + u b + v c,
-        wrapped into the image (q mod (W, H)) and looked up by ``cv2.remap``."""
-        image = self.mesh.textures.image(index)
-        height, width = image.shape[:2]
-        maps = np.take(self.maps, triangle, axis=0)
-        u, v = barycentric[:, 0], barycentric[:, 1]
-        count = len(triangle)
-        rows = -(-count // _REMAP_COLUMNS)
-        grid = np.zeros((2, rows * _REMAP_COLUMNS), dtype=np.float32)
-        for axis, size in ((0, width), (1, height)):
-            grid[axis, :count] = np.mod(maps[:, axis] + u * maps[:, 2 + axis] + v * maps[:, 4 + axis], size)
-        looked_up = cv2.remap(
-            image,
-            grid[0].reshape(rows, _REMAP_COLUMNS),
-            grid[1].reshape(rows, _REMAP_COLUMNS),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_WRAP,
-        )
-        return looked_up.reshape(-1, 3)[:count]
+    def _page_lookup(self, x: np.ndarray, y: np.ndarray, texture: np.ndarray) -> np.ndarray:
+        """uint8 [N, 3] bilinear colours at page coordinates (x, y) on each hit's texture's page: one remap
+        of every hit when the hits lie on one page (untextured hits and misses get any colour), else one per
+        page over its hits."""
+        images = self.pages.images
+        if len(images) <= 1:
+            return remap_points(images[0] if images else np.zeros((1, 1, 3), np.uint8), x, y)
+        page = np.take(self.texture_table[3], texture).astype(np.intp)
+        pages_hit = np.flatnonzero(np.bincount(page + 1, minlength=len(images) + 1)[1:])
+        if len(pages_hit) == 1:
+            return remap_points(images[pages_hit[0]], x, y)
+        rgb = np.zeros((len(x), 3), dtype=np.uint8)
+        for index in pages_hit:
+            chosen = np.flatnonzero(page == index)
+            rgb[chosen] = remap_points(images[index], x[chosen], y[chosen])
+        return rgb
+
+
+def _at_textures(values: np.ndarray, texture: np.ndarray) -> np.ndarray | np.float32:
+    """``values`` (one per texture, then one for texture -1) at each hit's texture, or their one value when
+    all textures share it (a hit with texture -1 then takes it too)."""
+    known = values[:-1]
+    if len(known) and known.min() == known.max():
+        return known[0]
+    return np.take(values, texture)
