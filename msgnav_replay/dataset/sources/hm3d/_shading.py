@@ -280,7 +280,8 @@ class TextureShading:
     mesh: TexturedMesh
     texture_filter: TextureFilter = "bilinear"
     maps: np.ndarray = field(init=False, repr=False)
-    """float32 [T + 1, 6] :func:`texel_maps`, a row of zeros for misses."""
+    """float32 [6, T + 1] :func:`texel_maps` transposed (a row per coefficient, so that each hit's are
+    gathered into arrays of their own), zeros for misses."""
     texture_of: np.ndarray = field(init=False, repr=False)
     """intp [T + 1] texture of each triangle, -1 for untextured triangles and misses."""
     pages: TexturePages = field(init=False, repr=False)
@@ -289,8 +290,8 @@ class TextureShading:
     last column: width and height 1, page -1)."""
 
     def __post_init__(self) -> None:
-        maps = np.zeros((len(self.mesh.triangles) + 1, 6), dtype=np.float32)
-        maps[:-1] = texel_maps(self.mesh)
+        maps = np.zeros((6, len(self.mesh.triangles) + 1), dtype=np.float32)
+        maps[:, :-1] = texel_maps(self.mesh).T
         pages = texture_pages(self.mesh.textures)
         textures = self.mesh.textures
         table = np.array([[1.0], [1.0], [0.0], [-1.0]], dtype=np.float32).repeat(len(textures.widths) + 1, 1)
@@ -308,10 +309,10 @@ class TextureShading:
         triangle = np.minimum(hits.triangle, count)
         texture = np.take(self.texture_of, triangle)
         width, height, first_row = (_at_textures(row, texture) for row in self.texture_table[:3])
-        maps = np.take(self.maps, triangle, axis=0)
+        a_x, a_y, b_x, b_y, c_x, c_y = (np.take(row, triangle) for row in self.maps)
         u, v = hits.barycentric[:, 0], hits.barycentric[:, 1]
-        x = maps[:, 0] + u * maps[:, 2] + v * maps[:, 4]
-        y = maps[:, 1] + u * maps[:, 3] + v * maps[:, 5]
+        x = a_x + u * b_x + v * c_x
+        y = a_y + u * b_y + v * c_y
         x -= np.floor(x / width) * width
         y -= np.floor(y / height) * height
         rgb = self._page_lookup(x, y + first_row, texture)
