@@ -7,6 +7,7 @@ is wrong, and exits 2 with nothing left in OUT (the scans or scenes converted be
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -252,7 +253,21 @@ def scannet(
 )
 @click.option("--overwrite", is_flag=True, help="Replace a dataset already in OUT.")
 @click.option(
-    "--workers", default=1, show_default=True, type=click.IntRange(min=1), help=WORKERS_HELP.format("scenes")
+    "--workers",
+    default=None,
+    type=click.IntRange(min=1),
+    help=WORKERS_HELP.format("scenes") + " Default 1; with --executor ray the cluster's CPUs.",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="local: processes of this machine; ray: Ray tasks on a cluster whose nodes all see the inputs and "
+    "OUT at the same paths (pip install -e '.[ray]').",
+)
+@click.option(
+    "--ray-address", default=None, help="Ray cluster to join (default $RAY_ADDRESS, else a local one)."
 )
 def goat_hm3d(
     scenes_root: Path,
@@ -270,7 +285,9 @@ def goat_hm3d(
     success_distance: float,
     texture_filter: str,
     overwrite: bool,
-    workers: int,
+    workers: int | None,
+    executor: str,
+    ray_address: str | None,
 ) -> None:
     """Import GOAT-Bench episodes on HM3D scenes into OUT, the dataset folder to write.
 
@@ -279,6 +296,9 @@ def goat_hm3d(
     goals are rendered from their own cameras. One dataset scene per storey that episodes start on."""
     from ..dataset.sources.hm3d._files import reject_input_pointers, scene_hash
 
+    if executor == "ray" and importlib.util.find_spec("ray") is None:
+        click.echo("--executor ray needs Ray, which is not installed: pip install -e '.[ray]'", err=True)
+        sys.exit(EXIT_BAD_INPUT)
     with one_line_errors(scenes_root, goat_dir):
         hashes = {scene_hash(scene).rpartition("-")[2] for scene in scene_ids} if scene_ids else None
         reject_input_pointers(scenes_root, goat_dir, split, hashes)
@@ -310,9 +330,11 @@ def goat_hm3d(
                 out,
                 config,
                 overwrite=overwrite,
-                workers=workers,
+                workers=workers if executor == "ray" else workers or 1,
                 progress=bar.progress,
                 frame_events=bar.frame_events,
+                executor=executor,
+                ray_address=ray_address,
             )
     finally:
         bar.close()

@@ -28,6 +28,7 @@ from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from multiprocessing.context import BaseContext
 from pathlib import Path
+from typing import Literal
 
 from .. import _schema as schema
 from ._config import BuildConfig
@@ -190,12 +191,15 @@ def build_units(
     license: str,
     origin: str,
     overwrite: bool = False,
-    workers: int = 1,
+    workers: int | None = 1,
     progress: Callable[[UnitResult], None] | None = None,
     frame_events: FrameEvents | None = None,
+    executor: Literal["local", "ray"] = "local",
+    ray_address: str | None = None,
 ) -> BuildSummary:
     """Build ``units`` into a format-v1 dataset at ``out_dir`` (see the module docstring), ``workers``
-    units at a time (in processes of their own when more than 1), keeping those converted before.
+    units at a time (in processes of their own when more than 1; with ``executor="ray"`` as tasks on the
+    Ray cluster at ``ray_address``, ``_ray_units``, None workers: its CPUs), keeping those converted before.
 
     Args:
         progress: told each unit's result as it is done (kept ones first).
@@ -218,7 +222,11 @@ def build_units(
             results[unit.name] = kept
             if progress is not None:
                 progress(kept)
-        if workers <= 1 or len(pending) <= 1:
+        if executor == "ray":
+            from ._ray_units import convert_on_ray
+
+            convert_on_ray(pending, work, config, key, workers, results, progress, frame_events, ray_address)
+        elif workers is None or workers <= 1 or len(pending) <= 1:
             for unit in pending:
                 results[unit.name] = convert_unit(unit, work, config, key, frame_events)
                 if progress is not None:

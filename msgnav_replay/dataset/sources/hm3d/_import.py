@@ -28,6 +28,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 from zlib import crc32
 
 import numpy as np
@@ -303,13 +304,16 @@ def import_goat_hm3d(
     config: GoatHM3DConfig,
     *,
     overwrite: bool = False,
-    workers: int = 1,
+    workers: int | None = 1,
     progress: Callable[[UnitResult], None] | None = None,
     frame_events: FrameEvents | None = None,
+    executor: Literal["local", "ray"] = "local",
+    ray_address: str | None = None,
 ) -> BuildSummary:
     """Convert opened scenes (:func:`open_goat_hm3d`) into a dataset at ``out_dir``, each scene a unit of a
     resumable build (``build_units``: ``workers`` scenes at once, each in its own process when more than
-    one; a scene converted before with the same settings is kept)."""
+    one, or as Ray tasks on the cluster at ``ray_address`` with ``executor="ray"``; a scene converted
+    before with the same settings is kept)."""
     units = [BuildUnit(goat.scene_hash, functools.partial(scene_sources, goat, config)) for goat in scenes]
     names = ", ".join(goat.scene_hash for goat in scenes)
     return build_units(
@@ -322,4 +326,6 @@ def import_goat_hm3d(
         workers=workers,
         progress=progress,
         frame_events=frame_events,
+        executor=executor,
+        ray_address=ray_address,
     )
