@@ -4,14 +4,17 @@ Builds in memory a textured apartment as dense as a scanned HM3D mesh (every flo
 a jittered grid of 5 cm cells: about 630k triangles, eight 2048x2048 textures) and its semantic twin (the
 same surfaces with the triangles in reverse order, instance colours painted in a palette texture), moves
 the instance ids onto the render mesh (closest points, as for an HM3D scene whose meshes differ), then
-renders RGB, z-depth and instance images at 640x480 with the pipeline's renderer (``build.render``: bands of
-rows on threads, ``TextureShading``'s texture lookup) as an MSGNav station takes them (7 views 40 degrees
-apart, pitch -30, camera 1.31 m above the floor), in turn with the previous renderer kept here as the
-baseline (one ray cast of the whole view, the exact numpy texture lookup ``shade_rgb``), which must give the
-same instance images. Prints the id transfer's time, the time of one ray cast of a view against the
-renderer's, and the shading's speed-up over the exact lookup on the same hits; then renders and writes the
-stations' views (JPEG and two PNGs each) as the pipeline does, in turn with the writing on the render
-thread and on ``ImageWriter``'s threads while the next views render; and ends with one RESULT line.
+renders RGB, z-depth and instance images at 640x480 with the pipeline's renderer (``build.render``) as an
+MSGNav station takes them (7 views 40 degrees apart, pitch -30, camera 1.31 m above the floor), in turn
+with the literal reference kept here (one ray cast of the whole view, the exact numpy texture lookup
+``shade_rgb``), which must give the same depth and instance images and the same RGB within
+RGB_TOLERANCE. Times each in wall-clock and CPU seconds (all threads: the time on one core), and splits a
+frame's CPU time into the ray cast of the view, the texture lookup of its hits and the writing of its
+images; compares one ray cast of a station's 7 views with 7 casts; then renders and writes the stations'
+views (JPEG and two PNGs each) as the pipeline does, in turn with the writing on the render thread and on
+``ImageWriter``'s threads while the next views render; and ends with one RESULT line. It uses only what
+the code before the faster lookup had too, so that an older checkout's interpreter runs it against its
+own renderer.
 
     python benchmarks/render_hm3d.py [--stations 3] [--cell 0.05]
 """

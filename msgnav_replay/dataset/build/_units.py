@@ -1,5 +1,6 @@
 """Resumable builds, in parallel: a dataset made of units (a ScanNet scan, an HM3D scene and its storeys),
-each converted on its own, in a process of its own when there are several workers.
+each converted on its own, in a process of its own when there are several workers (or as a task on a Ray
+cluster, ``_ray_units``).
 
 The build writes into ``.<OUT>.partial`` beside OUT. A unit builds its scenes (:func:`build_scene`) into a
 folder of its own there, moves them into place and then records its completion in
