@@ -3,9 +3,9 @@
 Each pending unit is one task of one CPU, in a worker process of its own (so that its peak memory is its
 own), that converts it as a local worker process does (``_units.convert_unit``), at most ``workers`` at
 once (default: the cluster's CPUs); frame events come back through a Ray queue to a thread of the driver,
-and the first error stops the rest (tasks waiting are cancelled) and is raised as the unit raised it. The
-inputs and the output folder must be at the same paths on every node (a network file system), and
-msgnav-replay installed there in the same version.
+and the first error stops the rest (units not started stay so; those running finish, their records kept
+for the next run) and is raised as the unit raised it. The inputs and the output folder must be at the
+same paths on every node (a network file system), and msgnav-replay installed there in the same version.
 """
 
 from __future__ import annotations
@@ -75,8 +75,8 @@ def _run_tasks(
         try:
             result = ray.get(ready)
         except ray.exceptions.RayTaskError as error:
-            for other in running:
-                ray.cancel(other)
+            if running:
+                ray.wait(list(running), num_returns=len(running))
             raise error.cause if isinstance(error.cause, Exception) else error from None
         results[result.name] = result
         if progress is not None:
