@@ -10,11 +10,11 @@ with the literal reference kept here (one ray cast of the whole view, the exact 
 ``shade_rgb``), which must give the same depth and instance images and the same RGB within
 RGB_TOLERANCE. Times each in wall-clock and CPU seconds (all threads: the time on one core), and splits a
 frame's CPU time into the ray cast of the view, the texture lookup of its hits and the writing of its
-images; compares one ray cast of a station's 7 views with 7 casts; then renders and writes the stations'
-views (JPEG and two PNGs each) as the pipeline does, in turn with the writing on the render thread and on
-``ImageWriter``'s threads while the next views render; and ends with one RESULT line. It uses only what
-the code before the faster lookup had too, so that an older checkout's interpreter runs it against its
-own renderer.
+images, and times the same rays cast against a single triangle (open3d's cost per ray); compares one ray
+cast of a station's 7 views with 7 casts; then renders and writes the stations' views (JPEG and two PNGs
+each) as the pipeline does, in turn with the writing on the render thread and on ``ImageWriter``'s threads
+while the next views render; and ends with one RESULT line. It uses only what the code before the faster
+lookup had too, so that an older checkout's interpreter runs it against its own renderer.
 
     python benchmarks/render_hm3d.py [--stations 3] [--cell 0.05]
 """
@@ -276,6 +276,21 @@ def batched_cast_ratio(mesh: SceneMesh, cameras: list[Camera]) -> float:
     return one.cpu / each.cpu
 
 
+def one_triangle_cast_cpu(cameras: list[Camera]) -> float:
+    """CPU seconds of casting the views' rays against one triangle, a floor under every camera that most
+    of them hit: what open3d's ray cast costs before any mesh."""
+    scene = o3d.t.geometry.RaycastingScene()
+    floor = np.array([[-1000.0, 0.0, -1000.0], [1000.0, 0.0, -1000.0], [0.0, 0.0, 1000.0]], dtype=np.float32)
+    scene.add_triangles(o3d.core.Tensor(floor), o3d.core.Tensor(np.array([[0, 1, 2]], dtype=np.uint32)))
+    scene.cast_rays(o3d.core.Tensor.from_numpy(camera_rays(cameras[0])))  # builds its BVH
+    clock = Clock()
+    for camera in cameras:
+        rays = o3d.core.Tensor.from_numpy(camera_rays(camera))
+        with clock:
+            scene.cast_rays(rays)
+    return clock.cpu
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stations", type=int, default=3)
@@ -330,6 +345,7 @@ def main() -> None:
         f"RGB differs from the reference's by up to {rgb_max} levels, {rgb_mean:.3f} on average"
     )
     batched = batched_cast_ratio(mesh, cameras)
+    one_triangle_s = one_triangle_cast_cpu(cameras)
     serial, overlapped, writing = write_station_views(mesh, cameras)
 
     def per_frame_ms(seconds: float) -> float:
@@ -356,7 +372,8 @@ def main() -> None:
         f"CPU per frame: ray cast {per_frame_ms(cast.cpu):.1f} ms, texture lookup "
         f"{per_frame_ms(shading.cpu):.1f} ms (exact numpy lookup {per_frame_ms(exact.cpu):.1f} ms, "
         f"{exact.cpu / shading.cpu:.1f}x), writing the images {per_frame_ms(writing.cpu):.1f} ms; "
-        f"one ray cast of a station's 7 views takes {batched:.2f}x the CPU of 7 casts"
+        f"the same rays cast against one triangle {per_frame_ms(one_triangle_s):.1f} ms; one ray cast of a "
+        f"station's 7 views takes {batched:.2f}x the CPU of 7 casts"
     )
     print(
         f"views rendered and written (JPEG, two PNGs): {frames / serial.wall:.2f} frames/s with the writing "
@@ -372,7 +389,8 @@ def main() -> None:
         f"baseline_fps_640_one_core={frames / reference.cpu:.2f} "
         f"written_fps_640_one_core={frames / overlapped.cpu:.2f} "
         f"cast_cpu_ms={per_frame_ms(cast.cpu):.1f} lookup_cpu_ms={per_frame_ms(shading.cpu):.1f} "
-        f"writing_cpu_ms={per_frame_ms(writing.cpu):.1f} batched_cast_cpu_ratio={batched:.2f} "
+        f"writing_cpu_ms={per_frame_ms(writing.cpu):.1f} one_triangle_cast_cpu_ms="
+        f"{per_frame_ms(one_triangle_s):.1f} batched_cast_cpu_ratio={batched:.2f} "
         f"rgb_max_diff={rgb_max} rgb_mean_diff={rgb_mean:.4f}"
     )
 
