@@ -248,15 +248,12 @@ def remap_points(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     rows wrapped), by cv2.remap over the points laid out in rows of ``_REMAP_COLUMNS``."""
     count = len(x)
     rows = -(-count // _REMAP_COLUMNS)
-    grid = np.zeros((2, rows * _REMAP_COLUMNS), dtype=np.float32)
-    grid[0, :count], grid[1, :count] = x, y
-    looked_up = cv2.remap(
-        image,
-        grid[0].reshape(rows, _REMAP_COLUMNS),
-        grid[1].reshape(rows, _REMAP_COLUMNS),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_WRAP,
-    )
+    if count % _REMAP_COLUMNS:  # padded to whole rows
+        grid = np.zeros((2, rows * _REMAP_COLUMNS), dtype=np.float32)
+        grid[0, :count], grid[1, :count] = x, y
+        x, y = grid
+    map_x, map_y = (np.asarray(c, np.float32).reshape(rows, _REMAP_COLUMNS) for c in (x, y))
+    looked_up = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     return looked_up.reshape(rows * _REMAP_COLUMNS, -1)[:count]
 
 
