@@ -25,6 +25,7 @@ from _hm3d_inputs import (
 
 from msgnav_replay.dataset import DatasetError
 from msgnav_replay.dataset.build import Camera, intrinsics_from_hfov, look_pose, render
+from msgnav_replay.dataset.build._render import render_instances
 from msgnav_replay.dataset.sources.hm3d import (
     PackedTextures,
     SemanticMesh,
@@ -208,6 +209,16 @@ def test_untextured_semantic_primitive_takes_its_id_from_vertex_colours(scene_fo
     assert view.instances[16, 16] == 20
     assert view.depth_mm[16, 16] == 2000  # plant front z = 3.0
     assert view.rgb[16, 16].tolist() == [40, 140, 40]
+
+
+def test_instance_images_alone_are_the_renderers(scene_folder):
+    # Recorded frames without instance images take them from the mesh: the same ids as a full render, which
+    # here shows the fridge (14), a wall (1) and the floor's unknown id (0).
+    mesh = load_hm3d_scene(find_scene_files(scene_folder, "TEEsavR23oF.basis.glb")).scene_mesh()
+    camera = _camera((0.725, 1.35, 1.2))
+    instances = render_instances(mesh, camera)
+    assert np.array_equal(instances, render(mesh, camera, np.inf).instances)
+    assert {0, 1, 14} <= set(np.unique(instances).tolist())
 
 
 def test_rays_into_the_void_are_black_without_depth_or_instance(scene_folder):

@@ -25,7 +25,7 @@ from .. import _schema as schema
 from ._config import BuildConfig
 from ._goals import BestViews
 from ._mesh import SceneMesh
-from ._render import Camera, intrinsics_from_hfov, look_pose, render
+from ._render import Camera, intrinsics_from_hfov, look_pose, render, render_instances
 from ._source import Recording
 from ._stations import StationGraph
 from ._writer import write_jpeg, write_png
@@ -188,7 +188,7 @@ def write_recorded_frames(
             images = recording.load(frame)
             instances = images.instances
             if instances is None:
-                instances = render(mesh, camera, np.inf).instances
+                instances = render_instances(mesh, camera)
                 log.rendered_instances += 1
             _write_frame(
                 writer,

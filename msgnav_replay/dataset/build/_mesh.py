@@ -14,7 +14,7 @@ viewpoint visibility.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Protocol
 
@@ -59,15 +59,19 @@ class VertexColourShading:
     """uint8 [V, 3] RGB of each vertex."""
     triangles: np.ndarray
     """uint32 [T, 3] the mesh's triangles (vertex indices)."""
+    corner_colours: np.ndarray = field(init=False, repr=False)
+    """uint8 [3, T + 1, 3] per corner k the colour of each triangle's corner k, then black for misses."""
+
+    def __post_init__(self) -> None:
+        corners = np.zeros((3, len(self.triangles) + 1, 3), dtype=np.uint8)
+        corners[:, :-1] = self.colours[self.triangles.T]
+        object.__setattr__(self, "corner_colours", corners)
 
     def shade(self, hits: RayHits) -> np.ndarray:
-        hit = hits.triangle < len(self.triangles)
-        rgb = np.zeros((len(hits.triangle), 3), dtype=np.uint8)
-        corners = self.triangles[hits.triangle[hit]]
-        u, v = hits.barycentric[hit, 0:1], hits.barycentric[hit, 1:2]
-        a, b, c = (self.colours[corners[:, k]].astype(np.float32) for k in range(3))
-        rgb[hit] = np.clip((1.0 - u - v) * a + u * b + v * c + 0.5, 0.0, 255.0).astype(np.uint8)
-        return rgb
+        triangle = np.minimum(hits.triangle, len(self.triangles))
+        a, b, c = (np.take(colours, triangle, axis=0) for colours in self.corner_colours)
+        u, v = hits.barycentric[:, 0:1], hits.barycentric[:, 1:2]
+        return np.clip((1.0 - u - v) * a + u * b + v * c + 0.5, 0.0, 255.0).astype(np.uint8)
 
 
 @dataclass(frozen=True)

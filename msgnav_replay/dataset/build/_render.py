@@ -157,3 +157,11 @@ def render(mesh: SceneMesh, camera: Camera, max_depth: float) -> View:
     ]:
         job.result()
     return out
+
+
+def render_instances(mesh: SceneMesh, camera: Camera) -> np.ndarray:
+    """uint16 [H, W] instance ids of one view (0 = structure or no hit), from the rays :func:`render`
+    casts (so the same ids) in one cast, with no colour or depth worked out."""
+    hits = mesh.raycasting.cast_rays(o3d.core.Tensor.from_numpy(camera_rays(camera)))
+    triangle = np.minimum(hits["primitive_ids"].numpy(), np.uint32(len(mesh.triangles)))
+    return np.take(mesh.hit_instance, triangle).reshape(camera.height, camera.width)
