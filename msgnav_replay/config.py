@@ -328,6 +328,10 @@ class ReasoningConfig:
     frontier_memory: bool = True
     """The explore_frontier prompt carries CLR's decision memory (the paper, Eq. 5); the public code's
     frontier prompt has none."""
+    frontier_fallback: Literal["first", "random"] = "first"
+    """The frontier taken when explore_frontier's answer stays unusable after its repairs: ``first``, the
+    first frontier shown (the nearest); ``random``, one drawn from the call's reply-cache key and ``seed``
+    (the public code's random frontier, the same on every re-run)."""
     answer_set: Literal["key-subgraph", "listed"] = "key-subgraph"
     """Which ``Object <id>`` answers of find_target are valid: ``key-subgraph``, only the key subgraph's
     objects (KSS, Algorithm 1; the public code); ``listed``, any object listed in an image of the prompt,

@@ -8,6 +8,7 @@ looking +z) shows the chair, frame 2 (station 1, looking +z) shows the chair and
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
@@ -24,7 +25,7 @@ from msgnav_replay.graph import GraphBuilder
 from msgnav_replay.navigation import Frontier
 from msgnav_replay.perception import load_perception
 from msgnav_replay.reasoning import OracleTruth
-from msgnav_replay.reasoning.agent import DecisionError, MSGNavAgent, StepInputs
+from msgnav_replay.reasoning.agent import DecisionError, MSGNavAgent, StepInputs, drawn_frontier
 from msgnav_replay.reasoning.avu import adaptive_vocabulary_update
 from msgnav_replay.reasoning.clr import DecisionMemory
 from msgnav_replay.vlm import ProviderRequest, VLMClient, register_local_provider, unregister_local_provider
@@ -199,6 +200,28 @@ def test_continue_exploration_skips_verification(scene):
     outcome = agent.step(inputs(scene, 0, frontiers=[frontier(0, 0, 1.0), frontier(1, 4, 2.0)]))
     assert [call.template for call in outcome.calls] == ["kss_select", "find_target", "explore_frontier"]
     assert outcome.kind == "frontier" and outcome.frontier_index == 1 and outcome.verified is None
+
+
+@pytest.mark.parametrize("fallback", ["first", "random"])
+def test_an_unusable_frontier_answer_takes_the_first_frontier_or_one_drawn_from_its_call(scene, fallback):
+    # Three frontiers with images; "Frontier 9" and its repair "nothing" name none: the parser falls back.
+    agent, provider = make_agent(scene, make_config(frontier_fallback=fallback), {})
+    provider.script = {
+        "kss_select": ["0"],
+        "find_target": ["Continue Exploration"],
+        "explore_frontier": ["Frontier 9", "nothing"],
+    }
+    frontiers = [frontier(0, 0, 1.0), frontier(1, 4, 2.0), frontier(2, 2, 3.0)]
+    outcome = agent.step(inputs(scene, 0, frontiers=frontiers))
+    call = outcome.calls[-1]
+    assert call.answer.fallback_used and call.answer.decision == 1  # the parser's fallback: Image 1
+    if fallback == "first":
+        assert outcome.frontier_index == 0 and "explore_frontier: Frontier 0" in outcome.reason
+    else:  # int(sha256("0:KEY")) mod 3 picks among the images 1, 2, 3 (frontiers 0, 1, 2)
+        expected = int(hashlib.sha256(f"0:{call.answer.cache_keys[0]}".encode()).hexdigest(), 16) % 3
+        assert outcome.frontier_index == expected
+        assert f"unusable answer, drawn: Frontier {expected}" in outcome.reason
+        assert drawn_frontier([1, 2, 3], 0, call.answer.cache_keys[0]) == expected + 1
 
 
 def test_verified_target_ends_the_step_and_key_images_come_from_the_cover(scene):

@@ -137,8 +137,8 @@ class SubtaskResult(Record):
     fallbacks: Count = 0
     """Decisions taken by a fallback rule because no valid answer came."""
     cost_usd: Annotated[float, Field(ge=0)] = 0.0
-    """Price of the subtask's replies (USD; 0 for local providers): a cached reply keeps the price it was paid, so
-    the figure is the same cold or warm and `compare` reads a lower one as better."""
+    """Price of the subtask's replies (USD; 0 for local providers): a cached reply keeps the price it was
+    paid, so the figure is the same cold or warm and ``compare`` reads a lower one as better."""
     frontier_regret_m: float | None = None
     """Mean over the subtask's frontier choices of (geodesic distance to the goal after the chosen frontier
     minus the smallest such distance over the frontiers offered), m; None if no frontier was chosen."""

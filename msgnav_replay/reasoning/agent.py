@@ -18,6 +18,7 @@ cache policy, template) raises :class:`DecisionError` after the step's memory ch
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections import Counter, OrderedDict, deque
 from collections.abc import Callable, Sequence
@@ -144,6 +145,13 @@ class StepOutcome:
     vocabulary_update: VocabularyUpdate | None = None
     reason: str = ""
     """Why the step ended as it did, in words (for the decision log)."""
+
+
+def drawn_frontier(indices: Sequence[int], seed: int, key: str) -> int:
+    """``indices[r]``, r = int(sha256(f"{seed}:{key}")) mod len(indices): the frontier
+    ``reasoning.frontier_fallback = "random"`` takes, the same for the same call and seed."""
+    draw = int(hashlib.sha256(f"{seed}:{key}".encode()).hexdigest(), 16)
+    return indices[draw % len(indices)]
 
 
 class MSGNavAgent:
@@ -476,8 +484,15 @@ class MSGNavAgent:
             outcome.reason = f"{reason}; no frontier has an image, first frontier taken".lstrip("; ")
         else:
             prompt, context, by_index = rendered
-            frontier = by_index[self._ask(prompt, context, calls).decision]
-            outcome.reason = f"{reason}; explore_frontier: Frontier {frontier.index}".lstrip("; ")
+            answer = self._ask(prompt, context, calls)
+            drawn = answer.fallback_used and self.config.reasoning.frontier_fallback == "random"
+            index = answer.decision
+            if drawn:
+                key = answer.cache_keys[0] if answer.cache_keys else ""
+                index = drawn_frontier(sorted(by_index), self.config.seed, key)
+            frontier = by_index[index]
+            how = "unusable answer, drawn:" if drawn else "explore_frontier:"
+            outcome.reason = f"{reason}; {how} Frontier {frontier.index}".lstrip("; ")
         position = tuple(float(v) for v in frontier.position)
         self.memory.record_frontier(
             inputs.step_index, position, "pending" if self.follows_frontiers else "chosen"
