@@ -72,7 +72,7 @@ ROWS = (
     ),  # fmt: skip
     Row("sampling", "7 sampling", None, "the embedded providers do not sample: 0 by construction"),
     Row("centre_cue", "8 image goals (no cue: the paper)", sets("prompts.image_goal_centre_cue=false")),
-    Row("self_edges", "9 self-edges", None, "not reproduced (the paper's o_x != o_y)"),
+    Row("self_edges", "9 self-edges", sets("kss.self_edges=true")),
     Row("frontiers", "10 frontiers", sets("navigation.depth_max=1.7", "reasoning.frontier_memory=false")),
     Row("route_hint", "11 route mode", None, "the embedded providers read no step line: 0 by construction"),
     Row("profile_paper", "profile paper", ("--protocol", "paper")),

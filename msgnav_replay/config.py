@@ -237,6 +237,10 @@ class KSSConfig:
     no_kss_images: Literal["all", "cover"] = "all"
     """With KSS off: every image of the graph (the unpruned M3DSG, as the paper's ablation) or a greedy
     cover of every edge (each relation shown once)."""
+    self_edges: bool = False
+    """Algorithm 1 also covers an (o, o) pair per focus object, shown by every frame that detected it, as
+    the public code's (a, a) edge per detection: each focus object gets one of its images, an isolated one
+    included. Off, as the paper's E (o_x != o_y): a focus object without an edge gets no image."""
 
 
 @config_section

@@ -69,7 +69,7 @@ def test_an_unknown_key_lists_the_valid_keys_of_its_section():
     assert (
         str(raised.value) == f"--set kss.nope=1: unknown config key 'kss.nope' (valid keys of [kss]: {keys})"
     )
-    assert keys == "enabled, top_k, max_images, no_kss_images"
+    assert keys == "enabled, top_k, max_images, no_kss_images, self_edges"
 
 
 def test_a_config_file_is_checked_the_same_way_and_each_problem_names_its_source(tmp_path):

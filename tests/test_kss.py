@@ -11,6 +11,7 @@ from _kss_graphs import make_graph
 from msgnav_plugins.vlm.local_oracle import OracleProvider, focus_answer
 
 from msgnav_replay.config import KSSConfig
+from msgnav_replay.graph._objects import GraphObject
 from msgnav_replay.reasoning import OracleTruth, QuestionContext
 from msgnav_replay.reasoning.kss import (
     compress_graph,
@@ -91,6 +92,20 @@ def test_key_subgraph_of_object_without_edges_has_no_images():
     selected = key_subgraph(graph, [2], max_images=8)
     assert selected.object_ids == (2,)
     assert selected.images == ()
+
+
+def test_self_edges_give_each_focus_object_one_of_its_images(graph):
+    # O_rel = {6, 2}, 7 an isolated sofa seen in frame 20 only. Without self-edges U = {(1,2), (5,6)}:
+    # f10 and f11 each cover one pair, f13 covers (1,2) -> f10 (smallest id on ties), then f11.
+    graph.objects[7] = GraphObject(7, "sofa", graph.objects[1].points, frame_ids=[20])
+    assert key_subgraph(graph, [6, 2, 7], max_images=None).frame_ids == (10, 11)
+    # With them U also holds (6,6), (2,2), (7,7), shown by the frames of each: 6 in {11}, 2 in {10, 13},
+    # 7 in {20}. Gains: f10 = 2 ((1,2), (2,2)), f11 = 2 ((5,6), (6,6)), f13 = 2, f20 = 1 -> f10; then
+    # f11 = 2 -> f11; then f20 = 1 -> f20. The self pairs are no edges of the result.
+    selected = key_subgraph(graph, [6, 2, 7], max_images=None, self_edges=True)
+    assert selected.frame_ids == (10, 11, 20)
+    assert [image.covered_edges for image in selected.images] == [((1, 2),), ((5, 6),), ()]
+    assert selected.edges == {(1, 2): 10, (5, 6): 11} and selected.uncovered_edges == ()
 
 
 def test_full_graph_is_every_object_and_every_image(graph):

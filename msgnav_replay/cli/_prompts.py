@@ -410,7 +410,9 @@ def _render(replay: _Replay, template: str, related_ids: list[int] | None, candi
                     [], ProviderRequest("kss_select", variables, QuestionContext(ground_truth=truth))
                 )
                 related_ids = [int(line) for line in answer.splitlines() if line.strip()]
-            subgraph = key_subgraph(graph, related_ids, config.kss.max_images)
+            subgraph = key_subgraph(
+                graph, related_ids, config.kss.max_images, self_edges=config.kss.self_edges
+            )
         return agent.find_target_prompt(inputs, subgraph)[0]
     if template == "explore_frontier":
         rendered = agent.explore_prompt(inputs)

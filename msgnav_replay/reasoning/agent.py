@@ -257,7 +257,7 @@ class MSGNavAgent:
             return key_subgraph(self.graph, [], kss.max_images)
         prompt, context = self.kss_prompt(inputs)
         related = self._ask(prompt, context, calls).decision
-        return key_subgraph(self.graph, related, kss.max_images)
+        return key_subgraph(self.graph, related, kss.max_images, self_edges=kss.self_edges)
 
     def kss_prompt(self, inputs: StepInputs) -> tuple[RenderedPrompt, dict]:
         """Prompt 1: the compressed graph (with its text relations in the ``text`` variant) and top-k."""

@@ -87,12 +87,17 @@ def compress_graph(graph: SceneGraph) -> list[dict]:
     ]
 
 
-def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int | None) -> KeySubgraph:
+def key_subgraph(
+    graph: SceneGraph, related_ids: Iterable[int], max_images: int | None, *, self_edges: bool = False
+) -> KeySubgraph:
     """Prune (Algorithm 1): key objects ``O^k = O_rel ∪ {o : (o, o_r) in dom(E), o_r in O_rel}``,
     uncovered edges ``U = {(o, o_r) in dom(E) : o_r in O_rel}``, images ``I_total = ∪ E[e], e in U``,
     then greedy ``I* = argmax_{I in I_total} |H[I] ∩ U|`` until ``U`` is empty or ``max_images`` are chosen.
 
-    Ties go to the smallest frame id; images that would cover nothing are never chosen.
+    Ties go to the smallest frame id; images that would cover nothing are never chosen. ``self_edges``
+    (the public code's (a, a) edge per detection, ``kss.self_edges``): ``U`` also holds ``(o, o)`` for each
+    ``o`` in ``O_rel``, shown by every frame that detected ``o``, so each focus object gets one of its
+    images; those pairs are no edges of the result (its images and uncovered edges are the graph's pairs).
     """
     related: list[int] = []
     dropped: list[int] = []
@@ -106,7 +111,18 @@ def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int 
     related_pairs = sorted(pair for pair in graph.relations if related_set.intersection(pair))
     neighbours = {a if b in related_set else b for a, b in uncovered.union(related_pairs)} - related_set
     candidate_frames = sorted({frame_id for edge in uncovered for frame_id in graph.edges[edge]})
-    images, left = greedy_image_cover(graph.frame_pairs, uncovered, candidate_frames, max_images)
+    frame_pairs = graph.frame_pairs
+    if self_edges:
+        frame_pairs, shown_alone = with_self_pairs(graph, related)
+        uncovered |= {(o, o) for o in related if graph.objects[o].frame_ids}
+        candidate_frames = sorted({*candidate_frames, *shown_alone})
+    images, left = greedy_image_cover(frame_pairs, uncovered, candidate_frames, max_images)
+    if self_edges:
+        images = tuple(
+            KeyImage(image.frame_id, tuple(e for e in image.covered_edges if e[0] != e[1]))
+            for image in images
+        )
+        left = {e for e in left if e[0] != e[1]}
     return KeySubgraph(
         related_ids=tuple(related),
         object_ids=tuple(related) + tuple(sorted(neighbours)),
@@ -117,6 +133,17 @@ def key_subgraph(graph: SceneGraph, related_ids: Iterable[int], max_images: int 
         dropped_related_ids=tuple(dropped),
         relations=tuple(graph.relations[pair] for pair in related_pairs),
     )
+
+
+def with_self_pairs(graph: SceneGraph, object_ids: Iterable[int]) -> tuple[dict[int, set[Edge]], set[int]]:
+    """``H'[f] = H[f] ∪ {(o, o) : o in object_ids, f in frames(o)}`` and the frames of those objects."""
+    frame_pairs = {frame_id: set(pairs) for frame_id, pairs in graph.frame_pairs.items()}
+    frames: set[int] = set()
+    for object_id in object_ids:
+        for frame_id in graph.objects[object_id].frame_ids:
+            frame_pairs.setdefault(frame_id, set()).add((object_id, object_id))
+            frames.add(frame_id)
+    return frame_pairs, frames
 
 
 def full_graph(graph: SceneGraph) -> KeySubgraph:
