@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import GraphConfig
+from ..perception._rows import column_max, column_min, last_axis_all
 from ._edges import relate
 from ._lifting import LiftedDetection
 from ._m3dsg import SceneGraph
@@ -43,7 +44,7 @@ def boxes_intersect(
 
     The bounds broadcast against each other over the last axis (x, y, z): a [3] box against [M, 3] boxes
     gives bool [M]; [M, 1, 3] against [1, M, 3] gives every pair, bool [M, M]."""
-    return np.all((det_min <= obj_max + margin) & (obj_min <= det_max + margin), axis=-1)
+    return last_axis_all((det_min <= obj_max + margin) & (obj_min <= det_max + margin))
 
 
 def point_overlap(points: np.ndarray, tree: cKDTree, radius: float) -> float:
@@ -97,7 +98,7 @@ def match_detections(
             candidates = object_ids
         else:
             near = boxes_intersect(
-                detection.points.min(axis=0), detection.points.max(axis=0), mins, maxs, config.voxel_size
+                column_min(detection.points), column_max(detection.points), mins, maxs, config.voxel_size
             )
             candidates = object_ids[near]
         targets.append(best_match(detection, objects, candidates.tolist(), config, reference=reference))

@@ -19,7 +19,8 @@ import numpy as np
 
 from ..config import GraphConfig
 from ..dataset import Frame
-from ..perception import Detection, largest_cluster, lift_mask, voxel_downsample
+from ..perception import Detection, largest_clusters, lift_mask, voxel_downsample_clouds
+from ..perception._rows import finite_rows, row_norms
 from ._objects import Box
 
 
@@ -112,7 +113,7 @@ def box_fraction(box: Box, shape: tuple[int, ...]) -> float:
 
 def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
     """Median Euclidean distance (m) of world points [N, 3] from the camera centre [3]."""
-    return float(np.median(np.linalg.norm(points - camera[None, :], axis=1)))
+    return float(np.median(row_norms(points - camera[None, :])))
 
 
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
@@ -135,12 +136,37 @@ def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> n
         depth_min=config.depth_min,
         depth_max=config.depth_max,
     )
-    return points[np.all(np.isfinite(points), axis=1)]
+    return points[finite_rows(points)]
 
 
-def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> LiftedDetection | Rejection:
-    """The detection's denoised world points with its label, or why it has none (frame already checked by
-    :func:`frame_problem`)."""
+def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
+    """Each detection's denoised world points with its label, or why it has none (frame already checked by
+    :func:`frame_problem`): those that lift, in order, and the reasons of those that do not.
+
+    Each detection is checked and back-projected alone (:func:`detection_points`); the voxel down-sampling
+    and the DBSCAN of all of them run at once (``perception.voxel_downsample_clouds``, ``largest_clusters``),
+    each cloud on its own."""
+    outcomes: list[LiftedDetection | Rejection | None] = []
+    lifted: list[tuple[Detection, Box, np.ndarray]] = []
+    for detection in detections:
+        points = detection_points(frame, detection, config)
+        outcomes.append(points if isinstance(points, Rejection) else None)
+        if not isinstance(points, Rejection):
+            lifted.append((detection, *points))
+    clouds = voxel_downsample_clouds([points for _, _, points in lifted], config.voxel_size)
+    clusters = iter(largest_clusters(clouds, config.dbscan_eps, config.dbscan_min_points))
+    admitted = iter(admit(frame, detection, box, next(clusters), config) for detection, box, _ in lifted)
+    outcomes = [next(admitted) if outcome is None else outcome for outcome in outcomes]
+    bad_input = tuple(o.reason for o in outcomes if isinstance(o, Rejection) and o.bad_input)
+    filtered = tuple(o.reason for o in outcomes if isinstance(o, Rejection) and not o.bad_input)
+    kept = tuple(o for o in outcomes if isinstance(o, LiftedDetection))
+    return LiftedFrame(detections=kept, bad_input=bad_input, filtered=filtered)
+
+
+def detection_points(
+    frame: Frame, detection: Detection, config: GraphConfig
+) -> tuple[Box, np.ndarray] | Rejection:
+    """A detection's pixel box and its world points before denoising (:func:`lift_box`), or why it has none."""
     mask = np.asarray(detection.mask)
     if mask.shape != frame.depth.shape:
         return Rejection("mask size does not match the image", bad_input=True)
@@ -157,9 +183,13 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     points = lift_box(frame, mask, box, config)
     if len(points) == 0:
         return Rejection("detection without valid depth", bad_input=True)
-    points = largest_cluster(
-        voxel_downsample(points, config.voxel_size), config.dbscan_eps, config.dbscan_min_points
-    )
+    return box, points
+
+
+def admit(
+    frame: Frame, detection: Detection, box: Box, points: np.ndarray, config: GraphConfig
+) -> LiftedDetection | Rejection:
+    """The detection with its denoised points, unless they are too few or beyond the inclusion radius."""
     if len(points) < config.min_points:
         return Rejection("too few points after denoising", bad_input=False)
     radius = config.inclusion_radius
@@ -169,16 +199,3 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     return LiftedDetection(
         points, detection.category, float(detection.confidence), feature, detection.room, box
     )
-
-
-def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
-    """:func:`lift_detection` of each detection (frame already checked by :func:`frame_problem`): those
-    that lift, in order, and the reasons of those that do not."""
-    lifted, bad_input, filtered = [], [], []
-    for detection in detections:
-        result = lift_detection(frame, detection, config)
-        if isinstance(result, LiftedDetection):
-            lifted.append(result)
-        else:
-            (bad_input if result.bad_input else filtered).append(result.reason)
-    return LiftedFrame(detections=tuple(lifted), bad_input=tuple(bad_input), filtered=tuple(filtered))

@@ -23,6 +23,7 @@ Frontiers on the grid are described in :mod:`._frontiers`.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import Counter
 from collections.abc import Collection
@@ -33,6 +34,8 @@ import numpy as np
 from ..config import NavigationConfig
 from ..dataset import Frame, FrameRecord, NavMap
 from ..perception import backproject, index_centres, voxel_centres, voxel_indices, voxel_keys
+from ..perception._lifting import packed_keys, point_voxels, unique_rows
+from ..perception._rows import column_max, column_min, finite_rows, last_axis_all, last_axis_max, row_norms
 from ._frontiers import FREE, OCCUPIED, UNKNOWN, Frontier, StoredView, best_view, frontier_clusters
 
 logger = logging.getLogger(__name__)
@@ -41,7 +44,7 @@ logger = logging.getLogger(__name__)
 def snap_to_voxels(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """float32 [M, 3]: centres of the voxels the finite points fall in (by key), as in the scene cloud."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return voxel_centres(np.unique(voxel_keys(points[np.isfinite(points).all(1)], voxel_size)), voxel_size)
+    return voxel_centres(np.unique(voxel_keys(points[finite_rows(points)], voxel_size)), voxel_size)
 
 
 def depth_points(
@@ -56,7 +59,7 @@ def depth_points(
     """World points float64 [N, 3] of every ``stride``-th pixel with depth in [depth_min, depth_max] (m)
     (the valid points of :func:`sample_grid`)."""
     samples = sample_grid(depth, intrinsics, pose, stride=stride, depth_min=depth_min, depth_max=depth_max)
-    return samples[np.isfinite(samples).all(axis=2)]
+    return samples[finite_rows(samples)]
 
 
 def sample_grid(
@@ -98,17 +101,30 @@ def surface_points(
     fa, fb, fc, fd = (footprint[rows, cols].ravel() for rows, cols in corners)
     triangles = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])  # [T, 3 corners, 3]
     scale = np.concatenate([np.minimum(np.minimum(fa, fb), fd), np.minimum(np.minimum(fa, fd), fc)])
-    edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(axis=1)
+    edges = last_axis_max(row_norms(triangles - np.roll(triangles, 1, axis=1)))
     keep = np.isfinite(edges) & np.isfinite(scale) & (edges <= max_stretch * scale)
     triangles, edges = triangles[keep], edges[keep]
-    points = [samples[np.isfinite(samples).all(axis=2)]]
+    points = [samples[finite_rows(samples)]]
     divisions = np.ceil(edges / spacing - 1e-9).astype(np.int64)
-    for k in np.unique(divisions[divisions > 1]):  # k = 1: the samples alone
-        group = triangles[divisions == k]
-        i, j = np.nonzero(np.add.outer(np.arange(k + 1), np.arange(k + 1)) <= k)
-        weights = np.stack([1.0 - (i + j) / k, i / k, j / k], axis=1)  # barycentric [S, 3]
-        points.append(np.matmul(weights, group).reshape(-1, 3))  # [T, S, 3]: weights @ corners
+    order = np.argsort(divisions, kind="stable")  # the triangles of each k together, in their order
+    divisions, triangles = divisions[order], triangles[order]
+    starts = np.flatnonzero(np.r_[True, divisions[1:] != divisions[:-1]]) if len(divisions) else []
+    for start, stop in zip(starts, [*starts[1:], len(divisions)], strict=True):
+        k = int(divisions[start])
+        if k > 1:  # k = 1: the samples alone
+            group = triangles[start:stop]  # [T, 3 corners, 3]
+            points.append(np.matmul(fill_weights(k), group).reshape(-1, 3))  # [T, S, 3]: weights @ corners
     return np.concatenate(points)
+
+
+@functools.cache
+def fill_weights(k: int) -> np.ndarray:
+    """Barycentric weights float64 [S, 3] (1 - (i + j) / k, i / k, j / k) of the points i + j <= k, i and j
+    from 0, by i then j (read-only)."""
+    i, j = np.nonzero(np.add.outer(np.arange(k + 1), np.arange(k + 1)) <= k)
+    weights = np.stack([1.0 - (i + j) / k, i / k, j / k], axis=1)
+    weights.flags.writeable = False
+    return weights
 
 
 def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: float) -> np.ndarray:
@@ -117,7 +133,7 @@ def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: floa
     with step = cell_size / 2."""
     step = cell_size / 2.0
     offsets = ends_xz - start_xz
-    lengths = np.linalg.norm(offsets, axis=1)
+    lengths = row_norms(offsets)
     counts = np.maximum(np.ceil(lengths / step).astype(np.int64) - 1, 0)
     if counts.sum() == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -145,7 +161,7 @@ class VoxelSet:
         if len(keys) == 0:
             return
         index = voxel_indices(keys)
-        low, high = index.min(axis=0), index.max(axis=0) + 1
+        low, high = column_min(index), column_max(index) + 1
         grid_high = self._low + self._grid.shape
         if self._grid.size == 0 or (low < self._low).any() or (high > grid_high).any():
             self._grow(low, high)
@@ -185,17 +201,6 @@ class FrameContribution:
     """Sorted unique flat indices (row * cols + col) of the grid cells it marks free."""
     occupied_cells: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     """Sorted unique flat indices of the grid cells it marks occupied."""
-
-
-def unique_rows(cells: np.ndarray) -> np.ndarray:
-    """``np.unique(cells, axis=0)`` of int64 [n, 2] cells, by one sort of the keys (row - r0) * w +
-    (col - c0), w the columns' span: the keys order the cells as that does (by row, then column)."""
-    if len(cells) == 0:
-        return cells.reshape(0, 2)
-    low = cells.min(axis=0)
-    width = int(cells[:, 1].max() - low[1]) + 1
-    keys = np.unique((cells[:, 0] - low[0]) * width + (cells[:, 1] - low[1]))
-    return np.column_stack([keys // width + low[0], keys % width + low[1]])
 
 
 class ExploredMap:
@@ -238,7 +243,7 @@ class ExploredMap:
             depth_min=config.depth_min,
             depth_max=config.depth_max,
         )
-        points = samples[np.isfinite(samples).all(axis=2)]
+        points = samples[finite_rows(samples)]
         footprint = (
             config.depth_stride * _sample_depths(frame.depth, config.depth_stride) / min(record.fx, record.fy)
         )
@@ -247,7 +252,7 @@ class ExploredMap:
         )
         free, occupied = self._floor_cells(record.pose[:3, 3], points)
         return FrameContribution(
-            voxel_keys=np.unique(voxel_keys(surface, config.scene_voxel_size)),
+            voxel_keys=packed_keys(unique_rows(point_voxels(surface, config.scene_voxel_size))),
             free_cells=free,
             occupied_cells=occupied,
         )
@@ -286,9 +291,12 @@ class ExploredMap:
         return unique_rows(cells)
 
     def _flat_inside(self, cells: np.ndarray) -> np.ndarray:
-        """Sorted unique flat indices (row * cols + col) of the (row, col) cells that lie on the grid."""
-        inside = (cells >= 0).all(1) & (cells[:, 0] < self.shape[0]) & (cells[:, 1] < self.shape[1])
-        return np.unique(cells[inside, 0] * self.shape[1] + cells[inside, 1])
+        """Sorted unique flat indices (row * cols + col) of the (row, col) cells that lie on the grid (marked
+        on a grid of the map's shape and read back in order)."""
+        inside = last_axis_all(cells >= 0) & (cells[:, 0] < self.shape[0]) & (cells[:, 1] < self.shape[1])
+        marked = np.zeros(self.shape[0] * self.shape[1], dtype=bool)
+        marked[cells[inside, 0] * self.shape[1] + cells[inside, 1]] = True
+        return np.flatnonzero(marked)
 
     # -- queries -------------------------------------------------------------------------------------------
     @property

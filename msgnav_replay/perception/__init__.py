@@ -5,10 +5,12 @@ from ._lifting import (
     backproject,
     index_centres,
     largest_cluster,
+    largest_clusters,
     lift_mask,
     mask_box,
     voxel_centres,
     voxel_downsample,
+    voxel_downsample_clouds,
     voxel_indices,
     voxel_keys,
 )
@@ -37,6 +39,7 @@ __all__ = [
     "frame_room",
     "initial_vocabulary",
     "largest_cluster",
+    "largest_clusters",
     "lift_mask",
     "load_perception",
     "mask_box",
@@ -48,6 +51,7 @@ __all__ = [
     "voxel_centres",
     "voxel_indices",
     "voxel_downsample",
+    "voxel_downsample_clouds",
     "voxel_keys",
     "with_rooms",
 ]

@@ -9,7 +9,12 @@ is kept as the reference the tests compare against).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
+
+from ._rows import column_max, column_min
 
 _KEY_BITS = 21
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
@@ -66,8 +71,55 @@ def lift_mask(
 
 def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """One int64 per point naming its voxel: floor(p / voxel_size) packed as three 21-bit fields."""
-    index = np.floor(points / voxel_size).astype(np.int64) + _KEY_OFFSET
+    return packed_keys(point_voxels(points, voxel_size))
+
+
+def point_voxels(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """int64 [N, 3] voxel indices floor(p / voxel_size) + offset of points (those :func:`voxel_keys` packs)."""
+    scaled = np.floor(points / voxel_size)
+    index = scaled.astype(np.int64)
+    index += _KEY_OFFSET  # in place: a large array's every new temporary costs its page faults
+    return index
+
+
+def packed_keys(index: np.ndarray) -> np.ndarray:
+    """int64 [N] keys of voxel indices (:func:`point_voxels`), three 21-bit fields: the inverse of
+    :func:`voxel_indices`; keys order the indices as rows do (by x, then y, then z)."""
     return (index[:, 0] << (2 * _KEY_BITS)) | (index[:, 1] << _KEY_BITS) | index[:, 2]
+
+
+def unique_rows(index: np.ndarray) -> np.ndarray:
+    """``np.unique(index, axis=0)`` of int64 [N, D] rows (lexicographic order), without sorting the rows where
+    their bounding box is small.
+
+    The rows are numbered row-major within their box, n = ((r_0 - l_0) s_1 + (r_1 - l_1)) s_2 + ... (l the
+    box's low corner, s its spans), which orders them as ``np.unique`` does. Where the box has at most
+    ``DENSE_FACTOR`` N + ``DENSE_MIN`` cells, each row marks its cell in a boolean grid and the marked cells
+    are read back in order (a pass over the rows and one over the box); otherwise the numbers are sorted."""
+    index = np.asarray(index, dtype=np.int64)
+    if len(index) == 0:
+        return index.reshape(0, index.shape[1])
+    low = column_min(index)
+    spans = column_max(index) - low + 1
+    cells = math.prod(int(n) for n in spans)
+    if cells >= 1 << 62:
+        return np.unique(index, axis=0)
+    number = index[:, 0] - low[0]
+    for axis in range(1, index.shape[1]):
+        number = number * spans[axis] + (index[:, axis] - low[axis])
+    if cells <= DENSE_FACTOR * len(index) + DENSE_MIN:
+        marked = np.zeros(cells, dtype=bool)
+        marked[number] = True
+        number = np.flatnonzero(marked)
+    else:
+        number = np.unique(number)
+    return np.stack(np.unravel_index(number, tuple(int(n) for n in spans)), axis=1) + low
+
+
+DENSE_FACTOR = 16
+DENSE_MIN = 1 << 16
+""":func:`unique_rows` marks a grid rather than sorting where the rows' box has at most 16 N + 65536 cells
+(a sort of N numbers costs about log2 N passes over them)."""
 
 
 def voxel_indices(keys: np.ndarray) -> np.ndarray:
@@ -90,31 +142,81 @@ def index_centres(index: np.ndarray, voxel_size: float) -> np.ndarray:
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """The mean of the points in each occupied voxel, in voxel-key order; float32 [M, 3], M <= N."""
-    if len(points) == 0:
-        return points.astype(np.float32).reshape(0, 3)
-    unique_keys, inverse = np.unique(voxel_keys(points, voxel_size), return_inverse=True)
-    counts = np.bincount(inverse, minlength=len(unique_keys)).astype(np.float64)
-    means = np.stack(
-        [np.bincount(inverse, weights=points[:, axis], minlength=len(unique_keys)) for axis in range(3)],
-        axis=1,
-    )
-    return (means / counts[:, None]).astype(np.float32)
+    return voxel_downsample_clouds([points], voxel_size)[0]
+
+
+def voxel_downsample_clouds(clouds: Sequence[np.ndarray], voxel_size: float) -> list[np.ndarray]:
+    """:func:`voxel_downsample` of each cloud, in one pass over all of them.
+
+    Each point is numbered by its cloud and its voxel within the cloud's box, row-major (so within a cloud
+    the numbers order voxels as their keys do); the numbers are counted on a grid of all the boxes' cells
+    where those are few (:data:`DENSE_FACTOR`), sorted otherwise; a voxel's mean is the sum of its points,
+    added in their order, over their count."""
+    empty = np.zeros((0, 3), dtype=np.float32)
+    filled = [cloud for cloud in clouds if len(cloud)]
+    if not filled:
+        return [empty for _ in clouds]
+    if len({cloud.dtype for cloud in filled}) > 1:  # one dtype, so each point's voxel is worked out as alone
+        return [voxel_downsample_clouds([cloud], voxel_size)[0] for cloud in clouds]
+    points = np.concatenate(filled)
+    sizes = np.array([len(cloud) for cloud in filled])
+    starts = np.cumsum(sizes) - sizes
+    index = point_voxels(points, voxel_size)
+    low = np.stack([np.minimum.reduceat(index[:, axis], starts) for axis in range(3)], axis=1)
+    spans = np.stack([np.maximum.reduceat(index[:, axis], starts) for axis in range(3)], axis=1) - low + 1
+    volumes = [math.prod(int(n) for n in span) for span in spans]
+    cells = sum(volumes)
+    if cells >= 1 << 62:
+        return [voxel_downsample_sorted(cloud, voxel_size) if len(cloud) else empty for cloud in clouds]
+    offsets = np.cumsum(volumes) - np.array(volumes)
+    cloud = np.repeat(np.arange(len(filled)), sizes)
+    local = index - low[cloud]
+    number = (local[:, 0] * spans[cloud, 1] + local[:, 1]) * spans[cloud, 2] + local[:, 2] + offsets[cloud]
+    if cells <= DENSE_FACTOR * len(number) + DENSE_MIN:
+        occupied = np.bincount(number, minlength=cells) > 0
+        inverse = (np.cumsum(occupied) - 1)[number]
+        voxels = np.flatnonzero(occupied)
+    else:
+        voxels, inverse = np.unique(number, return_inverse=True)
+    means = voxel_means(points, inverse, len(voxels))
+    bounds = np.searchsorted(voxels, [*offsets, cells])
+    parts = iter(means[bounds[i] : bounds[i + 1]] for i in range(len(filled)))
+    return [next(parts) if len(cloud) else empty for cloud in clouds]
+
+
+def voxel_downsample_sorted(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """:func:`voxel_downsample` of a non-empty cloud by sorting its keys (for voxels too far apart to number)."""
+    keys, inverse = np.unique(voxel_keys(points, voxel_size), return_inverse=True)
+    return voxel_means(points, inverse, len(keys))
+
+
+def voxel_means(points: np.ndarray, inverse: np.ndarray, voxels: int) -> np.ndarray:
+    """float32 [voxels, 3]: the mean of the points of each voxel (``inverse`` names each point's), its sum
+    added in float64 in the points' order."""
+    counts = np.bincount(inverse, minlength=voxels).astype(np.float64)
+    sums = np.stack([np.bincount(inverse, weights=points[:, axis], minlength=voxels) for axis in range(3)], 1)
+    return (sums / counts[:, None]).astype(np.float32)
 
 
 def connected_components(edges: np.ndarray, count: int) -> np.ndarray:
     """Component label per node (the smallest node index in its component) of an undirected graph given as
-    [E, 2] edges: min-label propagation over the edges with pointer jumping, until no label changes."""
-    labels = np.arange(count)
+    [E, 2] edges, by hooking: while an edge joins two trees, the higher root is hooked under the lowest
+    root it is joined to, then every node jumps to its root (a parent is never above its child, so the
+    last root of a component is its smallest node)."""
+    parent = np.arange(count)
     first, second = edges[:, 0], edges[:, 1]
     while True:
-        smaller = np.minimum(labels[first], labels[second])
-        updated = labels.copy()
-        np.minimum.at(updated, first, smaller)
-        np.minimum.at(updated, second, smaller)
-        updated = updated[updated]
-        if np.array_equal(updated, labels):
-            return labels
-        labels = updated
+        a, b = parent[first], parent[second]
+        apart = a != b
+        if not apart.any():
+            return parent
+        a, b = a[apart], b[apart]
+        np.minimum.at(parent, np.maximum(a, b), np.minimum(a, b))
+        while True:
+            jumped = parent[parent]
+            if np.array_equal(jumped, parent):
+                break
+            parent = jumped
 
 
 def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
@@ -123,20 +225,25 @@ def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray
     A point is core if at least ``min_points`` points (itself included) lie within ``eps``; clusters are the
     connected components of core points linked within ``eps``; a border point joins the cluster of its
     lowest-index core neighbour. Labels match open3d's ``cluster_dbscan`` up to renumbering (and the choice
-    for border points between two clusters), without its OpenMP threads, which stall on a shared machine."""
-    count = len(points)
-    labels = np.full(count, -1, dtype=np.int64)
-    if count == 0:
-        return labels
+    for border points between two clusters), without its OpenMP threads, which stall on a shared machine.
+    One cloud at a time: the reference :func:`largest_clusters` is tested against."""
     from scipy.spatial import cKDTree  # imported on first use: loading a config must not pay for scipy
 
-    pairs = cKDTree(points).query_pairs(eps, output_type="ndarray")
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return labels_of_pairs(cKDTree(points).query_pairs(eps, output_type="ndarray"), len(points), min_points)
+
+
+def labels_of_pairs(pairs: np.ndarray, count: int, min_points: int) -> np.ndarray:
+    """:func:`dbscan_labels` of ``count`` points from their [E, 2] pairs within eps (each pair once)."""
+    labels = np.full(count, -1, dtype=np.int64)
     core = np.bincount(pairs.ravel(), minlength=count) + 1 >= min_points
     if not core.any():
         return labels
-    components = connected_components(pairs[core[pairs[:, 0]] & core[pairs[:, 1]]], count)
+    core_first, core_second = core[pairs[:, 0]], core[pairs[:, 1]]
+    components = connected_components(pairs[core_first & core_second], count)
     labels[core] = components[core]
-    mixed = pairs[core[pairs[:, 0]] != core[pairs[:, 1]]]
+    mixed = pairs[core_first != core_second]
     if len(mixed):
         border_first = ~core[mixed[:, 0]]
         border = np.where(border_first, mixed[:, 0], mixed[:, 1])
@@ -150,11 +257,35 @@ def dbscan_labels(points: np.ndarray, eps: float, min_points: int) -> np.ndarray
 
 def largest_cluster(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """The points of the largest DBSCAN cluster (radius ``eps`` m, ``min_points``); empty if all are noise."""
-    labels = dbscan_labels(points, eps, min_points)
-    clustered = labels >= 0
-    if not clustered.any():
-        return points[:0]
-    return points[labels == np.argmax(np.bincount(labels[clustered]))]
+    return largest_clusters([points], eps, min_points)[0]
+
+
+def largest_clusters(clouds: Sequence[np.ndarray], eps: float, min_points: int) -> list[np.ndarray]:
+    """:func:`largest_cluster` of each cloud: the pairs within ``eps`` found cloud by cloud (a KD-tree each:
+    smaller trees are faster to search than one over all), then one DBSCAN over all clouds, whose pairs never
+    join two of them; a cluster's label (its smallest point index) orders a cloud's clusters as alone."""
+    from scipy.spatial import cKDTree  # imported on first use: loading a config must not pay for scipy
+
+    sizes = [len(cloud) for cloud in clouds]
+    starts = np.cumsum(sizes) - sizes
+    pairs = [
+        cKDTree(cloud, balanced_tree=False, compact_nodes=False).query_pairs(eps, output_type="ndarray")
+        + start
+        for cloud, start in zip(clouds, starts.tolist(), strict=True)
+        if len(cloud)
+    ]
+    if not pairs:
+        return [cloud[:0] for cloud in clouds]
+    labels = labels_of_pairs(np.concatenate(pairs), sum(sizes), min_points)
+    members = np.bincount(labels[labels >= 0], minlength=len(labels))
+    kept = []
+    for cloud, start, size in zip(clouds, starts.tolist(), sizes, strict=True):
+        cluster_sizes = members[start : start + size]
+        if size == 0 or cluster_sizes.max() == 0:
+            kept.append(cloud[:0])
+        else:
+            kept.append(cloud[labels[start : start + size] == start + int(np.argmax(cluster_sizes))])
+    return kept
 
 
 def largest_cluster_open3d(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
