@@ -22,16 +22,18 @@ into the lower id, strongest pair first, their edges moved onto the survivor.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import GraphConfig
+from ..perception import voxel_downsample_clouds
 from ..perception._rows import column_max, column_min, last_axis_all
 from ._edges import relate
 from ._lifting import LiftedDetection
 from ._m3dsg import SceneGraph
-from ._objects import Box, GraphObject, merged_points
+from ._objects import Box, GraphObject, capped_points, merged_points
 
 # ------------------------------------------------------------------------------------------------ measures
 
@@ -171,6 +173,11 @@ def absorb(target: GraphObject, source: GraphObject, *, voxel_size: float, max_p
     """Merge ``source`` into ``target`` in place: points, votes, counts, feature, frames, boxes, first
     step."""
     target.set_points(merged_points(target.points, source.points, voxel_size, max_points))
+    absorb_record(target, source)
+
+
+def absorb_record(target: GraphObject, source: GraphObject | Sighting) -> None:
+    """:func:`absorb` but for the points: votes, counts, feature, frames, boxes, first step."""
     target.feature = averaged_feature(
         target.feature, target.num_detections, source.feature, source.num_detections
     )
@@ -183,6 +190,25 @@ def absorb(target: GraphObject, source: GraphObject, *, voxel_size: float, max_p
         target.boxes[frame_id] = union_box(target.boxes[frame_id], box) if frame_id in target.boxes else box
     target.frame_ids = sorted(target.boxes)
     target.first_step = min(target.first_step, source.first_step)
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """What a detection merged into an object brings besides its points, as :func:`absorb_record` reads a
+    source object (one detection, in one frame, at one step)."""
+
+    feature: np.ndarray | None
+    category_votes: dict[str, int]
+    room_votes: dict[str, int]
+    boxes: dict[int, Box]
+    first_step: int
+    num_detections: int = 1
+
+
+def sighting(detection: LiftedDetection, frame_id: int, step: int) -> Sighting:
+    """The :class:`Sighting` of a detection (the fields :func:`detection_object` gives it)."""
+    rooms = {detection.room: 1} if detection.room is not None else {}
+    return Sighting(detection.feature, {detection.category: 1}, rooms, {frame_id: detection.box}, step)
 
 
 def detection_object(detection: LiftedDetection, object_id: int, frame_id: int, step: int) -> GraphObject:
@@ -202,32 +228,43 @@ def detection_object(detection: LiftedDetection, object_id: int, frame_id: int, 
     )
 
 
-def merge_detection(
+def merge_detections(
     graph: SceneGraph,
-    detection: LiftedDetection,
-    target: int | None,
+    detections: Sequence[LiftedDetection],
+    targets: Sequence[int | None],
     *,
     frame_id: int,
     step: int,
     already_detected: set[int],
     config: GraphConfig,
-) -> int:
-    """Merge the detection into object ``target``, or add it as a new object when None; returns the id.
+) -> list[int]:
+    """Merge each detection into its target object, or add it as a new object when None (a target in
+    ``already_detected``, this frame's objects before an AVU re-detection, is left as it is); returns the ids.
 
-    A target in ``already_detected`` (this frame's objects before an AVU re-detection) is left as it is."""
-    if target is not None and target in already_detected:
-        return target
-    if target is None:
-        incoming = detection_object(detection, graph.next_object_id, frame_id, step)
-        graph.objects[graph.new_object_id()] = incoming
-        return incoming.object_id
-    absorb(
-        graph.objects[target],
-        detection_object(detection, -1, frame_id, step),
-        voxel_size=config.voxel_size,
-        max_points=config.max_object_points,
-    )
-    return target
+    The merges into existing objects are carried out in rounds, the i-th detection of each target in round
+    i, and the points of a round's merges are down-sampled at once (``perception.voxel_downsample_clouds``);
+    new objects take their ids in detection order."""
+    object_ids: list[int] = []
+    queued: dict[int, list[LiftedDetection]] = {}
+    for detection, target in zip(detections, targets, strict=True):
+        if target is None:
+            incoming = detection_object(detection, graph.next_object_id, frame_id, step)
+            graph.objects[graph.new_object_id()] = incoming
+            object_ids.append(incoming.object_id)
+            continue
+        if target not in already_detected:
+            queued.setdefault(target, []).append(detection)
+        object_ids.append(target)
+    rounds = max((len(queue) for queue in queued.values()), default=0)
+    for index in range(rounds):
+        merging = [(graph.objects[t], queue[index]) for t, queue in queued.items() if index < len(queue)]
+        unions = voxel_downsample_clouds(
+            [np.concatenate([obj.points, detection.points]) for obj, detection in merging], config.voxel_size
+        )
+        for (obj, detection), union in zip(merging, unions, strict=True):
+            obj.set_points(capped_points(union, config.voxel_size, config.max_object_points))
+            absorb_record(obj, sighting(detection, frame_id, step))
+    return object_ids
 
 
 # ---------------------------------------------------------------------------------------- periodic merge

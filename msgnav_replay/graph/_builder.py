@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from ..config import GraphConfig, PerceptionConfig, RoomSource
 from ..dataset import Frame
 from ..perception import Detection, Perception, RoomRecogniser, extend_vocabulary, frame_room, with_rooms
-from ._association import match_detections, merge_detection, merge_overlapping, stale_objects
+from ._association import match_detections, merge_detections, merge_overlapping, stale_objects
 from ._edges import add_frame_edges
 from ._lifting import LiftedDetection, LiftedFrame, frame_problem, lift_detections
 from ._m3dsg import SceneGraph
@@ -152,18 +152,16 @@ class GraphBuilder:
     ) -> list[int]:
         """Associate and merge a frame's lifted detections, then add the frame's edges; the ids detected."""
         targets = match_detections(lifted, self.graph.objects, self.config, reference=self.reference_overlap)
-        detected: set[int] = set()
-        for detection, target in zip(lifted, targets, strict=True):
-            object_id = merge_detection(
-                self.graph,
-                detection,
-                target,
-                frame_id=frame_id,
-                step=self.steps,
-                already_detected=already_detected,
-                config=self.config,
-            )
-            detected.add(object_id)
+        merged = merge_detections(
+            self.graph,
+            lifted,
+            targets,
+            frame_id=frame_id,
+            step=self.steps,
+            already_detected=already_detected,
+            config=self.config,
+        )
+        detected = set(merged)
         add_frame_edges(self.graph, sorted(detected | already_detected), frame_id, self.config)
         return sorted(detected)
 

@@ -166,7 +166,8 @@ def lift_detections(frame: Frame, detections: Sequence[Detection], config: Graph
 def detection_points(
     frame: Frame, detection: Detection, config: GraphConfig
 ) -> tuple[Box, np.ndarray] | Rejection:
-    """A detection's pixel box and its world points before denoising (:func:`lift_box`), or why it has none."""
+    """A detection's pixel box and its world points before denoising (:func:`lift_box`), or why it has
+    none."""
     mask = np.asarray(detection.mask)
     if mask.shape != frame.depth.shape:
         return Rejection("mask size does not match the image", bad_input=True)

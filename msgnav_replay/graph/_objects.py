@@ -63,7 +63,7 @@ class GraphObject:
     def tree(self) -> cKDTree:
         """KD-tree over the points, built on first use after the points last changed."""
         if self._tree is None:
-            self._tree = cKDTree(self.points)
+            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)  # faster to build
         return self._tree
 
 
@@ -71,8 +71,15 @@ def merged_points(
     points: np.ndarray, new_points: np.ndarray, voxel_size: float, max_points: int
 ) -> np.ndarray:
     """Union of two point sets, voxel down-sampled; the voxel doubles until at most ``max_points`` remain."""
-    union = voxel_downsample(np.concatenate([points, new_points]), voxel_size)
-    while len(union) > max_points:
+    return capped_points(
+        voxel_downsample(np.concatenate([points, new_points]), voxel_size), voxel_size, max_points
+    )
+
+
+def capped_points(points: np.ndarray, voxel_size: float, max_points: int) -> np.ndarray:
+    """Points down-sampled at ``voxel_size`` (:func:`merged_points`' union), the voxel doubling until at most
+    ``max_points`` remain."""
+    while len(points) > max_points:
         voxel_size *= 2.0
-        union = voxel_downsample(union, voxel_size)
-    return union
+        points = voxel_downsample(points, voxel_size)
+    return points

@@ -75,7 +75,8 @@ def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 def point_voxels(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """int64 [N, 3] voxel indices floor(p / voxel_size) + offset of points (those :func:`voxel_keys` packs)."""
+    """int64 [N, 3] voxel indices floor(p / voxel_size) + offset of points (what :func:`voxel_keys`
+    packs)."""
     scaled = np.floor(points / voxel_size)
     index = scaled.astype(np.int64)
     index += _KEY_OFFSET  # in place: a large array's every new temporary costs its page faults
@@ -185,7 +186,8 @@ def voxel_downsample_clouds(clouds: Sequence[np.ndarray], voxel_size: float) -> 
 
 
 def voxel_downsample_sorted(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """:func:`voxel_downsample` of a non-empty cloud by sorting its keys (for voxels too far apart to number)."""
+    """:func:`voxel_downsample` of a non-empty cloud by sorting its keys (voxels too far apart to number in
+    an int64)."""
     keys, inverse = np.unique(voxel_keys(points, voxel_size), return_inverse=True)
     return voxel_means(points, inverse, len(keys))
 
