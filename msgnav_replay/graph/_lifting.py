@@ -82,7 +82,20 @@ def automatic_stride(depth_m: np.ndarray, focal_px: float, voxel_size: float) ->
     valid = depth_m[depth_m > 0]
     if len(valid) == 0:
         return 1
-    return max(1, int(voxel_size * focal_px / (2.0 * float(np.median(valid)))))
+    return max(1, int(voxel_size * focal_px / (2.0 * float(median(valid)))))
+
+
+def median(values: np.ndarray) -> float | np.floating:
+    """``np.median`` of a non-empty 1D float array without NaN, without its general machinery: the middle
+    value after a partition, or for an even count the two middle values added and halved in the array's
+    dtype (as ``np.mean`` of the two does)."""
+    if values.dtype.kind != "f":
+        return np.median(values)
+    half = len(values) // 2
+    if len(values) % 2:
+        return np.partition(values, half)[half]
+    low, high = np.partition(values, [half - 1, half])[half - 1 : half + 1]
+    return (low + high) / 2
 
 
 def crop_intrinsics(fx: float, fy: float, cx: float, cy: float, x0: int, y0: int, stride: int) -> np.ndarray:
@@ -97,11 +110,17 @@ def pixel_box(mask: np.ndarray) -> Box | None:
     """Pixel box (x0, y0, x1, y1) of a boolean mask's true pixels, x1/y1 exclusive; None when it has none.
 
     The box of ``perception.mask_box``, with the columns scanned only within the mask's rows (half the time
-    of an emptiness check plus that function on a 640x480 frame)."""
-    rows = np.flatnonzero(mask.any(axis=1))
+    of an emptiness check plus that function on a 640x480 frame). A contiguous mask whose rows are a whole
+    number of 8-byte words is read a word (eight pixels) at a time: a row holds a pixel if one of its words
+    is not zero, a column if its byte in the OR of the rows' words is."""
+    words = mask.view(np.uint64) if mask.flags.c_contiguous and mask.shape[1] % 8 == 0 else mask
+    rows = np.flatnonzero(words.any(axis=1))
     if len(rows) == 0:
         return None
-    cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    if words is mask:
+        cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    else:
+        cols = np.flatnonzero(np.bitwise_or.reduce(words[rows[0] : rows[-1] + 1], axis=0).view(bool))
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
@@ -113,7 +132,7 @@ def box_fraction(box: Box, shape: tuple[int, ...]) -> float:
 
 def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
     """Median Euclidean distance (m) of world points [N, 3] from the camera centre [3]."""
-    return float(np.median(row_norms(points - camera[None, :])))
+    return float(median(row_norms(points - camera[None, :])))
 
 
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
