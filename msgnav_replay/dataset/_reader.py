@@ -9,6 +9,8 @@ the file, row and field. The full check of a dataset is ``validate_dataset``.
 from __future__ import annotations
 
 import json
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -33,6 +35,10 @@ from ._types import (
 )
 
 JSON_EXCERPT_CHARS = 30
+FRAME_CACHE_BYTES = 128 << 20
+"""Decoded frames a scene keeps, least recently loaded dropped first: a replay decodes a frame to observe it
+and loads it again for each prompt that shows it."""
+_frame_cache_lock = threading.Lock()
 """Characters shown either side of where a line of JSON goes wrong."""
 
 
@@ -412,6 +418,11 @@ class Scene:
         self.root = root / schema.SCENES_DIR / scene_id
         if not self.root.is_dir():
             raise DatasetError(self.root, "scene folder missing", field="scenes")
+        self._paths: dict[str, Path] = {}
+        """Image paths resolved inside the scene (resolving a path is a third of reading a small image)."""
+        self._decoded: OrderedDict[int, Frame] = OrderedDict()
+        """Decoded frames by id (read-only arrays), at most :data:`FRAME_CACHE_BYTES` of them."""
+        self._decoded_bytes = 0
 
     @cached_property
     def stations(self) -> dict[int, Station]:
@@ -451,14 +462,40 @@ class Scene:
         return read_navmap(self.root / schema.NAVMAP_NPZ)
 
     def path_of(self, relative: str, *, field: str, row: int | None = None) -> Path:
-        return resolve_inside(
-            self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
-        )
+        path = self._paths.get(relative)
+        if path is None:
+            path = resolve_inside(
+                self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
+            )
+            self._paths[relative] = path
+        return path
 
     def load_frame(self, record: FrameRecord | int) -> Frame:
-        """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
+        """A frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids; read-only
+        arrays, decoded once while the frame stays among the last :data:`FRAME_CACHE_BYTES` loaded."""
         if not isinstance(record, FrameRecord):
             record = self.frames[record]
+        with _frame_cache_lock:
+            frame = self._decoded.get(record.frame_id)
+            if frame is not None and frame.record is record:
+                self._decoded.move_to_end(record.frame_id)
+                return frame
+        frame = self.read_frame(record)
+        for image in (frame.rgb, frame.depth, frame.instances):
+            if image is not None:
+                image.flags.writeable = False
+        with _frame_cache_lock:
+            replaced = self._decoded.pop(record.frame_id, None)
+            if replaced is not None:
+                self._decoded_bytes -= _frame_bytes(replaced)
+            self._decoded[record.frame_id] = frame
+            self._decoded_bytes += _frame_bytes(frame)
+            while self._decoded_bytes > FRAME_CACHE_BYTES and len(self._decoded) > 1:
+                self._decoded_bytes -= _frame_bytes(self._decoded.popitem(last=False)[1])
+        return frame
+
+    def read_frame(self, record: FrameRecord) -> Frame:
+        """Decode a frame's images (:meth:`load_frame` without the cache)."""
         rgb = read_image(self.path_of(record.rgb, field="rgb"), kind="rgb")
         depth = None
         if record.depth_scale > 0:
@@ -468,6 +505,11 @@ class Scene:
         if record.instances:
             instances = read_image(self.path_of(record.instances, field="instances"), kind="instances")
         return Frame(record=record, rgb=rgb, depth=depth, instances=instances)
+
+
+def _frame_bytes(frame: Frame) -> int:
+    """Bytes of a frame's images."""
+    return sum(image.nbytes for image in (frame.rgb, frame.depth, frame.instances) if image is not None)
 
 
 class Dataset:

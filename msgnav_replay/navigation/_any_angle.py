@@ -31,6 +31,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from ..dataset import NavMap
+from ..perception._rows import row_norms
 from ._geodesic import NoNavigableCellError, ShortestPath, snap_counts
 
 logger = logging.getLogger(__name__)
@@ -183,7 +184,8 @@ class _Region:
         then one per cell of its length for the segments that pass), lies strictly inside a blocked cell
         (off every grid line), so the segment certainly leaves the region. A cheap test that spares the exact
         one most segments of a cluttered map; it never rejects a clear segment."""
-        lengths = np.abs(ends - starts).sum(axis=1)
+        offsets = np.abs(ends - starts)
+        lengths = offsets[:, 0] + offsets[:, 1]
         blocked = self._any_sample_blocked(starts, ends, np.full(len(starts), _PRUNE_SAMPLES))
         left = np.flatnonzero(~blocked)
         dense = np.ceil(lengths[left]).astype(np.int64)
@@ -195,15 +197,17 @@ class _Region:
         a blocked cell."""
         blocked = np.zeros(len(starts), dtype=bool)
         totals = np.cumsum(counts)
+        offsets = ends - starts
         begin = 0
         while begin < len(starts):  # chunks of about _SEGMENT_CHUNK points
             end = max(begin + 1, int(np.searchsorted(totals, totals[begin] - counts[begin] + _SEGMENT_CHUNK)))
             part = np.arange(begin, min(end, len(starts)))
             owner = np.repeat(part, counts[part])
             fraction = (_ranks(counts[part]) + 1.0) / (counts[owner] + 1.0)
-            points = starts[owner] + fraction[:, None] * (ends[owner] - starts[owner])
-            inner = (np.abs(points - np.round(points)) > _ON_LINE).all(axis=1)
-            outside = ~self._navigable(np.floor(points[:, ::-1]).astype(np.int64))
+            u = starts[owner, 0] + fraction * offsets[owner, 0]  # coordinate by coordinate: narrow arrays
+            w = starts[owner, 1] + fraction * offsets[owner, 1]  # are slow to reduce across
+            inner = (np.abs(u - np.round(u)) > _ON_LINE) & (np.abs(w - np.round(w)) > _ON_LINE)
+            outside = ~self._navigable_cells(np.floor(w).astype(np.int64), np.floor(u).astype(np.int64))
             blocked[owner[inner & outside]] = True
             begin = int(part[-1]) + 1
         return blocked
@@ -277,9 +281,13 @@ class _Region:
 
     def _navigable(self, cells: np.ndarray) -> np.ndarray:
         """bool [N]: cell (row, col) is navigable (False off the map)."""
+        return self._navigable_cells(cells[:, 0], cells[:, 1])
+
+    def _navigable_cells(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """bool [N]: cell (rows[i], cols[i]) is navigable (False off the map)."""
         padded = self.padded
-        rows = np.clip(cells[:, 0] + 1, 0, padded.shape[0] - 1)
-        cols = np.clip(cells[:, 1] + 1, 0, padded.shape[1] - 1)
+        rows = np.clip(rows + 1, 0, padded.shape[0] - 1)
+        cols = np.clip(cols + 1, 0, padded.shape[1] - 1)
         return padded[rows, cols]
 
 
@@ -357,7 +365,7 @@ class GoalDistance:
         """(min_{t seen} |pt|, index of that t or -1) for each (u, w) point p over ``targets`` [T, 2]."""
         a = np.repeat(points, len(targets), axis=0)
         b = np.tile(targets, (len(points), 1))
-        lengths = np.linalg.norm(a - b, axis=1)
+        lengths = row_norms(a - b)
         lengths[~self._region.clear(a, b)] = np.inf
         lengths = lengths.reshape(len(points), len(targets))
         index = np.argmin(lengths, axis=1)
@@ -375,7 +383,7 @@ class GoalDistance:
         offsets = np.concatenate([np.zeros(len(self._goals)), self._vertex_distance])
         a = np.repeat(points, len(targets), axis=0)
         b = np.tile(targets, (len(points), 1))
-        lengths = np.linalg.norm(a - b, axis=1) + np.tile(offsets, len(points))
+        lengths = row_norms(a - b) + np.tile(offsets, len(points))
         # a path bends at its first vertex c only if the line pc does not cut into c's blocked quadrant
         signs = np.tile(
             np.concatenate([np.zeros((len(self._goals), 2), np.int64), region.signs]), (len(points), 1)
