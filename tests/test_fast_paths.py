@@ -1,8 +1,8 @@
 """The per-frame work's fast implementations give exactly what their literal references give, on seeded
 random inputs: the column-wise reductions (numpy's own expressions), the grid-counted unique rows and voxel
 down-sampling, the DBSCAN of many clouds at once, the round-by-round merges, lifting a frame's detections,
-the explored map's contribution, the geodesics' sample test and the scene's decoded-frame cache. Each
-reference is the straightforward code the fast one replaced, written out here."""
+the explored map's contribution, the geodesics' sample test, the distance field and the scene's
+decoded-frame cache. Each reference is the straightforward code the fast one replaced, written out here."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from _graph_frames import FOCAL, SIZE, ScriptedPerception, box_mask, detection, 
 from _tiny_dataset import write_tiny_dataset
 from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components as scipy_components
+from scipy.sparse.csgraph import dijkstra
 
 from msgnav_replay.config import GraphConfig, NavigationConfig
 from msgnav_replay.dataset import Dataset, NavMap
@@ -28,9 +29,10 @@ from msgnav_replay.graph._lifting import (
     median,
     pixel_box,
 )
-from msgnav_replay.navigation import ExploredMap
+from msgnav_replay.navigation import DistanceField, ExploredMap
 from msgnav_replay.navigation import _explored as explored
 from msgnav_replay.navigation._any_angle import _ranks, _region
+from msgnav_replay.navigation._geodesic import _grid_graph, _snap_nodes
 from msgnav_replay.perception import (
     largest_clusters,
     mask_box,
@@ -375,3 +377,20 @@ def test_a_scene_decodes_a_frame_once_and_gives_it_read_only(tmp_path: Path, mon
     scene.load_frame(1)
     reads.clear()
     assert same(scene.load_frame(0).depth, fresh.depth) and reads == ["rgb", "depth", "instances"]
+
+
+def test_distance_field_equals_the_undirected_dijkstra():
+    rng = np.random.default_rng(20)
+    navmap = NavMap(navigable=rng.random((30, 40)) > 0.3, origin=(0.0, 0.0), resolution=0.1, floor_y=0.0)
+    graph = _grid_graph(navmap)
+    for _ in range(5):
+        sources = np.column_stack([rng.uniform(0, 4, 3), np.zeros(3), rng.uniform(0, 3, 3)])
+        nodes = np.unique(_snap_nodes(graph, sources))
+        expected = dijkstra(graph.adjacency, directed=False, indices=nodes, min_only=True)
+        assert same(DistanceField(navmap, sources).distance(graph_positions(graph)), expected)
+
+
+def graph_positions(graph) -> np.ndarray:
+    """The centre of every node's cell, as world positions [N, 3]."""
+    xz = graph.navmap.cell_to_world(graph.cell_of_node)
+    return np.column_stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]])

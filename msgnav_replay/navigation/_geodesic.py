@@ -179,9 +179,9 @@ class DistanceField:
         self.navmap = navmap
         self._graph = _grid_graph(navmap)
         source_nodes = np.unique(_snap_nodes(self._graph, np.asarray(sources, dtype=np.float64)))
-        self._distances = dijkstra(
-            self._graph.adjacency,
-            directed=False,
+        self._distances = dijkstra(  # directed: the adjacency holds both directions (undirected would
+            self._graph.adjacency,  # add its transpose again); the same distances
+            directed=True,
             indices=source_nodes,
             min_only=True,
         )
