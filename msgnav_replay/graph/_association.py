@@ -58,6 +58,17 @@ def point_overlap(points: np.ndarray, tree: cKDTree, radius: float) -> float:
     return float(np.count_nonzero(np.isfinite(distances))) / len(points)
 
 
+def overlap_bound(points: np.ndarray, obj: GraphObject, radius: float) -> float:
+    """An upper bound of :func:`point_overlap` of ``points`` with an object's points: the fraction of them
+    within its bounds grown by 2 r on every side (a point within r of one of the object's lies inside them;
+    twice r leaves room for rounding), found without its KD-tree."""
+    low, high = obj.bbox_min - 2 * radius, obj.bbox_max + 2 * radius
+    inside = np.ones(len(points), dtype=bool)
+    for axis in range(3):
+        inside &= (points[:, axis] >= low[axis]) & (points[:, axis] <= high[axis])
+    return float(np.count_nonzero(inside)) / max(len(points), 1)
+
+
 def point_overlap_reference(points: np.ndarray, other: np.ndarray, radius: float) -> float:
     """The same fraction by brute force over every pair of points (the literal definition, O(|P| |Q|))."""
     if len(points) == 0 or len(other) == 0:
@@ -124,6 +135,8 @@ def best_match(
         obj = objects[object_id]
         if reference:
             overlap = point_overlap_reference(detection.points, obj.points, config.voxel_size)
+        elif overlap_bound(detection.points, obj, config.voxel_size) < config.match_overlap:
+            continue
         else:
             overlap = point_overlap(detection.points, obj.tree, config.voxel_size)
         if overlap < config.match_overlap:

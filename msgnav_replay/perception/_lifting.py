@@ -61,12 +61,10 @@ def lift_mask(
     depth_max: float,
 ) -> np.ndarray:
     """World points of the mask's pixels whose depth lies in [depth_min, depth_max] (m); float32 [N, 3]."""
-    pixel_index = np.flatnonzero(mask)
-    z = depth_m.ravel()[pixel_index]
+    v, u = np.nonzero(mask)
+    z = depth_m[v, u]
     in_range = (z >= depth_min) & (z <= depth_max)
-    pixel_index, z = pixel_index[in_range], z[in_range]
-    v, u = np.divmod(pixel_index, mask.shape[1])
-    return backproject(u, v, z, intrinsics, camera_to_world)
+    return backproject(u[in_range], v[in_range], z[in_range], intrinsics, camera_to_world)
 
 
 def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
