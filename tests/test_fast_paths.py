@@ -337,7 +337,7 @@ def test_explored_map_contribution_equals_sorting_its_voxels_and_cells():
         )
         fill = dict(spacing=config.surface_fill_spacing, max_stretch=config.surface_max_stretch)
         surface = surface_points_reference(samples, footprint, **fill)
-        assert same(explored.surface_points(samples, footprint, **fill), surface)
+        assert same(np.concatenate(list(explored.surface_point_chunks(samples, footprint, **fill))), surface)
         contribution = explored_map.contribution(frame)
         assert same(contribution.voxel_keys, np.unique(voxel_keys(surface, config.scene_voxel_size)))
         for cells in (contribution.free_cells, contribution.occupied_cells):
@@ -394,3 +394,29 @@ def graph_positions(graph) -> np.ndarray:
     """The centre of every node's cell, as world positions [N, 3]."""
     xz = graph.navmap.cell_to_world(graph.cell_of_node)
     return np.column_stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]])
+
+
+def floor_cells_along_reference(start_xz, ends_xz, cell_size):
+    """Every sample of every ray at once, as [S, 2] rows."""
+    step = cell_size / 2.0
+    offsets = ends_xz - start_xz
+    lengths = np.linalg.norm(offsets, axis=1)
+    counts = np.maximum(np.ceil(lengths / step).astype(np.int64) - 1, 0)
+    if counts.sum() == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    ray = np.repeat(np.arange(len(ends_xz)), counts)
+    first = np.cumsum(counts) - counts
+    t = (np.arange(counts.sum()) - np.repeat(first, counts)) * step
+    directions = offsets / np.maximum(lengths, 1e-12)[:, None]
+    samples = start_xz + directions[ray] * t[:, None]
+    return np.floor(samples[:, ::-1] / cell_size).astype(np.int64)
+
+
+def test_floor_cells_along_rays_in_chunks_equal_all_at_once():
+    rng = np.random.default_rng(21)
+    for rays in (0, 1, 30, 3000):  # 3000 rays of up to 40 samples: several chunks
+        start = rng.uniform(0, 4, 2)
+        ends = start + rng.uniform(-2, 2, size=(rays, 2))
+        assert same(
+            explored.floor_cells_along(start, ends, 0.1), floor_cells_along_reference(start, ends, 0.1)
+        )

@@ -42,8 +42,9 @@ _ON_LINE = 1e-9
 _SNAP_CANDIDATES = 9
 """Navigable cells (nearest centres first) whose squares are searched for the nearest point of the region."""
 
-_SEGMENT_CHUNK = 1 << 21
-"""Crossings handled at once by :meth:`_Region.clear` (bounds its memory)."""
+_SEGMENT_CHUNK = 1 << 15
+"""Crossings (and sample points) handled at once by :meth:`_Region.clear`: bounds its memory, and chunks
+this small stay in cache (a large new array costs its page faults: 2^21 took a third longer)."""
 
 _PRUNE_SAMPLES = 16
 """Inner points per segment of the cheap rejection test before the exact line-of-sight test."""

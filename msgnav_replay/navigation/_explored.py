@@ -15,7 +15,7 @@ p_cam = (d (u - cx) / fx, d (v - cy) / fy, d) and p_world = R p_cam + t.
   frames; points are the voxel centres. The depth is sampled every
   ``depth_stride`` pixels, which leaves gaps wider than a voxel on far or
   oblique surfaces: each triangle of neighbouring samples on one surface is
-  filled (:func:`surface_points`), so a wall is a closed sheet of voxels and no
+  filled (:func:`surface_point_chunks`), so a wall is a closed sheet of voxels and no
   VVD ray passes through it.
 
 Frontiers on the grid are described in :mod:`._frontiers`.
@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import logging
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -83,10 +83,12 @@ def sample_grid(
     return grid
 
 
-def surface_points(
+def surface_point_chunks(
     samples: np.ndarray, footprint: np.ndarray, *, spacing: float, max_stretch: float
-) -> np.ndarray:
-    """The depth surface between neighbouring samples, as points float64 [N, 3] at most ``spacing`` apart.
+) -> Iterator[np.ndarray]:
+    """The depth surface between neighbouring samples, as points float64 [N, 3] at most ``spacing`` apart, in
+    chunks of at most about :data:`FILL_CHUNK` points (a large new array costs its page faults; a chunk's
+    voxels are found while it is in cache).
 
     Each 2x2 block of the sample grid [R, C, 3] is cut into the triangles (a, b, d) and (a, d, c) (a, b on
     the block's first row, c, d on its second). A triangle whose three samples are valid lies on one
@@ -104,7 +106,7 @@ def surface_points(
     edges = last_axis_max(row_norms(triangles - np.roll(triangles, 1, axis=1)))
     keep = np.isfinite(edges) & np.isfinite(scale) & (edges <= max_stretch * scale)
     triangles, edges = triangles[keep], edges[keep]
-    points = [samples[finite_rows(samples)]]
+    yield samples[finite_rows(samples)]
     divisions = np.ceil(edges / spacing - 1e-9).astype(np.int64)
     order = np.argsort(divisions, kind="stable")  # the triangles of each k together, in their order
     divisions, triangles = divisions[order], triangles[order]
@@ -112,9 +114,15 @@ def surface_points(
     for start, stop in zip(starts, [*starts[1:], len(divisions)], strict=True):
         k = int(divisions[start])
         if k > 1:  # k = 1: the samples alone
-            group = triangles[start:stop]  # [T, 3 corners, 3]
-            points.append(np.matmul(fill_weights(k), group).reshape(-1, 3))  # [T, S, 3]: weights @ corners
-    return np.concatenate(points)
+            weights = fill_weights(k)
+            step = max(1, FILL_CHUNK // len(weights))
+            for first in range(start, stop, step):
+                group = triangles[first : min(first + step, stop)]  # [T, 3 corners, 3]
+                yield np.matmul(weights, group).reshape(-1, 3)  # [T, S, 3]: weights @ corners
+
+
+FILL_CHUNK = 8192
+""":func:`surface_point_chunks` hands out the fill points about this many at a time."""
 
 
 @functools.cache
@@ -141,8 +149,13 @@ def floor_cells_along(start_xz: np.ndarray, ends_xz: np.ndarray, cell_size: floa
     first = np.cumsum(counts) - counts
     t = (np.arange(counts.sum()) - np.repeat(first, counts)) * step
     directions = offsets / np.maximum(lengths, 1e-12)[:, None]
-    samples = start_xz + directions[ray] * t[:, None]
-    return np.floor(samples[:, ::-1] / cell_size).astype(np.int64)
+    cells = np.empty((len(t), 2), dtype=np.int64)
+    for begin in range(0, len(t), FILL_CHUNK):  # a coordinate and a chunk at a time, in cache
+        part = slice(begin, begin + FILL_CHUNK)
+        for axis in range(2):  # sample p = start + d t; its cell (row, col) = floor((z, x) / cell)
+            along = start_xz[axis] + directions[ray[part], axis] * t[part]
+            cells[part, 1 - axis] = np.floor(along / cell_size)
+    return cells
 
 
 class VoxelSet:
@@ -247,12 +260,13 @@ class ExploredMap:
         footprint = (
             config.depth_stride * _sample_depths(frame.depth, config.depth_stride) / min(record.fx, record.fy)
         )
-        surface = surface_points(
+        chunks = surface_point_chunks(
             samples, footprint, spacing=config.surface_fill_spacing, max_stretch=config.surface_max_stretch
         )
+        surface_voxels = np.concatenate([point_voxels(chunk, config.scene_voxel_size) for chunk in chunks])
         free, occupied = self._floor_cells(record.pose[:3, 3], points)
         return FrameContribution(
-            voxel_keys=packed_keys(unique_rows(point_voxels(surface, config.scene_voxel_size))),
+            voxel_keys=packed_keys(unique_rows(surface_voxels)),
             free_cells=free,
             occupied_cells=occupied,
         )
