@@ -186,6 +186,7 @@ def test_voxel_downsample_of_many_clouds_equals_each_alone():
         together = voxel_downsample_clouds(clouds, 0.05)
         for cloud, result in zip(clouds, together, strict=True):
             assert same(result, voxel_downsample_reference(cloud, 0.05))
+            assert result.base is None  # its own memory: an object's points keep no other cloud alive
     far = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [40000.0, 0.0, 0.0]])  # too many cells: sorted
     assert same(voxel_downsample(far, 0.05), voxel_downsample_reference(far, 0.05))
     mixed = [far, far.astype(np.float32)]  # each dtype divided as alone

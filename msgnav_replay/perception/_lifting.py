@@ -179,7 +179,7 @@ def voxel_downsample_clouds(clouds: Sequence[np.ndarray], voxel_size: float) -> 
         voxels, inverse = np.unique(number, return_inverse=True)
     means = voxel_means(points, inverse, len(voxels))
     bounds = np.searchsorted(voxels, [*offsets, cells])
-    parts = iter(means[bounds[i] : bounds[i + 1]] for i in range(len(filled)))
+    parts = iter(means[bounds[i] : bounds[i + 1]].copy() for i in range(len(filled)))  # no view keeps all
     return [next(parts) if len(cloud) else empty for cloud in clouds]
 
 
