@@ -36,9 +36,44 @@ from ._types import (
 
 JSON_EXCERPT_CHARS = 30
 FRAME_CACHE_BYTES = 128 << 20
-"""Decoded frames a scene keeps, least recently loaded dropped first: a replay decodes a frame to observe it
-and loads it again for each prompt that shows it."""
-_frame_cache_lock = threading.Lock()
+"""Decoded frames a process keeps (every scene's together), least recently loaded dropped first: a replay
+decodes a frame to observe it and loads it again for each prompt that shows it."""
+
+
+class _DecodedFrames:
+    """The process's decoded frames by (scene folder, frame id), at most :data:`FRAME_CACHE_BYTES` of them."""
+
+    def __init__(self) -> None:
+        self._frames: OrderedDict[tuple[Path, int], Frame] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()  # a worker's episodes load frames from several threads
+
+    def get(self, key: tuple[Path, int], record: FrameRecord) -> Frame | None:
+        """The frame decoded for this very record, or None."""
+        with self._lock:
+            frame = self._frames.get(key)
+            if frame is None or frame.record is not record:
+                return None
+            self._frames.move_to_end(key)
+            return frame
+
+    def keep(self, key: tuple[Path, int], frame: Frame) -> None:
+        """Keep a decoded frame (its arrays made read-only), dropping the least recently loaded beyond the
+        budget."""
+        for image in (frame.rgb, frame.depth, frame.instances):
+            if image is not None:
+                image.flags.writeable = False
+        with self._lock:
+            replaced = self._frames.pop(key, None)
+            if replaced is not None:
+                self._bytes -= _frame_bytes(replaced)
+            self._frames[key] = frame
+            self._bytes += _frame_bytes(frame)
+            while self._bytes > FRAME_CACHE_BYTES and len(self._frames) > 1:
+                self._bytes -= _frame_bytes(self._frames.popitem(last=False)[1])
+
+
+_decoded_frames = _DecodedFrames()
 """Characters shown either side of where a line of JSON goes wrong."""
 
 
@@ -420,9 +455,6 @@ class Scene:
             raise DatasetError(self.root, "scene folder missing", field="scenes")
         self._paths: dict[str, Path] = {}
         """Image paths resolved inside the scene (resolving a path is a third of reading a small image)."""
-        self._decoded: OrderedDict[int, Frame] = OrderedDict()
-        """Decoded frames by id (read-only arrays), at most :data:`FRAME_CACHE_BYTES` of them."""
-        self._decoded_bytes = 0
 
     @cached_property
     def stations(self) -> dict[int, Station]:
@@ -475,23 +507,11 @@ class Scene:
         arrays, decoded once while the frame stays among the last :data:`FRAME_CACHE_BYTES` loaded."""
         if not isinstance(record, FrameRecord):
             record = self.frames[record]
-        with _frame_cache_lock:
-            frame = self._decoded.get(record.frame_id)
-            if frame is not None and frame.record is record:
-                self._decoded.move_to_end(record.frame_id)
-                return frame
-        frame = self.read_frame(record)
-        for image in (frame.rgb, frame.depth, frame.instances):
-            if image is not None:
-                image.flags.writeable = False
-        with _frame_cache_lock:
-            replaced = self._decoded.pop(record.frame_id, None)
-            if replaced is not None:
-                self._decoded_bytes -= _frame_bytes(replaced)
-            self._decoded[record.frame_id] = frame
-            self._decoded_bytes += _frame_bytes(frame)
-            while self._decoded_bytes > FRAME_CACHE_BYTES and len(self._decoded) > 1:
-                self._decoded_bytes -= _frame_bytes(self._decoded.popitem(last=False)[1])
+        key = (self.root, record.frame_id)
+        frame = _decoded_frames.get(key, record)
+        if frame is None:
+            frame = self.read_frame(record)
+            _decoded_frames.keep(key, frame)
         return frame
 
     def read_frame(self, record: FrameRecord) -> Frame:
