@@ -9,6 +9,8 @@ the file, row and field. The full check of a dataset is ``validate_dataset``.
 from __future__ import annotations
 
 import json
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -34,6 +36,45 @@ from ._types import (
 )
 
 JSON_EXCERPT_CHARS = 30
+FRAME_CACHE_BYTES = 128 << 20
+"""Decoded frames a process keeps (every scene's together), least recently loaded dropped first: a replay
+decodes a frame to observe it and loads it again for each prompt that shows it."""
+
+
+class _DecodedFrames:
+    """The process's decoded frames by (scene folder, frame id), at most :data:`FRAME_CACHE_BYTES` of them."""
+
+    def __init__(self) -> None:
+        self._frames: OrderedDict[tuple[Path, int], Frame] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()  # a worker's episodes load frames from several threads
+
+    def get(self, key: tuple[Path, int], record: FrameRecord) -> Frame | None:
+        """The frame decoded for this very record, or None."""
+        with self._lock:
+            frame = self._frames.get(key)
+            if frame is None or frame.record is not record:
+                return None
+            self._frames.move_to_end(key)
+            return frame
+
+    def keep(self, key: tuple[Path, int], frame: Frame) -> None:
+        """Keep a decoded frame (its arrays made read-only), dropping the least recently loaded beyond the
+        budget."""
+        for image in (frame.rgb, frame.depth, frame.instances):
+            if image is not None:
+                image.flags.writeable = False
+        with self._lock:
+            replaced = self._frames.pop(key, None)
+            if replaced is not None:
+                self._bytes -= _frame_bytes(replaced)
+            self._frames[key] = frame
+            self._bytes += _frame_bytes(frame)
+            while self._bytes > FRAME_CACHE_BYTES and len(self._frames) > 1:
+                self._bytes -= _frame_bytes(self._frames.popitem(last=False)[1])
+
+
+_decoded_frames = _DecodedFrames()
 """Characters shown either side of where a line of JSON goes wrong."""
 
 
@@ -413,6 +454,8 @@ class Scene:
         self.root = root / schema.SCENES_DIR / scene_id
         if not self.root.is_dir():
             raise DatasetError(self.root, "scene folder missing", field="scenes")
+        self._paths: dict[str, Path] = {}
+        """Image paths resolved inside the scene (resolving a path is a third of reading a small image)."""
 
     @cached_property
     def stations(self) -> dict[int, Station]:
@@ -452,14 +495,28 @@ class Scene:
         return read_navmap(self.root / schema.NAVMAP_NPZ)
 
     def path_of(self, relative: str, *, field: str, row: int | None = None) -> Path:
-        return resolve_inside(
-            self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
-        )
+        path = self._paths.get(relative)
+        if path is None:
+            path = resolve_inside(
+                self.root, relative, file=self.root / schema.FRAMES_PARQUET, row=row, field=field
+            )
+            self._paths[relative] = path
+        return path
 
     def load_frame(self, record: FrameRecord | int) -> Frame:
-        """Read a frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids."""
+        """A frame's images: RGB, depth in metres (None when depth_scale is 0), instance ids; read-only
+        arrays, decoded once while the frame stays among the last :data:`FRAME_CACHE_BYTES` loaded."""
         if not isinstance(record, FrameRecord):
             record = self.frames[record]
+        key = (self.root, record.frame_id)
+        frame = _decoded_frames.get(key, record)
+        if frame is None:
+            frame = self.read_frame(record)
+            _decoded_frames.keep(key, frame)
+        return frame
+
+    def read_frame(self, record: FrameRecord) -> Frame:
+        """Decode a frame's images (:meth:`load_frame` without the cache)."""
         rgb = read_image(self.path_of(record.rgb, field="rgb"), kind="rgb")
         depth = None
         if record.depth_scale > 0:
@@ -469,6 +526,11 @@ class Scene:
         if record.instances:
             instances = read_image(self.path_of(record.instances, field="instances"), kind="instances")
         return Frame(record=record, rgb=rgb, depth=depth, instances=instances)
+
+
+def _frame_bytes(frame: Frame) -> int:
+    """Bytes of a frame's images."""
+    return sum(image.nbytes for image in (frame.rgb, frame.depth, frame.instances) if image is not None)
 
 
 class Dataset:

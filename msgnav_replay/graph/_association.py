@@ -22,15 +22,18 @@ into the lower id, strongest pair first, their edges moved onto the survivor.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import GraphConfig
+from ..perception import voxel_downsample_clouds
+from ..perception._rows import column_max, column_min, last_axis_all
 from ._edges import relate
 from ._lifting import LiftedDetection
 from ._m3dsg import SceneGraph
-from ._objects import Box, GraphObject, merged_points
+from ._objects import Box, GraphObject, capped_points, merged_points
 
 # ------------------------------------------------------------------------------------------------ measures
 
@@ -43,7 +46,7 @@ def boxes_intersect(
 
     The bounds broadcast against each other over the last axis (x, y, z): a [3] box against [M, 3] boxes
     gives bool [M]; [M, 1, 3] against [1, M, 3] gives every pair, bool [M, M]."""
-    return np.all((det_min <= obj_max + margin) & (obj_min <= det_max + margin), axis=-1)
+    return last_axis_all((det_min <= obj_max + margin) & (obj_min <= det_max + margin))
 
 
 def point_overlap(points: np.ndarray, tree: cKDTree, radius: float) -> float:
@@ -53,6 +56,17 @@ def point_overlap(points: np.ndarray, tree: cKDTree, radius: float) -> float:
         return 0.0
     distances, _ = tree.query(points, k=1, distance_upper_bound=radius * (1 + 1e-6))
     return float(np.count_nonzero(np.isfinite(distances))) / len(points)
+
+
+def overlap_bound(points: np.ndarray, obj: GraphObject, radius: float) -> float:
+    """An upper bound of :func:`point_overlap` of ``points`` with an object's points: the fraction of them
+    within its bounds grown by 2 r on every side (a point within r of one of the object's lies inside them;
+    twice r leaves room for rounding), found without its KD-tree."""
+    low, high = obj.bbox_min - 2 * radius, obj.bbox_max + 2 * radius
+    inside = np.ones(len(points), dtype=bool)
+    for axis in range(3):
+        inside &= (points[:, axis] >= low[axis]) & (points[:, axis] <= high[axis])
+    return float(np.count_nonzero(inside)) / max(len(points), 1)
 
 
 def point_overlap_reference(points: np.ndarray, other: np.ndarray, radius: float) -> float:
@@ -97,7 +111,7 @@ def match_detections(
             candidates = object_ids
         else:
             near = boxes_intersect(
-                detection.points.min(axis=0), detection.points.max(axis=0), mins, maxs, config.voxel_size
+                column_min(detection.points), column_max(detection.points), mins, maxs, config.voxel_size
             )
             candidates = object_ids[near]
         targets.append(best_match(detection, objects, candidates.tolist(), config, reference=reference))
@@ -121,6 +135,8 @@ def best_match(
         obj = objects[object_id]
         if reference:
             overlap = point_overlap_reference(detection.points, obj.points, config.voxel_size)
+        elif overlap_bound(detection.points, obj, config.voxel_size) < config.match_overlap:
+            continue
         else:
             overlap = point_overlap(detection.points, obj.tree, config.voxel_size)
         if overlap < config.match_overlap:
@@ -170,6 +186,11 @@ def absorb(target: GraphObject, source: GraphObject, *, voxel_size: float, max_p
     """Merge ``source`` into ``target`` in place: points, votes, counts, feature, frames, boxes, first
     step."""
     target.set_points(merged_points(target.points, source.points, voxel_size, max_points))
+    absorb_record(target, source)
+
+
+def absorb_record(target: GraphObject, source: GraphObject | Sighting) -> None:
+    """:func:`absorb` but for the points: votes, counts, feature, frames, boxes, first step."""
     target.feature = averaged_feature(
         target.feature, target.num_detections, source.feature, source.num_detections
     )
@@ -182,6 +203,25 @@ def absorb(target: GraphObject, source: GraphObject, *, voxel_size: float, max_p
         target.boxes[frame_id] = union_box(target.boxes[frame_id], box) if frame_id in target.boxes else box
     target.frame_ids = sorted(target.boxes)
     target.first_step = min(target.first_step, source.first_step)
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """What a detection merged into an object brings besides its points, as :func:`absorb_record` reads a
+    source object (one detection, in one frame, at one step)."""
+
+    feature: np.ndarray | None
+    category_votes: dict[str, int]
+    room_votes: dict[str, int]
+    boxes: dict[int, Box]
+    first_step: int
+    num_detections: int = 1
+
+
+def sighting(detection: LiftedDetection, frame_id: int, step: int) -> Sighting:
+    """The :class:`Sighting` of a detection (the fields :func:`detection_object` gives it)."""
+    rooms = {detection.room: 1} if detection.room is not None else {}
+    return Sighting(detection.feature, {detection.category: 1}, rooms, {frame_id: detection.box}, step)
 
 
 def detection_object(detection: LiftedDetection, object_id: int, frame_id: int, step: int) -> GraphObject:
@@ -201,32 +241,43 @@ def detection_object(detection: LiftedDetection, object_id: int, frame_id: int, 
     )
 
 
-def merge_detection(
+def merge_detections(
     graph: SceneGraph,
-    detection: LiftedDetection,
-    target: int | None,
+    detections: Sequence[LiftedDetection],
+    targets: Sequence[int | None],
     *,
     frame_id: int,
     step: int,
     already_detected: set[int],
     config: GraphConfig,
-) -> int:
-    """Merge the detection into object ``target``, or add it as a new object when None; returns the id.
+) -> list[int]:
+    """Merge each detection into its target object, or add it as a new object when None (a target in
+    ``already_detected``, this frame's objects before an AVU re-detection, is left as it is); returns the ids.
 
-    A target in ``already_detected`` (this frame's objects before an AVU re-detection) is left as it is."""
-    if target is not None and target in already_detected:
-        return target
-    if target is None:
-        incoming = detection_object(detection, graph.next_object_id, frame_id, step)
-        graph.objects[graph.new_object_id()] = incoming
-        return incoming.object_id
-    absorb(
-        graph.objects[target],
-        detection_object(detection, -1, frame_id, step),
-        voxel_size=config.voxel_size,
-        max_points=config.max_object_points,
-    )
-    return target
+    The merges into existing objects are carried out in rounds, the i-th detection of each target in round
+    i, and the points of a round's merges are down-sampled at once (``perception.voxel_downsample_clouds``);
+    new objects take their ids in detection order."""
+    object_ids: list[int] = []
+    queued: dict[int, list[LiftedDetection]] = {}
+    for detection, target in zip(detections, targets, strict=True):
+        if target is None:
+            incoming = detection_object(detection, graph.next_object_id, frame_id, step)
+            graph.objects[graph.new_object_id()] = incoming
+            object_ids.append(incoming.object_id)
+            continue
+        if target not in already_detected:
+            queued.setdefault(target, []).append(detection)
+        object_ids.append(target)
+    rounds = max((len(queue) for queue in queued.values()), default=0)
+    for index in range(rounds):
+        merging = [(graph.objects[t], queue[index]) for t, queue in queued.items() if index < len(queue)]
+        unions = voxel_downsample_clouds(
+            [np.concatenate([obj.points, detection.points]) for obj, detection in merging], config.voxel_size
+        )
+        for (obj, detection), union in zip(merging, unions, strict=True):
+            obj.set_points(capped_points(union, config.voxel_size, config.max_object_points))
+            absorb_record(obj, sighting(detection, frame_id, step))
+    return object_ids
 
 
 # ---------------------------------------------------------------------------------------- periodic merge

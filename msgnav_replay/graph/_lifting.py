@@ -19,7 +19,8 @@ import numpy as np
 
 from ..config import GraphConfig
 from ..dataset import Frame
-from ..perception import Detection, largest_cluster, lift_mask, voxel_downsample
+from ..perception import Detection, largest_clusters, lift_mask, voxel_downsample_clouds
+from ..perception._rows import finite_rows, row_norms
 from ._objects import Box
 
 
@@ -81,7 +82,20 @@ def automatic_stride(depth_m: np.ndarray, focal_px: float, voxel_size: float) ->
     valid = depth_m[depth_m > 0]
     if len(valid) == 0:
         return 1
-    return max(1, int(voxel_size * focal_px / (2.0 * float(np.median(valid)))))
+    return max(1, int(voxel_size * focal_px / (2.0 * float(median(valid)))))
+
+
+def median(values: np.ndarray) -> float | np.floating:
+    """``np.median`` of a non-empty 1D float array without NaN, without its general machinery: the middle
+    value after a partition, or for an even count the two middle values added and halved in the array's
+    dtype (as ``np.mean`` of the two does)."""
+    if values.dtype.kind != "f":
+        return np.median(values)
+    half = len(values) // 2
+    if len(values) % 2:
+        return np.partition(values, half)[half]
+    low, high = np.partition(values, [half - 1, half])[half - 1 : half + 1]
+    return (low + high) / 2
 
 
 def crop_intrinsics(fx: float, fy: float, cx: float, cy: float, x0: int, y0: int, stride: int) -> np.ndarray:
@@ -96,11 +110,17 @@ def pixel_box(mask: np.ndarray) -> Box | None:
     """Pixel box (x0, y0, x1, y1) of a boolean mask's true pixels, x1/y1 exclusive; None when it has none.
 
     The box of ``perception.mask_box``, with the columns scanned only within the mask's rows (half the time
-    of an emptiness check plus that function on a 640x480 frame)."""
-    rows = np.flatnonzero(mask.any(axis=1))
+    of an emptiness check plus that function on a 640x480 frame). A contiguous mask whose rows are a whole
+    number of 8-byte words is read a word (eight pixels) at a time: a row holds a pixel if one of its words
+    is not zero, a column if its byte in the OR of the rows' words is."""
+    words = mask.view(np.uint64) if mask.flags.c_contiguous and mask.shape[1] % 8 == 0 else mask
+    rows = np.flatnonzero(words.any(axis=1))
     if len(rows) == 0:
         return None
-    cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    if words is mask:
+        cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    else:
+        cols = np.flatnonzero(np.bitwise_or.reduce(words[rows[0] : rows[-1] + 1], axis=0).view(bool))
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
@@ -112,7 +132,7 @@ def box_fraction(box: Box, shape: tuple[int, ...]) -> float:
 
 def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
     """Median Euclidean distance (m) of world points [N, 3] from the camera centre [3]."""
-    return float(np.median(np.linalg.norm(points - camera[None, :], axis=1)))
+    return float(median(row_norms(points - camera[None, :])))
 
 
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
@@ -135,12 +155,38 @@ def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> n
         depth_min=config.depth_min,
         depth_max=config.depth_max,
     )
-    return points[np.all(np.isfinite(points), axis=1)]
+    return points[finite_rows(points)]
 
 
-def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> LiftedDetection | Rejection:
-    """The detection's denoised world points with its label, or why it has none (frame already checked by
-    :func:`frame_problem`)."""
+def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
+    """Each detection's denoised world points with its label, or why it has none (frame already checked by
+    :func:`frame_problem`): those that lift, in order, and the reasons of those that do not.
+
+    Each detection is checked and back-projected alone (:func:`detection_points`); the voxel down-sampling
+    and the DBSCAN of all of them run at once (``perception.voxel_downsample_clouds``, ``largest_clusters``),
+    each cloud on its own."""
+    outcomes: list[LiftedDetection | Rejection | None] = []
+    lifted: list[tuple[Detection, Box, np.ndarray]] = []
+    for detection in detections:
+        points = detection_points(frame, detection, config)
+        outcomes.append(points if isinstance(points, Rejection) else None)
+        if not isinstance(points, Rejection):
+            lifted.append((detection, *points))
+    clouds = voxel_downsample_clouds([points for _, _, points in lifted], config.voxel_size)
+    clusters = iter(largest_clusters(clouds, config.dbscan_eps, config.dbscan_min_points))
+    admitted = iter(admit(frame, detection, box, next(clusters), config) for detection, box, _ in lifted)
+    outcomes = [next(admitted) if outcome is None else outcome for outcome in outcomes]
+    bad_input = tuple(o.reason for o in outcomes if isinstance(o, Rejection) and o.bad_input)
+    filtered = tuple(o.reason for o in outcomes if isinstance(o, Rejection) and not o.bad_input)
+    kept = tuple(o for o in outcomes if isinstance(o, LiftedDetection))
+    return LiftedFrame(detections=kept, bad_input=bad_input, filtered=filtered)
+
+
+def detection_points(
+    frame: Frame, detection: Detection, config: GraphConfig
+) -> tuple[Box, np.ndarray] | Rejection:
+    """A detection's pixel box and its world points before denoising (:func:`lift_box`), or why it has
+    none."""
     mask = np.asarray(detection.mask)
     if mask.shape != frame.depth.shape:
         return Rejection("mask size does not match the image", bad_input=True)
@@ -157,9 +203,13 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     points = lift_box(frame, mask, box, config)
     if len(points) == 0:
         return Rejection("detection without valid depth", bad_input=True)
-    points = largest_cluster(
-        voxel_downsample(points, config.voxel_size), config.dbscan_eps, config.dbscan_min_points
-    )
+    return box, points
+
+
+def admit(
+    frame: Frame, detection: Detection, box: Box, points: np.ndarray, config: GraphConfig
+) -> LiftedDetection | Rejection:
+    """The detection with its denoised points, unless they are too few or beyond the inclusion radius."""
     if len(points) < config.min_points:
         return Rejection("too few points after denoising", bad_input=False)
     radius = config.inclusion_radius
@@ -169,16 +219,3 @@ def lift_detection(frame: Frame, detection: Detection, config: GraphConfig) -> L
     return LiftedDetection(
         points, detection.category, float(detection.confidence), feature, detection.room, box
     )
-
-
-def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
-    """:func:`lift_detection` of each detection (frame already checked by :func:`frame_problem`): those
-    that lift, in order, and the reasons of those that do not."""
-    lifted, bad_input, filtered = [], [], []
-    for detection in detections:
-        result = lift_detection(frame, detection, config)
-        if isinstance(result, LiftedDetection):
-            lifted.append(result)
-        else:
-            (bad_input if result.bad_input else filtered).append(result.reason)
-    return LiftedFrame(detections=tuple(lifted), bad_input=tuple(bad_input), filtered=tuple(filtered))

@@ -14,6 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..perception import voxel_downsample
+from ..perception._rows import column_max, column_mean, column_min
 
 Box = tuple[int, int, int, int]
 """Pixel box (x0, y0, x1, y1) of a mask in one frame, x1/y1 exclusive."""
@@ -53,16 +54,16 @@ class GraphObject:
     def set_points(self, points: np.ndarray) -> None:
         """Replace the points and recompute centre and bounds (the KD-tree is rebuilt on next use)."""
         self.points = np.ascontiguousarray(points, dtype=np.float32)
-        self.center = self.points.mean(axis=0, dtype=np.float64)
-        self.bbox_min = self.points.min(axis=0).astype(np.float64)
-        self.bbox_max = self.points.max(axis=0).astype(np.float64)
+        self.center = column_mean(self.points)
+        self.bbox_min = column_min(self.points).astype(np.float64)
+        self.bbox_max = column_max(self.points).astype(np.float64)
         self._tree = None
 
     @property
     def tree(self) -> cKDTree:
         """KD-tree over the points, built on first use after the points last changed."""
         if self._tree is None:
-            self._tree = cKDTree(self.points)
+            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)  # faster to build
         return self._tree
 
 
@@ -70,8 +71,15 @@ def merged_points(
     points: np.ndarray, new_points: np.ndarray, voxel_size: float, max_points: int
 ) -> np.ndarray:
     """Union of two point sets, voxel down-sampled; the voxel doubles until at most ``max_points`` remain."""
-    union = voxel_downsample(np.concatenate([points, new_points]), voxel_size)
-    while len(union) > max_points:
+    return capped_points(
+        voxel_downsample(np.concatenate([points, new_points]), voxel_size), voxel_size, max_points
+    )
+
+
+def capped_points(points: np.ndarray, voxel_size: float, max_points: int) -> np.ndarray:
+    """Points down-sampled at ``voxel_size`` (:func:`merged_points`' union), the voxel doubling until at most
+    ``max_points`` remain."""
+    while len(points) > max_points:
         voxel_size *= 2.0
-        union = voxel_downsample(union, voxel_size)
-    return union
+        points = voxel_downsample(points, voxel_size)
+    return points
