@@ -275,6 +275,11 @@ class VLMConfig:
     """Generation parameters: they change the output, so they are part of the reply cache key."""
     system_prompt: Name | None = None
     """A system message sent before every prompt (part of the cache key); None sends none."""
+    image_layout: Literal["after-text", "interleaved"] = "after-text"
+    """Where a prompt's images go in its message (part of the cache key): ``after-text``, the whole text
+    then each image after an "Image i:" label; ``interleaved``, as the public code lays them out, image i
+    right after the first line of the text that starts with "Image i" (an image no line starts with goes
+    after the text, labelled)."""
     timeout_s: Positive = 60.0
     """Per-request timeout (s); not part of the cache key."""
     max_retries: CountOrZero = 4

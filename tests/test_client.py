@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 from datetime import UTC, datetime
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -44,7 +45,7 @@ from msgnav_replay.vlm import (
     unregister_local_provider,
 )
 from msgnav_replay.vlm import _client as client_module
-from msgnav_replay.vlm._client import retry_after_s
+from msgnav_replay.vlm._client import _opening, interleaved_segments, retry_after_s
 
 MODEL = "openai/scripted-vlm"
 
@@ -413,3 +414,33 @@ def test_a_429_waits_as_retry_after_asks_up_to_the_cap(server, tmp_path, monkeyp
     answer = VLMClient(config, cache=ReplyCache(tmp_path)).ask(find_target_prompt(), parse_find_target)
     assert answer.valid and answer.transient_retries == 1
     assert waits == [expected_s]  # the backoff alone would be about 1 ms
+
+
+def test_interleaved_layout_puts_each_image_after_the_line_that_labels_it():
+    text = (
+        "Goal: a chair (Image 1)\nImages:\nImage 2: Object 4 (chair)\n  Image 3: none\nImage 2 again\nAnswer:"
+    )
+    segments, rest, unlabelled = interleaved_segments(text, 3)
+    # "Image 1" is not at a line's start; image 2's first line, then image 3's (indented), cut the text
+    assert segments == [
+        ("Goal: a chair (Image 1)\nImages:\nImage 2: Object 4 (chair)\n", 2),
+        ("  Image 3: none\n", 3),
+    ]
+    assert (rest, unlabelled) == ("Image 2 again\nAnswer:", [1])
+    images = [SimpleNamespace(sha256=f"h{i}", data_url=f"u{i}") for i in (1, 2, 3)]
+    prompt = SimpleNamespace(text=text, images=images)
+    kinds = [
+        part.get("text", part.get("image_url", {}).get("sha256"))
+        for part in _opening(prompt, VLMConfig(image_layout="interleaved"), inline_images=False)[0]["content"]
+    ]
+    assert kinds == [segments[0][0], "h2", segments[1][0], "h3", rest, "Image 1:", "h1"]
+    after = _opening(prompt, VLMConfig(), inline_images=True)[0]["content"]  # the default: text, then each
+    assert [p.get("text", p.get("image_url", {}).get("url")) for p in after] == [
+        text,
+        "Image 1:",
+        "u1",
+        "Image 2:",
+        "u2",
+        "Image 3:",
+        "u3",
+    ]

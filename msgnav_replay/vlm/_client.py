@@ -5,7 +5,8 @@ fallback.
 
 One ``ask``:
 1. messages = the system message (``VLMConfig.system_prompt``) if one is set, then one user message: the
-   prompt text, then for each image a part "Image i:" and the JPEG (base64 data URL, MIME image/jpeg);
+   prompt text, then for each image a part "Image i:" and the JPEG (base64 data URL, MIME image/jpeg), or
+   with ``VLMConfig.image_layout = "interleaved"`` each image after the line of the text that labels it;
 2. the reply comes from the cache (key: ``_cache.reply_cache_key``) or from a request; one that fails
    in a way retrying cannot mend (``_preflight.unrecoverable_reason``: authentication, permission,
    unknown model, connection refused) is not retried, and a few in a row stop the run
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 from collections.abc import Mapping
@@ -129,23 +131,51 @@ class _Reply:
     key: str
 
 
-def _user_content(prompt: RenderedPrompt, *, inline_images: bool) -> list[dict[str, Any]]:
-    """Prompt text, then "Image i:" and each image: a data URL, or (for the cache key) its sha256."""
-    parts: list[dict[str, Any]] = [{"type": "text", "text": prompt.text}]
-    for position, image in enumerate(prompt.images, start=1):
-        reference = {"url": image.data_url} if inline_images else {"sha256": image.sha256}
-        parts.append({"type": "text", "text": f"Image {position}:"})
-        parts.append({"type": "image_url", "image_url": reference})
+_IMAGE_LINE = re.compile(r"^[ \t]*Image (\d+)\b.*$\n?", re.MULTILINE)
+
+
+def interleaved_segments(text: str, images: int) -> tuple[list[tuple[str, int]], str, list[int]]:
+    """``text`` cut after the first line that starts with "Image i" for each image i in 1..``images`` (in
+    the order such lines come), each piece with the image that follows it; the text after the last cut;
+    and the images no line starts with, in order."""
+    segments: list[tuple[str, int]] = []
+    start = 0
+    for match in _IMAGE_LINE.finditer(text):
+        index = int(match.group(1))
+        if 1 <= index <= images and index not in {i for _, i in segments}:
+            segments.append((text[start : match.end()], index))
+            start = match.end()
+    placed = {index for _, index in segments}
+    return segments, text[start:], [i for i in range(1, images + 1) if i not in placed]
+
+
+def _user_content(prompt: RenderedPrompt, *, inline_images: bool, layout: str) -> list[dict[str, Any]]:
+    """The user message's parts (``VLMConfig.image_layout``): the prompt text, then "Image i:" and each
+    image; or, interleaved, each image after the line that labels it (:func:`interleaved_segments`). An
+    image is a data URL, or (for the cache key) its sha256."""
+
+    def image(position: int) -> dict[str, Any]:
+        picture = prompt.images[position - 1]
+        reference = {"url": picture.data_url} if inline_images else {"sha256": picture.sha256}
+        return {"type": "image_url", "image_url": reference}
+
+    if layout == "interleaved":
+        segments, rest, unlabelled = interleaved_segments(prompt.text, len(prompt.images))
+        parts = [part for text, index in segments for part in ({"type": "text", "text": text}, image(index))]
+        parts += [{"type": "text", "text": rest}] if rest else []
+    else:
+        parts, unlabelled = [{"type": "text", "text": prompt.text}], list(range(1, len(prompt.images) + 1))
+    for position in unlabelled:
+        parts += [{"type": "text", "text": f"Image {position}:"}, image(position)]
     return parts
 
 
-def _opening(
-    prompt: RenderedPrompt, system_prompt: str | None, *, inline_images: bool
-) -> list[dict[str, Any]]:
+def _opening(prompt: RenderedPrompt, config: VLMConfig, *, inline_images: bool) -> list[dict[str, Any]]:
     """The first request's messages: the system message (``VLMConfig.system_prompt``) if any, then the
     user message of :func:`_user_content`."""
-    system = [{"role": "system", "content": system_prompt}] if system_prompt else []
-    return [*system, {"role": "user", "content": _user_content(prompt, inline_images=inline_images)}]
+    system = [{"role": "system", "content": config.system_prompt}] if config.system_prompt else []
+    content = _user_content(prompt, inline_images=inline_images, layout=config.image_layout)
+    return [*system, {"role": "user", "content": content}]
 
 
 def retry_after_s(headers: Mapping[str, str] | None, now: datetime | None = None) -> float | None:
@@ -360,7 +390,7 @@ class VLMClient:
 
     def cache_key(self, prompt: RenderedPrompt, *, provider_context: Any = None) -> str:
         """The cache key of the first request ``ask(prompt)`` would send (repairs extend the messages)."""
-        keyed = _opening(prompt, self.config.system_prompt, inline_images=False)
+        keyed = _opening(prompt, self.config, inline_images=False)
         return self._key(keyed, self._local_request(prompt, provider_context))
 
     def _reply(
@@ -432,9 +462,8 @@ class VLMClient:
         """
         started = time.perf_counter()
         local_request = self._local_request(prompt, provider_context)
-        system = self.config.system_prompt
-        conversation: list[dict[str, Any]] = _opening(prompt, system, inline_images=True)
-        keyed: list[dict[str, Any]] = _opening(prompt, system, inline_images=False)
+        conversation: list[dict[str, Any]] = _opening(prompt, self.config, inline_images=True)
+        keyed: list[dict[str, Any]] = _opening(prompt, self.config, inline_images=False)
         counters = {"requests": 0, "retries": 0}
         replies: list[_Reply] = []
         invalid = repairs = 0
