@@ -4,7 +4,9 @@ paired with the run's own answers."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -158,13 +160,30 @@ def test_paired_difference_over_episodes():
 
 
 def test_question_context_round_trips_through_json():
+    truth = OracleTruth(
+        target_object_ids=(5,),
+        target_category="chair",
+        frontier_goal_distances={11: 2.0, 12: math.inf},
+        target_frame_ids=(4,),
+        beside_target_object_ids=(6,),
+        target_viewpoint_distances={5: 0.5},
+    )
     context = QuestionContext(
         image_boxes={2: {5: (0.1, 0.2, 0.3, 0.4)}},
+        image_frame_ids={2: 4},
         object_neighbors={5: ("sofa",)},
         vocabulary=("chair",),
+        object_categories={5: "chair"},
+        object_rooms={5: "kitchen"},
+        frontier_categories={3: ("sofa",)},
         frontier_ids={3: 11},
-        ground_truth=OracleTruth(
-            target_object_ids=(5,), target_category="chair", frontier_goal_distances={11: 2.0}
-        ),
+        frontier_sizes={3: 40},
+        ground_truth=truth,
     )
+    # every field set, so a field the reader forgets fails here (its default would differ)
+    for record in (context, truth):
+        defaults = type(record)(
+            **({"target_object_ids": (), "target_category": ""} if record is truth else {})
+        )
+        assert all(getattr(record, f.name) != getattr(defaults, f.name) for f in dataclasses.fields(record))
     assert question_context_from_json(json.loads(json.dumps(question_context_to_json(context)))) == context

@@ -426,7 +426,8 @@ def eval_command(
             click.echo(f"  {episode_id}: {problem}", err=True)
     for epoch in across.get("epochs", []):
         figures = f"SR {epoch['sr']:.3f}  SPL {epoch['spl']:.3f}"
-        click.echo(f"  epoch {epoch['epoch']:<3} {figures}  ({epoch['run_dir']})")
+        agreeing = f"{epoch['episodes_agreeing']} episodes as epoch 0" if epoch["epoch"] else ""
+        click.echo(f"  epoch {epoch['epoch']:<3} {figures}  {agreeing}  ({epoch['run_dir']})")
     for figure, statistics in across.get("across", {}).items():
         low, high = statistics["interval"]
         click.echo(

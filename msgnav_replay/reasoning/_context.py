@@ -109,5 +109,8 @@ def question_context_from_json(data: dict[str, Any]) -> QuestionContext:
             ),
             target_frame_ids=tuple(truth.get("target_frame_ids", ())),
             beside_target_object_ids=tuple(truth.get("beside_target_object_ids", ())),
+            target_viewpoint_distances=_int_keyed(
+                truth.get("target_viewpoint_distances", {}), lambda d: math.inf if d is None else d
+            ),
         ),
     )

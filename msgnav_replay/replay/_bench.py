@@ -42,14 +42,8 @@ from ..eval import (
     verify_cell,
 )
 from ..reasoning import declared_parser, question_context_from_json
-from ..vlm import (
-    PromptImage,
-    RenderedPrompt,
-    VLMAnswer,
-    VLMClient,
-    open_reply_cache,
-    render_recorded_prompt,
-)
+from ..vlm import RenderedPrompt, VLMAnswer, VLMClient, open_reply_cache
+from ._recording import recorded_prompt
 from ._run import EvalInputError
 
 BOOTSTRAP_RESAMPLES = 2000
@@ -155,18 +149,16 @@ def recorded_calls(folder: RunFolder, template: str, limit: int | None) -> list[
 
 
 def rerender(call: DecisionRecord, folder: RunFolder, config: MSGNavConfig) -> RenderedPrompt:
-    """The call's prompt made by ``config``'s template from its recorded variables and images."""
-    images = []
-    for position, sha256 in enumerate(call.image_hashes, start=1):
-        path = folder.images_dir / f"{sha256}.jpg"
-        if not path.is_file():
-            raise EvalInputError(f"{path}: image {position} of a '{call.template}' call is missing")
-        images.append(PromptImage(sha256=sha256, jpeg=path.read_bytes(), label=f"image {position}"))
-    goal = call.variables.get("goal") if isinstance(call.variables, dict) else None
-    leading = 1 if isinstance(goal, dict) and goal.get("type") == "image" else 0
-    return render_recorded_prompt(
-        call.template, call.variables, images, config.prompts, leading_images=leading
-    )
+    """The call's prompt made by ``config``'s template from its recorded variables and images
+    (:func:`._recording.recorded_prompt`).
+
+    Raises:
+        EvalInputError: an image of the call is missing.
+    """
+    try:
+        return recorded_prompt(call, folder, config.prompts)
+    except FileNotFoundError as missing:
+        raise EvalInputError(str(missing)) from None
 
 
 def call_correct(call: DecisionRecord) -> float | None:

@@ -10,11 +10,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..config import SuccessRule
+from ..config import PromptConfig, SuccessRule
 from ..dataset import Scene
 from ..eval import (
     CallTruth,
     DecisionRecord,
+    RunFolder,
     SubtaskResult,
     SubtaskTrace,
     TraceObject,
@@ -26,10 +27,30 @@ from ..eval import (
 from ..graph import SceneGraph, match_to_ground_truth
 from ..navigation import Frontier, polyline_length
 from ..reasoning import CallRecord, StepOutcome, question_context_to_json
+from ..vlm import PromptImage, RenderedPrompt, render_recorded_prompt
 from ._state import SubtaskState
 
 ImageStore = Callable[[str, bytes], object]
 """Where prompt images go: ``(sha256, jpeg bytes) -> anything`` (the run folder's store)."""
+
+
+def recorded_prompt(call: DecisionRecord, folder: RunFolder, config: PromptConfig) -> RenderedPrompt:
+    """The call's prompt made again by ``config``'s template from its recorded variables and the images
+    the run stored (an image goal's goal image leading, as the replay shows it).
+
+    Raises:
+        FileNotFoundError: an image of the call is not in the run's ``images/``.
+    """
+    images = []
+    for position, sha256 in enumerate(call.image_hashes, start=1):
+        path = folder.image_path(sha256)
+        if path is None:
+            missing = folder.images_dir / f"{sha256}.jpg"
+            raise FileNotFoundError(f"{missing}: image {position} of a '{call.template}' call is missing")
+        images.append(PromptImage(sha256=sha256, jpeg=path.read_bytes(), label=f"image {position}"))
+    goal = call.variables.get("goal") if isinstance(call.variables, dict) else None
+    leading = 1 if isinstance(goal, dict) and goal.get("type") == "image" else 0
+    return render_recorded_prompt(call.template, call.variables, images, config, leading_images=leading)
 
 
 def record_calls(

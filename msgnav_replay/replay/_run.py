@@ -52,6 +52,7 @@ from ..vlm import (
     provider_info,
     resolve_cache_dir,
 )
+from ._epoch_agreement import agreeing_episodes
 from ._estimate import RunEstimate, estimate_run
 from ._executors import (
     Executor,
@@ -158,6 +159,9 @@ class EvalOptions:
     """With ``resume``: replay only the episodes with calls that failed (``errors``: HTTP errors after
     retries) or whose replies failed to parse (``invalid``, those replies asked again, not read from the
     cache); every other call replays from the cache (:func:`retry_selection`)."""
+    epoch_reference: str | None = None
+    """Epoch 0's run folder, for epoch k >= 1 of :func:`run_epochs`: an episode whose answers agree with
+    epoch 0's is read from it instead of replayed (:mod:`._epoch_agreement`)."""
 
 
 @dataclass(frozen=True)
@@ -516,6 +520,7 @@ def run_evaluation(
         reask_keys=tuple(sorted(reask_keys)),
         template_hashes=template_hashes(config),
         packages=package_versions(),
+        epoch_reference=options.epoch_reference,
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
     guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
@@ -612,21 +617,30 @@ def run_epochs(
     """``epochs`` runs of the evaluation, epoch k with ``vlm.epoch = k`` (its own replies: the epoch is in
     the cache key from 1 on), each a complete run folder (:func:`epoch_folder`), then ``epochs.json`` in
     ``run_dir``: per epoch its overall figures, and across epochs each of :data:`EPOCH_FIGURES`'s mean,
-    standard deviation and interval (``eval.across_epochs``). Each epoch is a whole replay: the navigation
-    is replayed again even where its decisions agree with epoch 0's, and only its VLM calls come from the
-    cache on a warm re-run. A stopped or interrupted epoch ends the loop."""
+    standard deviation and interval (``eval.across_epochs``), and how many episodes agree with epoch 0's
+    call for call (:func:`agreeing_episodes`). An episode of epoch k >= 1 whose answers all agree with
+    epoch 0's is read from epoch 0's record, not replayed (:mod:`._epoch_agreement`). A stopped or
+    interrupted epoch ends the loop."""
     outcomes = []
+    first = epoch_folder(Path(run_dir), 0).resolve()
     for epoch in range(epochs):
         epoch_config = config_from_dict(config.to_dict())
         epoch_config.vlm.epoch = epoch
+        epoch_options = dataclasses.replace(options, epoch_reference=str(first) if epoch else None)
         outcome = run_evaluation(
-            dataset_path, epoch_folder(Path(run_dir), epoch), epoch_config, options, **run_arguments
+            dataset_path, epoch_folder(Path(run_dir), epoch), epoch_config, epoch_options, **run_arguments
         )
         outcomes.append(outcome)
         if outcome.interrupted or outcome.stopped or options.dry_run:
             return outcomes, {}
+    reference = RunFolder(first)
     per_epoch = [
-        {"epoch": k, "run_dir": str(o.run_dir), **{f: o.summary["overall"][f] for f in EPOCH_FIGURES}}
+        {
+            "epoch": k,
+            "run_dir": str(o.run_dir),
+            "episodes_agreeing": agreeing_episodes(reference, RunFolder(o.run_dir)),
+            **{f: o.summary["overall"][f] for f in EPOCH_FIGURES},
+        }
         for k, o in enumerate(outcomes)
     ]
     report = {

@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
+from pathlib import Path
 from typing import Any
 
 from ..config import ReplayMode, config_from_dict
@@ -37,6 +38,8 @@ from ..vlm import (
     LedgerHandle,
     ReplyCache,
     ReplyStore,
+    VLMClient,
+    VLMError,
     VLMUnrecoverableError,
     open_cassette,
     open_reply_cache,
@@ -45,6 +48,7 @@ from ..vlm import (
 )
 from ._episode import EpisodeReplay
 from ._episode_memo import EpisodeMemo, code_digest, collecting, episode_memo_key, memo_applies
+from ._epoch_agreement import EpochAnswers, EpochReference, agreed_record, with_paid_calls
 from ._recording import ImageStore
 from ._replay_cache import open_replay_cache
 
@@ -98,6 +102,9 @@ class RunSetup:
     """Each template's sha256 (the manifest's), part of the episode memo's key."""
     packages: dict[str, str | None] = field(default_factory=dict)
     """The installed libraries' versions (the manifest's), part of the episode memo's key."""
+    epoch_reference: str | None = None
+    """Epoch 0's run folder (``eval --epochs``, epoch k >= 1): an episode whose answers agree with epoch 0's
+    is read from it instead of replayed (:mod:`._epoch_agreement`)."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -219,6 +226,26 @@ class EpisodeWorker:
         )
         return EpisodeMemo(self.replay_cache, key)
 
+    def ask_as_epoch_0(
+        self, episode_id: str, cache: ReplyCache | None
+    ) -> tuple[EpisodeRecord, EpochAnswers] | None:
+        """Epoch 0's record of the episode and this epoch's answers to its calls, asked in order until one
+        disagrees (:mod:`._epoch_agreement`); None where that does not apply (epoch 0, no usable record,
+        a cache that is not read as it is) or a call failed (the replay records the failure)."""
+        read_as_it_is = cache is not None and cache.policy in ("read-write", "read-only")
+        if self.setup.epoch_reference is None or not read_as_it_is or self.setup.reask_keys:
+            return None
+        reference = EpochReference(Path(self.setup.epoch_reference))
+        record = reference.record(episode_id)
+        if record is None:
+            return None
+        client = VLMClient(self.config.vlm, cache=cache, ledger=self.ledger)
+        try:
+            asked = reference.ask_again(record, client, self.config.prompts)
+        except (VLMError, CacheMissError):
+            return None
+        return record, asked
+
     def run(
         self, episode_id: str, on_subtask: Callable[[SubtaskResult], object] | None = None
     ) -> EpisodeOutcome:
@@ -232,6 +259,19 @@ class EpisodeWorker:
             if memo is not None and (kept := memo.read_back(cache, self.store_image, on_subtask)) is not None:
                 return kept
             images: dict[str, bytes] = {}
+            agreement = self.ask_as_epoch_0(episode_id, cache)
+            if agreement is not None and agreement[1].agrees:
+                record = agreed_record(*agreement)
+                EpochReference(Path(self.setup.epoch_reference)).copy_images(
+                    record, collecting(self.store_image, images)
+                )
+                for result in record.results:
+                    if on_subtask is not None:
+                        on_subtask(result)
+                if memo is not None:
+                    memo.keep(record, cache, images)
+                logger.info("episode %s: every answer agrees with epoch 0's: read from it", episode_id)
+                return record
             replay = EpisodeReplay(
                 dataset,
                 episode,
@@ -244,6 +284,8 @@ class EpisodeWorker:
                 dataset_hash=self.setup.dataset_hash,
             )
             record = replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
+            if agreement is not None:
+                record = with_paid_calls(record, agreement[1])
             if memo is not None:
                 memo.keep(record, cache, images)
             return record

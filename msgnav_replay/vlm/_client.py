@@ -375,7 +375,9 @@ class VLMClient:
             template=prompt.template, variables=prompt.provider_variables(), context=provider_context
         )
 
-    def _key(self, keyed: list[dict[str, Any]], local_request: ProviderRequest | None) -> str:
+    def _key(
+        self, keyed: list[dict[str, Any]], local_request: ProviderRequest | None, epoch: int | None = None
+    ) -> str:
         key_context = None
         if local_request is not None:
             key_context = {**local_request.key_material(), "provider_version": self.provider.version}
@@ -385,13 +387,16 @@ class VLMClient:
             parameters=self.generation_parameters,
             messages=keyed,
             local_context=key_context,
-            epoch=self.config.epoch,
+            epoch=self.config.epoch if epoch is None else epoch,
         )
 
-    def cache_key(self, prompt: RenderedPrompt, *, provider_context: Any = None) -> str:
-        """The cache key of the first request ``ask(prompt)`` would send (repairs extend the messages)."""
+    def cache_key(
+        self, prompt: RenderedPrompt, *, provider_context: Any = None, epoch: int | None = None
+    ) -> str:
+        """The cache key of the first request ``ask(prompt)`` would send (repairs extend the messages); with
+        ``epoch``, the key that request has in that epoch rather than in this client's."""
         keyed = _opening(prompt, self.config, inline_images=False)
-        return self._key(keyed, self._local_request(prompt, provider_context))
+        return self._key(keyed, self._local_request(prompt, provider_context), epoch)
 
     def _reply(
         self,

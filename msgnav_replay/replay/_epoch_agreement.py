@@ -1,0 +1,214 @@
+"""An epoch of ``eval --epochs`` read from epoch 0 where its answers agree, instead of replayed.
+
+The replay is deterministic: from the same state, the same decisions lead to the same calls in the same
+order and to the same end. So epoch k's first call of an episode is epoch 0's first call; it is rendered
+again from epoch 0's recorded variables and images (as ``prompts bench`` does) and asked under epoch k's
+cache key. When its answer parses to epoch 0's decision, epoch k's next call is epoch 0's next one, and so
+on. When every call agrees, epoch k's episode is epoch 0's record with epoch k's replies in place (their
+text, keys, tokens, cost, requests, latency) and each subtask's totals moved by the per-call differences
+(:func:`with_answers`): no navigation is replayed.
+
+At the first call that answers otherwise (or is invalid, refused or not reproduced: its prompt's epoch-0
+key is not the one recorded), the episode is replayed in full. The calls already asked are in the reply
+cache, so the replay reads them back and nothing is paid twice; their requests, tokens and cost are put
+back on the replay's records, which would otherwise show them as cache hits.
+
+Applies to a run with a reply cache read as it is (``read-write`` or ``read-only``, no ``--retry``
+re-asks) whose epoch 0 folder is readable by the worker; an episode epoch 0 recorded as failed is replayed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from ..eval import DecisionRecord, EpisodeRecord, RunFolder, to_json
+from ..reasoning import declared_parser, question_context_from_json
+from ..vlm import VLMAnswer, VLMClient
+from ._recording import ImageStore, recorded_prompt
+
+COUNTED_FIELDS = {
+    "requests": "vlm_requests",
+    "tokens_in": "tokens_in",
+    "tokens_out": "tokens_out",
+    "cache_hit": "cache_hits",
+    "invalid_answers": "invalid_answers",
+    "repairs": "repairs",
+}
+"""A call's count -> the subtask total it adds to (``SubtaskResult``); ``cost_usd`` is summed again."""
+
+
+@dataclasses.dataclass
+class EpochAnswers:
+    """What epoch k answered to epoch 0's calls of one episode, in call order, up to the first that does
+    not agree (``agrees`` False); ``asked_s`` the time each call took."""
+
+    answers: list[VLMAnswer]
+    asked_s: list[float]
+    agrees: bool
+
+
+def answered_as(call: DecisionRecord, answer: VLMAnswer) -> DecisionRecord:
+    """``call`` with ``answer``'s reply and accounting in place of its own (its decision, truth, variables
+    and images unchanged: the answer agreed)."""
+    return call.model_copy(
+        update={
+            "raw_reply": "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None,
+            "cache_hit": bool(answer.cache_hit),
+            "requests": int(answer.requests_made),
+            "tokens_in": int(answer.tokens_in),
+            "tokens_out": int(answer.tokens_out),
+            "latency_s": float(answer.latency_s),
+            "cost_usd": float(answer.cost_usd or 0.0),
+            "cache_keys": list(answer.cache_keys),
+            "invalid_answers": int(answer.invalid_count),
+            "repairs": int(answer.repair_count),
+        }
+    )
+
+
+def agrees(call: DecisionRecord, answer: VLMAnswer) -> bool:
+    """The answer parsed, validly, to the decision epoch 0 recorded for the call."""
+    return (
+        call.valid
+        and answer.valid
+        and not answer.refused
+        and to_json(answer.decision, "decision") == call.decision
+    )
+
+
+def with_answers(record: EpisodeRecord, answered: dict[int, DecisionRecord]) -> EpisodeRecord:
+    """``record`` with its decisions at the positions of ``answered`` replaced; each subtask's count F moved
+    by sum(new f) - sum(old f) over its calls (:data:`COUNTED_FIELDS`), its ``cost_usd`` the sum of its
+    calls' costs in call order (as the replay sums it); each trace step's answers the new calls' replies."""
+    decisions = [answered.get(position, d) for position, d in enumerate(record.decisions)]
+    changed = {d.subtask_index for d in answered.values()}
+    results = []
+    for result in record.results:
+        if result.subtask_index not in changed:
+            results.append(result)
+            continue
+        old = [d for d in record.decisions if d.subtask_index == result.subtask_index]
+        new = [d for d in decisions if d.subtask_index == result.subtask_index]
+        update: dict[str, float] = {
+            total: getattr(result, total)
+            + sum(int(getattr(d, f) or 0) for d in new)
+            - sum(int(getattr(d, f) or 0) for d in old)
+            for f, total in COUNTED_FIELDS.items()
+        }
+        update["cost_usd"] = sum(d.cost_usd for d in new)
+        results.append(result.model_copy(update=update))
+    traces = record.traces
+    if traces_follow_calls(record):
+        traces = []
+        for trace in record.traces:
+            replies = iter([d.raw_reply or "" for d in decisions if d.subtask_index == trace.subtask_index])
+            steps = [
+                s.model_copy(update={"answers": [next(replies) for _ in s.answers]}) for s in trace.steps
+            ]
+            traces.append(trace.model_copy(update={"steps": steps}))
+    return record.model_copy(update={"decisions": decisions, "results": results, "traces": traces})
+
+
+def traces_follow_calls(record: EpisodeRecord) -> bool:
+    """Each subtask's trace steps hold its calls' replies in call order (what :func:`with_answers` relies
+    on to put new replies in the trace)."""
+    for trace in record.traces:
+        shown = [a for step in trace.steps for a in step.answers]
+        replies = [d.raw_reply or "" for d in record.decisions if d.subtask_index == trace.subtask_index]
+        if shown != replies:
+            return False
+    return True
+
+
+@dataclasses.dataclass
+class EpochReference:
+    """Epoch 0's run folder, read by the workers of epoch k >= 1."""
+
+    run_dir: Path
+
+    def record(self, episode_id: str) -> EpisodeRecord | None:
+        """Epoch 0's record of the episode; None when it has none, or one that failed or cannot be
+        answered again (a call without its variables, traces that do not follow the calls)."""
+        folder = RunFolder(self.run_dir)
+        path = folder.episode_path(episode_id)
+        if not path.is_file():
+            return None
+        record = folder.read_episode_file(path)
+        usable = all(d.variables is not None and d.cache_keys for d in record.decisions)
+        if record.failed or not usable or not traces_follow_calls(record):
+            return None
+        return record
+
+    def ask_again(self, record: EpisodeRecord, client: VLMClient, prompts) -> EpochAnswers:
+        """Ask ``record``'s calls in order with ``client`` (epoch k's), each rendered again with
+        ``prompts`` from its recorded variables and images, until one does not agree (:func:`agrees`) or
+        its prompt is not the one recorded (its epoch-0 key differs from the call's first cache key)."""
+        folder = RunFolder(self.run_dir)
+        answers: list[VLMAnswer] = []
+        asked_s: list[float] = []
+        for call in record.decisions:
+            started = time.perf_counter()
+            try:
+                prompt = recorded_prompt(call, folder, prompts)
+            except FileNotFoundError:
+                return EpochAnswers(answers, asked_s, agrees=False)
+            context = question_context_from_json(call.provider_context) if call.provider_context else None
+            if client.cache_key(prompt, provider_context=context, epoch=0) != call.cache_keys[0]:
+                return EpochAnswers(answers, asked_s, agrees=False)
+            answer = client.ask(
+                prompt, declared_parser(call.template, prompt.output), provider_context=context
+            )
+            answers.append(answer)
+            asked_s.append(time.perf_counter() - started)
+            if not agrees(call, answer):
+                return EpochAnswers(answers, asked_s, agrees=False)
+        return EpochAnswers(answers, asked_s, agrees=True)
+
+    def copy_images(self, record: EpisodeRecord, store_image: ImageStore) -> None:
+        """Store the images of ``record``'s calls, read from epoch 0's ``images/``."""
+        folder = RunFolder(self.run_dir)
+        for sha256 in dict.fromkeys(h for d in record.decisions for h in d.image_hashes):
+            path = folder.image_path(sha256)
+            if path is not None:
+                store_image(sha256, path.read_bytes())
+
+
+def agreed_record(reference: EpisodeRecord, asked: EpochAnswers) -> EpisodeRecord:
+    """Epoch k's record of an episode whose every answer agreed: epoch 0's with epoch k's replies, each
+    subtask's wall time the time its calls took."""
+    answered = {
+        p: answered_as(c, a) for p, (c, a) in enumerate(zip(reference.decisions, asked.answers, strict=True))
+    }
+    record = with_answers(reference, answered)
+    spent: dict[int, float] = {}
+    for call, seconds in zip(reference.decisions, asked.asked_s, strict=True):
+        spent[call.subtask_index] = spent.get(call.subtask_index, 0.0) + seconds
+    results = [r.model_copy(update={"wall_time_s": spent.get(r.subtask_index, 0.0)}) for r in record.results]
+    return record.model_copy(update={"results": results})
+
+
+def with_paid_calls(replayed: EpisodeRecord, asked: EpochAnswers) -> EpisodeRecord:
+    """The replay of an episode that did not agree, the calls the agreement pass asked (read back by the
+    replay from the cache) given back the requests, tokens and cost that pass paid for them."""
+    paid = {tuple(a.cache_keys): a for a in asked.answers if not a.cache_hit}
+    answered = {}
+    for position, call in enumerate(replayed.decisions):
+        answer = paid.pop(tuple(call.cache_keys), None) if call.cache_hit else None
+        if answer is not None:
+            answered[position] = answered_as(call, answer)
+    return with_answers(replayed, answered) if answered else replayed
+
+
+def agreeing_episodes(reference: RunFolder, epoch: RunFolder) -> int:
+    """Episodes of ``epoch`` that made ``reference``'s calls and decisions, call for call (template, step,
+    station, prompt text, decision): read from it by the agreement, or replayed to the same decisions."""
+
+    def calls(record: EpisodeRecord) -> list[tuple]:
+        return [
+            (d.template, d.subtask_index, d.step, d.station_id, d.text, d.decision) for d in record.decisions
+        ]
+
+    first = {r.episode_id: calls(r) for r in reference.read_episodes()}
+    return sum(first.get(r.episode_id) == calls(r) for r in epoch.read_episodes())

@@ -1,0 +1,123 @@
+"""``eval --epochs``: an episode of epoch k whose answers all agree with epoch 0's is read from epoch 0's
+record, not replayed, with the records a full replay of epoch k writes; one that answers otherwise is
+replayed, and each of its calls is asked (and counted) once."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+from _openai_server import OpenAIServer, reply
+from test_eval_e2e import (
+    assert_clean_exit,
+    build_dataset,
+    eval_args,
+    prompt_text,
+    run_cli,
+    scripted_vlm,
+    summary,
+)
+
+from msgnav_replay.eval import RunFolder
+from msgnav_replay.replay import _workers
+
+MODEL = "openai/scripted-vlm"
+
+
+@pytest.fixture
+def replays(monkeypatch) -> list[str]:
+    """The episodes replayed (not read from epoch 0 or a memo) by the runs of a test."""
+    replayed: list[str] = []
+    replay_run = _workers.EpisodeReplay.run
+
+    def counted(self, **kwargs):
+        replayed.append(self.episode.episode_id)
+        return replay_run(self, **kwargs)
+
+    monkeypatch.setattr(_workers.EpisodeReplay, "run", counted)
+    return replayed
+
+
+def episodes_without_clocks(run_dir: Path) -> dict[str, dict]:
+    """Each episode file of a run as JSON, its wall-clock fields (a call's latency, a subtask's wall time)
+    removed."""
+    records = {}
+    for record in RunFolder(run_dir).read_episodes():
+        document = json.loads(record.model_dump_json())
+        for call in document["decisions"]:
+            call.pop("latency_s")
+        for result in document["results"]:
+            result.pop("wall_time_s")
+        records[record.episode_id] = document
+    return records
+
+
+def test_an_epoch_whose_answers_agree_is_read_from_epoch_0_with_a_full_replays_records(tmp_path, replays):
+    dataset = build_dataset(tmp_path / "ds", copies=2)
+    common = ("--model", "local/oracle", "--set", "replay_cache=false")
+    epochs = run_cli(*eval_args(dataset, tmp_path / "epochs", tmp_path / "cache", *common, "--epochs", "2"))
+    assert_clean_exit(epochs, 0)
+    episode_ids = sorted(episodes_without_clocks(tmp_path / "epochs"))
+    assert sorted(replays) == episode_ids  # epoch 0 only: every episode of epoch 1 agreed
+    replays.clear()
+    alone = run_cli(
+        *eval_args(dataset, tmp_path / "alone", tmp_path / "cache2", *common, "--set", "vlm.epoch=1")
+    )
+    assert_clean_exit(alone, 0)
+    assert sorted(replays) == episode_ids
+    agreed = episodes_without_clocks(tmp_path / "epochs" / "epochs" / "1")
+    assert agreed == episodes_without_clocks(tmp_path / "alone")
+    first = episodes_without_clocks(tmp_path / "epochs")
+    some_call = agreed[episode_ids[0]]["decisions"][0]
+    assert some_call["cache_keys"] != first[episode_ids[0]]["decisions"][0]["cache_keys"]  # epoch 1's replies
+    report = json.loads((tmp_path / "epochs" / "epochs.json").read_text())
+    assert [e["episodes_agreeing"] for e in report["epochs"]] == [len(episode_ids)] * 2
+
+
+def second_thoughts() -> callable:
+    """The scripted VLM, except that the first find_target prompt it is asked a second time (in a later
+    epoch) it answers "Continue Exploration": one episode of that epoch changes its mind."""
+    asked: set[str] = set()
+    changed: list[str] = []
+    lock = threading.Lock()
+
+    def answer(body: dict):
+        text = prompt_text(body)
+        with lock:
+            again = text in asked
+            asked.add(text)
+            change = again and not changed and "has the target been found" in text
+            if change:
+                changed.append(text)
+        return reply("Continue Exploration") if change else scripted_vlm(body)
+
+    return answer
+
+
+def decisions(record) -> list:
+    return [(d.template, d.subtask_index, d.step, d.decision) for d in record.decisions]
+
+
+def test_an_epoch_that_answers_otherwise_is_replayed_each_call_asked_and_counted_once(tmp_path, replays):
+    dataset = build_dataset(tmp_path / "ds")  # two episodes, no prompt in common
+    with OpenAIServer(default=second_thoughts()) as server:
+        common = ("--model", MODEL, "--api-base", server.base_url, "--set", "replay_cache=false")
+        run = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache", *common, "--epochs", "2"))
+        assert_clean_exit(run, 0)
+        requests = server.request_count
+    first = {r.episode_id: r for r in RunFolder(tmp_path / "run").read_episodes()}
+    second = RunFolder(tmp_path / "run" / "epochs" / "1").read_episodes()
+    changed = [r.episode_id for r in second if decisions(r) != decisions(first[r.episode_id])]
+    assert len(changed) == 1
+    # epoch 0 replays every episode; epoch 1 only the one that changed its mind
+    assert sorted(replays) == sorted([*first, *changed])
+    calls = sum(len(r.decisions) for r in first.values()) + sum(len(r.decisions) for r in second)
+    assert requests == calls  # no call asked twice, though epoch 1 asked some before replaying
+    assert summary(tmp_path / "run" / "epochs" / "1")["vlm"]["requests"] == sum(
+        len(r.decisions) for r in second
+    )
+    assert all(not d.cache_hit and d.requests == 1 for r in second for d in r.decisions)
+    report = json.loads((tmp_path / "run" / "epochs.json").read_text())
+    assert report["epochs"][1]["episodes_agreeing"] == len(first) - 1
