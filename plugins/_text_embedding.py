@@ -13,6 +13,7 @@ it: a re-run, ``prompts bench`` or another protocol's run embeds nothing it embe
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import sys
@@ -99,11 +100,17 @@ def _embedding_store() -> Any:
     return _store
 
 
-def store_key(text: str) -> str:
-    """sha256 of the model, torch's version and ``text``: what an encoding depends on."""
+@functools.cache
+def torch_version() -> str:
+    """The installed torch's version (read once: a package's metadata is parsed at every lookup)."""
     from importlib.metadata import version
 
-    material = f"{MODEL_ID}\0torch {version('torch')}\0{text}"
+    return version("torch")
+
+
+def store_key(text: str) -> str:
+    """sha256 of the model, torch's version and ``text``: what an encoding depends on."""
+    material = f"{MODEL_ID}\0torch {torch_version()}\0{text}"
     return hashlib.sha256(material.encode("utf-8")).hexdigest()
 
 

@@ -34,9 +34,10 @@ UNRECORDED_CALL = {
     "truth": None,
     "variables": None,
     "provider_context": None,
+    "context_sha256": None,
 }
 """Decision fields the old run did not record (per-call counts, the ground truth at the call, the template
-variables and the local provider's context that re-render it)."""
+variables and the local provider's context that re-render it, and the file that keeps those two)."""
 OLD_FAILURES = {("tiny0-e0", 0): "last_mile", ("tiny0-e0", 1): "wrong_choice", ("tiny0-e1", 0): "not_chosen"}
 """The old run's failures, by hand from its rows: e0#0 stopped at a target chosen 0.53 m from the goal
 (> 0.25 m); e0#1 stopped at a non-target; e1#0 saw the target, never chose it, and explored everything."""

@@ -15,7 +15,7 @@ from _tiny_dataset import write_tiny_dataset
 from click.testing import CliRunner
 
 from msgnav_replay.cli import main
-from msgnav_replay.eval import CallTruth, DecisionRecord
+from msgnav_replay.eval import CallTruth, DecisionRecord, RunFolder
 from msgnav_replay.reasoning import (
     QuestionContext,
     TargetDecision,
@@ -48,8 +48,11 @@ def semantic_run(tmp_path_factory) -> Path:
 
 
 def decisions(run: Path, template: str) -> list[dict]:
-    lines = (run / "decisions.jsonl").read_text().splitlines()
-    return [d for d in map(json.loads, lines) if d["template"] == template]
+    """The run's calls of ``template`` as JSON, each with its variables and provider context read back
+    from the run's ``contexts/``."""
+    folder = RunFolder(run)
+    calls = [folder.with_context(d) for d in folder.decisions() if d.template == template]
+    return [json.loads(c.model_dump_json()) for c in calls]
 
 
 def bench(run: Path, *args: str) -> dict:

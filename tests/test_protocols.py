@@ -14,6 +14,7 @@ from click.testing import CliRunner
 from msgnav_replay.cli import main
 from msgnav_replay.config import MSGNavConfig, load_config
 from msgnav_replay.dataset import Dataset
+from msgnav_replay.eval import RunFolder
 from msgnav_replay.perception import load_perception
 from msgnav_replay.replay import graph_builder, resolve_admission
 
@@ -87,7 +88,8 @@ def test_msgnav_code_verifies_on_the_views_of_the_last_stations_before_the_leg(t
     small = ["--set", "perception.min_mask_pixels=4", "--set", "graph.dbscan_min_points=2"]
     result = CliRunner().invoke(main, [*args, "--quiet", *small, "--set", "graph.min_points=2"])
     assert result.exit_code == 0, result.output
-    decisions = [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+    folder = RunFolder(out)
+    decisions = [json.loads(folder.with_context(d).model_dump_json()) for d in folder.decisions()]
 
     def views(call: dict) -> list[str]:
         return [call["image_hashes"][view["index"] - 1] for view in call["variables"]["views"]]

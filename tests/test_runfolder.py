@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 import json
 
 import numpy as np
@@ -13,6 +15,7 @@ from pydantic import ValidationError
 
 from msgnav_replay.eval import (
     RESULTS_SCHEMA,
+    DecisionRecord,
     EpisodeRecord,
     ExploredSnapshot,
     MetricError,
@@ -237,6 +240,40 @@ def test_images_are_stored_once_by_hash(tmp_path):
     assert run.image_path("0" * 64) is None
     with pytest.raises(RecordError, match="sha256"):
         run.store_image("../../etc/passwd", data)
+
+
+def test_call_contexts_are_stored_once_by_hash_and_read_back_where_needed(tmp_path):
+    run = RunFolder(tmp_path)
+    variables = {"goal": {"type": "object", "text": "chair"}, "objects": [{"id": 3, "category": "chair"}]}
+    context = {"vocabulary": ["chair", "sofa"], "image_boxes": {"1": {"3": [0.1, 0.2, 0.3, 0.4]}}}
+    call = DecisionRecord(
+        episode_id="e", subtask_index=0, step=0, station_id=1, template="find_target", text="t",
+        variables=variables, provider_context=context,
+    )  # fmt: skip
+    record = EpisodeRecord(episode_id="e", scene="s", results=[], decisions=[call, call])
+    run.write_episode(record)
+    written = json.loads(run.episode_path("e").read_text())["decisions"]
+    assert all("variables" not in d and "provider_context" not in d for d in written)
+    (stored,) = run.contexts_dir.iterdir()  # two calls with one context: one file, named by its hash
+    text = gzip.decompress(stored.read_bytes())
+    assert (
+        stored.name
+        == hashlib.sha256(text).hexdigest() + ".json.gz"
+        == written[0]["context_sha256"] + ".json.gz"
+    )
+    (read,) = {d.model_dump_json() for d in run.read_episodes()[0].decisions}
+    read = DecisionRecord.model_validate_json(read)
+    assert read.variables is None and read.provider_context is None
+    restored = run.with_context(read)
+    assert (restored.variables, restored.provider_context) == (variables, context)
+    assert run.with_context(call) is call  # inline (in memory, older runs): as it is
+    first = stored.read_bytes()
+    stored.unlink()
+    run.write_episode(record)
+    assert stored.read_bytes() == first  # no timestamp in the gzip header: the same bytes every time
+    stored.unlink()
+    with pytest.raises(RecordError, match="missing"):
+        run.with_context(read)
 
 
 def test_explored_snapshot_downsamples_by_block_maximum():

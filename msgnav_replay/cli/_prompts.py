@@ -24,6 +24,7 @@ verification candidate (``--candidate``; default: the first target object in the
 
 from __future__ import annotations
 
+import gzip
 import json
 import logging
 import sys
@@ -104,9 +105,25 @@ def _recorded_variables(run_dir: Path) -> dict[str, list[dict]]:
             except json.JSONDecodeError as error:
                 raise click.ClickException(f"{path}:{number}: not JSON ({error.msg})") from None
             kept = recorded.setdefault(call.get("template", ""), [])
-            if isinstance(call.get("variables"), dict) and len(kept) < RECORDED_PER_TEMPLATE:
-                kept.append(call["variables"])
+            if len(kept) < RECORDED_PER_TEMPLATE and isinstance(
+                variables := _call_variables(run_dir, call), dict
+            ):
+                kept.append(variables)
     return recorded
+
+
+def _call_variables(run_dir: Path, call: dict) -> object:
+    """A recorded call's variables: inline (runs recorded before), else from the run's
+    ``contexts/SHA256.json.gz`` that its ``context_sha256`` names (None when neither holds them)."""
+    if "variables" in call or not call.get("context_sha256"):
+        return call.get("variables")
+    path = run_dir / "contexts" / f"{call['context_sha256']}.json.gz"
+    try:
+        return json.loads(gzip.decompress(path.read_bytes()))["variables"]
+    except (OSError, EOFError, ValueError, KeyError) as error:
+        raise click.ClickException(
+            f"{path}: the context of a recorded call cannot be read ({error})"
+        ) from None
 
 
 @prompts.command("bench")

@@ -257,11 +257,16 @@ class DecisionRecord(Record):
     step failed and in runs recorded before it was kept."""
     variables: JsonValue = None
     """The template variables the prompt was rendered with (``RenderedPrompt.context``): with
-    ``image_hashes``, what re-renders the call with another template (``prompts bench``); None in runs
-    recorded before."""
+    ``image_hashes``, what re-renders the call with another template (``prompts bench``); None in a
+    record read back from a run folder (``context_sha256`` names them) and in runs recorded before they
+    were kept."""
     provider_context: JsonValue = None
     """What the call told embedded local providers besides the prompt (``QuestionContext`` as JSON, its
-    ground truth only for a provider that sees it); None in runs recorded before."""
+    ground truth only for a provider that sees it); None as ``variables`` is."""
+    context_sha256: str | None = None
+    """Where a run folder keeps ``variables`` and ``provider_context`` (``contexts/SHA256.json.gz``): read
+    back, the record names them here and holds None in their place (``RunFolder.with_context``); None
+    where they are inline (in memory, and in runs recorded before)."""
 
 
 class ExploredSnapshot(Record):

@@ -6,6 +6,9 @@ Layout::
       manifest.json        how the run was made (written by the replay loop; no secrets, ever)
       episodes/ID.json     one EpisodeRecord per finished episode: results, decisions, traces
       images/SHA256.jpg    every image shown to the VLM, stored once by content hash
+      contexts/SHA256.json.gz
+                           every call's template variables and provider context, stored once by content
+                           hash (gzip); a decision names its file by ``context_sha256``
       results.parquet      one row per subtask (RESULTS_SCHEMA), episode order then subtask index
       decisions.jsonl      one DecisionRecord per VLM call, same order, call order within an episode
       summary.json         the metrics (see ``summarize``)
@@ -17,12 +20,18 @@ last three data files are assembled from ``episodes/`` by :meth:`RunFolder.final
 identical episode files give byte-identical ``results.parquet`` and ``summary.json``
 apart from the wall-time figures (``wall_time_s`` column, ``timing`` key).
 
+A call's variables and provider context (what re-renders it: ``prompts bench``, ``eval --epochs``) are
+most of its record's size, so they are kept out of ``episodes/`` and ``decisions.jsonl``: the records read
+back carry ``context_sha256`` and no variables, and :meth:`RunFolder.with_context` puts them back where a
+reader needs them. Runs written before inline them, and read as they are.
+
 Manifest keys read here: ``success_distance`` (m, the dataset's), ``success_rule`` (``stop`` when absent),
 ``protocol``, ``episode_ids`` (the run's episode order), ``dataset_path`` (for the report's nav maps).
 """
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import os
@@ -54,6 +63,7 @@ from ._records import (
 MANIFEST_JSON = "manifest.json"
 EPISODES_DIR = "episodes"
 IMAGES_DIR = "images"
+CONTEXTS_DIR = "contexts"
 RESULTS_PARQUET = "results.parquet"
 DECISIONS_JSONL = "decisions.jsonl"
 SUMMARY_JSON = "summary.json"
@@ -271,6 +281,10 @@ class RunFolder:
     def images_dir(self) -> Path:
         return self.path / IMAGES_DIR
 
+    @property
+    def contexts_dir(self) -> Path:
+        return self.path / CONTEXTS_DIR
+
     # -------------------------------------------------------------- manifest
 
     def write_manifest(self, manifest: dict[str, Any]) -> None:
@@ -323,10 +337,48 @@ class RunFolder:
         return self.episodes_dir / episode_filename(episode_id)
 
     def write_episode(self, record: EpisodeRecord) -> Path:
-        """Write one finished episode atomically (replacing an earlier file of the same episode)."""
+        """Write one finished episode atomically (replacing an earlier file of the same episode), each
+        call's variables and provider context in ``contexts/`` (:meth:`store_context`)."""
         path = self.episode_path(record.episode_id)
-        write_atomic(path, dumps_json(to_json(record), indent=None) + "\n")
+        document = to_json(record)
+        for call in document["decisions"]:
+            self.store_context(call)
+        write_atomic(path, dumps_json(document, indent=None) + "\n")
         return path
+
+    def store_context(self, call: dict[str, Any]) -> None:
+        """Move a call's ``variables`` and ``provider_context`` (a decision record as JSON, changed in
+        place) into ``contexts/SHA256.json.gz``, SHA256 that of their canonical JSON, written once (gzip
+        level 6, no timestamp: the same context gives the same bytes), and name it ``context_sha256``."""
+        if call.get("variables") is None and call.get("provider_context") is None:
+            return  # none recorded (a failed step, an older run): nothing to keep
+        variables, provider_context = call.pop("variables"), call.pop("provider_context")
+        text = dumps_json({"variables": variables, "provider_context": provider_context}, indent=None)
+        sha256 = hashlib.sha256(text.encode()).hexdigest()
+        path = self.contexts_dir / f"{sha256}.json.gz"
+        if not path.exists():
+            write_atomic(path, gzip.compress(text.encode(), compresslevel=6, mtime=0))
+        call["context_sha256"] = sha256
+
+    def with_context(self, call: DecisionRecord) -> DecisionRecord:
+        """``call`` with its variables and provider context read back from ``contexts/`` (as it is when
+        it names none, or holds them inline as runs recorded before did).
+
+        Raises:
+            RecordError: the context file is missing or unreadable.
+        """
+        if call.context_sha256 is None or call.variables is not None:
+            return call
+        path = self.contexts_dir / f"{call.context_sha256}.json.gz"
+        try:
+            stored = json.loads(gzip.decompress(path.read_bytes()))
+        except FileNotFoundError:
+            raise RecordError(path, "missing (the context of a recorded call)") from None
+        except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise RecordError(path, f"not a gzip-compressed JSON context ({error})") from None
+        return call.model_copy(
+            update={"variables": stored["variables"], "provider_context": stored["provider_context"]}
+        )
 
     def read_episode_file(self, path: Path) -> EpisodeRecord:
         return from_json(EpisodeRecord, self._read_json(path), file=path)
@@ -352,7 +404,7 @@ class RunFolder:
         """Remove temporary files a killed writer left; returns how many (call with no writer running)."""
         stale = [
             p
-            for folder in (self.path, self.episodes_dir, self.images_dir)
+            for folder in (self.path, self.episodes_dir, self.images_dir, self.contexts_dir)
             if folder.is_dir()
             for p in folder.glob(".*.tmp")
         ]
@@ -543,10 +595,12 @@ class RunFolder:
         sink = pa.BufferOutputStream()
         pq.write_table(results_table(results), sink, compression="snappy")
         write_atomic(self.path / RESULTS_PARQUET, sink.getvalue().to_pybytes())
-        write_atomic(
-            self.path / DECISIONS_JSONL,
-            "".join(dumps_json(to_json(d), indent=None) + "\n" for d in decisions),
-        )
+        lines = []
+        for decision in decisions:
+            call = to_json(decision)
+            self.store_context(call)
+            lines.append(dumps_json(call, indent=None) + "\n")
+        write_atomic(self.path / DECISIONS_JSONL, "".join(lines))
         write_atomic(self.path / SUMMARY_JSON, dumps_json(summary) + "\n")
 
     # -------------------------------------------------------------- helpers

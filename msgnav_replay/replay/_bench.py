@@ -136,7 +136,9 @@ def recorded_calls(folder: RunFolder, template: str, limit: int | None) -> list[
     """
     if template not in QUESTION_TEMPLATES:
         raise EvalInputError(f"--template: '{template}' is not one of {', '.join(QUESTION_TEMPLATES)}")
-    calls = [d for e in folder.read_episodes() for d in e.decisions if d.template == template]
+    calls = [
+        folder.with_context(d) for e in folder.read_episodes() for d in e.decisions if d.template == template
+    ]
     if not calls:
         raise EvalInputError(f"{folder.path}: the run recorded no '{template}' call")
     usable = [d for d in calls if d.variables is not None and d.truth is not None]

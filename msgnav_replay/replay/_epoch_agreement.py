@@ -20,6 +20,7 @@ re-asks) whose epoch 0 folder is readable by the worker; an episode epoch 0 reco
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -136,6 +137,7 @@ class EpochReference:
         if not path.is_file():
             return None
         record = folder.read_episode_file(path)
+        record = record.model_copy(update={"decisions": [folder.with_context(d) for d in record.decisions]})
         usable = all(d.variables is not None and d.cache_keys for d in record.decisions)
         if record.failed or not usable or not traces_follow_calls(record):
             return None
@@ -201,14 +203,23 @@ def with_paid_calls(replayed: EpisodeRecord, asked: EpochAnswers) -> EpisodeReco
     return with_answers(replayed, answered) if answered else replayed
 
 
-def agreeing_episodes(reference: RunFolder, epoch: RunFolder) -> int:
-    """Episodes of ``epoch`` that made ``reference``'s calls and decisions, call for call (template, step,
-    station, prompt text, decision): read from it by the agreement, or replayed to the same decisions."""
-
-    def calls(record: EpisodeRecord) -> list[tuple]:
-        return [
-            (d.template, d.subtask_index, d.step, d.station_id, d.text, d.decision) for d in record.decisions
+def call_signatures(folder: RunFolder) -> dict[str, list[tuple]]:
+    """Per episode of a run, its calls as (template, subtask, step, station, prompt text, decision), read
+    from the episode files as plain JSON (a run's records are large; only these fields are needed)."""
+    signatures = {}
+    for path in sorted(folder.episodes_dir.glob("*.json")):
+        if path.name.startswith("."):
+            continue
+        document = json.loads(path.read_bytes())
+        signatures[document["episode_id"]] = [
+            (d["template"], d["subtask_index"], d["step"], d["station_id"], d["text"], d.get("decision"))
+            for d in document.get("decisions", [])
         ]
+    return signatures
 
-    first = {r.episode_id: calls(r) for r in reference.read_episodes()}
-    return sum(first.get(r.episode_id) == calls(r) for r in epoch.read_episodes())
+
+def agreeing_episodes(reference: dict[str, list[tuple]], epoch: RunFolder) -> int:
+    """Episodes of ``epoch`` that made the calls and decisions of ``reference`` (epoch 0's
+    :func:`call_signatures`), call for call: read from it by the agreement, or replayed to the same
+    decisions."""
+    return sum(reference.get(e) == calls for e, calls in call_signatures(epoch).items())

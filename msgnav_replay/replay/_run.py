@@ -52,7 +52,7 @@ from ..vlm import (
     provider_info,
     resolve_cache_dir,
 )
-from ._epoch_agreement import agreeing_episodes
+from ._epoch_agreement import agreeing_episodes, call_signatures
 from ._estimate import RunEstimate, estimate_run
 from ._executors import (
     Executor,
@@ -633,12 +633,12 @@ def run_epochs(
         outcomes.append(outcome)
         if outcome.interrupted or outcome.stopped or options.dry_run:
             return outcomes, {}
-    reference = RunFolder(first)
+    reference = call_signatures(RunFolder(first))
     per_epoch = [
         {
             "epoch": k,
             "run_dir": str(o.run_dir),
-            "episodes_agreeing": agreeing_episodes(reference, RunFolder(o.run_dir)),
+            "episodes_agreeing": agreeing_episodes(reference, RunFolder(o.run_dir)) if k else len(reference),
             **{f: o.summary["overall"][f] for f in EPOCH_FIGURES},
         }
         for k, o in enumerate(outcomes)
