@@ -1,8 +1,9 @@
 """The per-frame work's fast implementations give exactly what their literal references give, on seeded
 random inputs: the column-wise reductions (numpy's own expressions), the grid-counted unique rows and voxel
 down-sampling, the DBSCAN of many clouds at once, the round-by-round merges, lifting a frame's detections,
-the explored map's contribution, the geodesics' sample test, the distance field and the scene's
-decoded-frame cache. Each reference is the straightforward code the fast one replaced, written out here."""
+the explored map's contribution, the geodesics' sample test, the distance field, the scene's decoded-frame
+cache and the ground-truth plugin's pixel counts. Each reference is the straightforward code the fast one
+replaced, written out here."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 from _graph_frames import FOCAL, SIZE, ScriptedPerception, box_mask, detection, make_frame
 from _tiny_dataset import write_tiny_dataset
+from msgnav_plugins.perception.gt import instance_pixel_counts
 from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components as scipy_components
 from scipy.sparse.csgraph import dijkstra
@@ -207,6 +209,15 @@ def test_dbscan_of_many_clouds_equals_each_alone_and_components_are_scipys():
         count = int(rng.integers(1, 200))
         edges = rng.integers(0, count, size=(int(rng.integers(0, 300)), 2))
         assert same(connected_components(edges, count), components_reference(edges, count))
+
+
+def test_instance_pixel_counts_equal_numpys_bincount():
+    rng = np.random.default_rng(7)
+    for dtype, top in ((np.uint8, 255), (np.uint16, 60000), (np.uint16, 3), (np.int32, 900)):
+        image = rng.integers(0, top + 1, size=(48, 64)).astype(dtype)
+        counts = instance_pixel_counts(image)
+        assert counts.dtype == np.int64 and np.array_equal(counts, np.bincount(image.ravel()))
+    assert np.array_equal(instance_pixel_counts(np.zeros((4, 4), np.uint16)), [16])
 
 
 def test_median_and_pixel_box_equal_numpys():

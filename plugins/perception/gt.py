@@ -138,7 +138,7 @@ class GroundTruthPerception:
         config = self.config
         allowed = set(vocabulary)
         named_by = self.named_by(allowed)
-        pixel_counts = np.bincount(frame.instances.ravel())
+        pixel_counts = instance_pixel_counts(frame.instances)
         detections = []
         for instance_id in np.flatnonzero(pixel_counts[1:] >= config.min_mask_pixels) + 1:
             instance_id = int(instance_id)
@@ -191,6 +191,19 @@ class GroundTruthPerception:
             c for c in self.scene_categories if c in allowed and c != category
         ]
         return options[rng.integers(len(options))] if options else category
+
+
+def instance_pixel_counts(instances: np.ndarray) -> np.ndarray:
+    """int64 [max id + 1]: pixels of each instance id, ``np.bincount`` of the image; a uint8 or uint16 image
+    (every dataset's) is counted by OpenCV's histogram, which reads it without first widening it to int64
+    (a third of the time at 640x480; exact below 2^24 pixels, float32's integers)."""
+    if instances.dtype not in (np.uint8, np.uint16) or instances.size >= 2**24 or instances.ndim != 2:
+        return np.bincount(instances.ravel())
+    import cv2  # here: the configuration loads this module, and a command's first checks decode nothing
+
+    top = int(instances.max()) + 1
+    counts = cv2.calcHist([np.ascontiguousarray(instances)], [0], None, [top], [0, top])
+    return counts.ravel().astype(np.int64)
 
 
 def _morph(mask: np.ndarray, pixels: int) -> np.ndarray:
