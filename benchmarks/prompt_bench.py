@@ -13,10 +13,13 @@ whole dataset for the same change of template.
 
 The first two start from what the reference run left, as a prompt engineer's next command does.
 
-The model is the embedded ``local/semantic`` (no network); the variant ``prompts/variants/no-object-list``
-hides the key-object list, so the bench also prints the precision it costs.
+The model is the embedded ``local/semantic`` (no network; ``--model local/oracle`` for the other embedded
+one); the variant ``prompts/variants/no-object-list`` hides the key-object list, so the bench also prints
+the precision it costs. ``local/semantic`` encodes each phrase it has not seen with its sentence model
+(about 30 ms a phrase on this machine), and a variant's prompts bring new phrases: both the bench and the
+eval pay that, each on its own copy of the cache.
 
-    python benchmarks/prompt_bench.py [--dataset datasets/sample] [--limit N] [--out /tmp/prompt-bench]
+    python benchmarks/prompt_bench.py [--dataset datasets/sample] [--model M] [--limit N] [--out DIR]
 
 Last line: RESULT bench_s=<f> eval_s=<f> eval_cold_s=<f> ratio=<bench_s / eval_s>
 ratio_cold=<bench_s / eval_cold_s> calls=<n> precision_ref=<f>
@@ -57,18 +60,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", default=str(REPOSITORY / "datasets" / "sample"))
     parser.add_argument("--limit", type=int, default=None, help="Only the dataset's first N episodes.")
+    parser.add_argument(
+        "--model", default="local/semantic", help="The model of every run (embedded, no network)."
+    )
     parser.add_argument("--out", default="/tmp/prompt-bench")
     args = parser.parse_args()
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     limit = ["--limit", str(args.limit)] if args.limit else []
-    common = ["--quiet", "--overwrite", *limit]
+    common = ["--quiet", "--overwrite", "--model", args.model, *limit]
     reference = out / "reference"
     run(["eval", args.dataset, "--out", str(reference), *common], out / "cache-ref")
     shutil.copytree(out / "cache-ref", out / "cache-bench")
     shutil.copytree(out / "cache-ref", out / "cache-eval")
     bench = ["prompts", "bench", str(reference), "--template", "find_target", "--prompts", str(VARIANT)]
+    bench += ["--model", args.model]
     bench_s, printed = run([*bench, "--json"], out / "cache-bench")
     figures = json.loads(printed)
     eval_s, _ = run(
