@@ -1,6 +1,7 @@
 """Every test runs with its reply cache outside the user's own: $MSGNAV_CACHE_DIR points at a temporary
 folder for the whole session (child processes inherit it), so a test that names no --cache-dir never
-reads or writes the per-user cache folder. Each test starts with no unrecoverable VLM failures counted."""
+reads or writes the per-user cache folder. Each test starts with no unrecoverable VLM failures counted.
+``replays`` lists the episodes a test's runs replayed (rather than read back)."""
 
 from __future__ import annotations
 
@@ -21,3 +22,20 @@ def no_unrecoverable_failures_counted():
 
     UNRECOVERABLE_STREAK.reset()
     stop_after_unrecoverable(DEFAULT_STOP_AFTER)
+
+
+@pytest.fixture
+def replays(monkeypatch) -> list[str]:
+    """The episodes replayed (not read back from an episode memo or from epoch 0) by the runs of a test,
+    in the order they started."""
+    from msgnav_replay.replay import _workers
+
+    replayed: list[str] = []
+    replay_run = _workers.EpisodeReplay.run
+
+    def counted(self, **kwargs):
+        replayed.append(self.episode.episode_id)
+        return replay_run(self, **kwargs)
+
+    monkeypatch.setattr(_workers.EpisodeReplay, "run", counted)
+    return replayed

@@ -16,25 +16,10 @@ from test_replay_cache import SMALL, decisions_bytes, results_bytes
 from msgnav_replay.cli import main
 from msgnav_replay.config import MSGNavConfig
 from msgnav_replay.eval import DecisionRecord, EpisodeRecord, SubtaskResult
-from msgnav_replay.replay import _workers
 from msgnav_replay.replay._episode_memo import RUN_ONLY_VLM_KEYS, as_read_from_cache, memo_config
 from msgnav_replay.vlm import CachedReply, open_reply_store
 
 TEMPLATES = Path(__file__).resolve().parents[1] / "prompts"
-
-
-@pytest.fixture
-def replays(monkeypatch) -> list[str]:
-    """The episodes replayed (not read back) by the runs of a test."""
-    replayed: list[str] = []
-    replay_run = _workers.EpisodeReplay.run
-
-    def counted(self, **kwargs):
-        replayed.append(self.episode.episode_id)
-        return replay_run(self, **kwargs)
-
-    monkeypatch.setattr(_workers.EpisodeReplay, "run", counted)
-    return replayed
 
 
 def run(dataset: Path, out: Path, cache: Path, *extra: str) -> Path:

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import json
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
-import pytest
-from _openai_server import OpenAIServer, reply
+from _openai_server import OpenAIServer, Scripted, reply
 from test_eval_e2e import (
     assert_clean_exit,
     build_dataset,
@@ -21,23 +21,8 @@ from test_eval_e2e import (
 )
 
 from msgnav_replay.eval import RunFolder
-from msgnav_replay.replay import _workers
 
 MODEL = "openai/scripted-vlm"
-
-
-@pytest.fixture
-def replays(monkeypatch) -> list[str]:
-    """The episodes replayed (not read from epoch 0 or a memo) by the runs of a test."""
-    replayed: list[str] = []
-    replay_run = _workers.EpisodeReplay.run
-
-    def counted(self, **kwargs):
-        replayed.append(self.episode.episode_id)
-        return replay_run(self, **kwargs)
-
-    monkeypatch.setattr(_workers.EpisodeReplay, "run", counted)
-    return replayed
 
 
 def episodes_without_clocks(run_dir: Path) -> dict[str, dict]:
@@ -76,7 +61,7 @@ def test_an_epoch_whose_answers_agree_is_read_from_epoch_0_with_a_full_replays_r
     assert [e["episodes_agreeing"] for e in report["epochs"]] == [len(episode_ids)] * 2
 
 
-def second_thoughts() -> callable:
+def second_thoughts() -> Callable[[dict], Scripted]:
     """The scripted VLM, except that the first find_target prompt it is asked a second time (in a later
     epoch) it answers "Continue Exploration": one episode of that epoch changes its mind."""
     asked: set[str] = set()
@@ -96,7 +81,7 @@ def second_thoughts() -> callable:
     return answer
 
 
-def decisions(record) -> list:
+def decisions(record) -> list[tuple]:
     return [(d.template, d.subtask_index, d.step, d.decision) for d in record.decisions]
 
 
