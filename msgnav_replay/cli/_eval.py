@@ -10,7 +10,7 @@ import click
 
 from ..errors import DatasetError, check_dataset_folder
 from ..names import CACHE_POLICIES, DEFAULT_PROTOCOL, DEFAULT_STOP_AFTER, GRAPH_VARIANTS, REPLAY_MODES
-from ._options import PROMPTS_OPTION, config_options
+from ._options import PROMPTS_OPTION, RAY_ADDRESS_OPTION, config_options
 
 EXIT_DONE, EXIT_EPISODES_FAILED, EXIT_BAD_INPUT, EXIT_STOPPED, EXIT_CACHE_MISS = 0, 1, 2, 3, 4
 EXIT_INTERRUPTED = 130
@@ -69,9 +69,7 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="local: threads and processes of this machine; ray: Ray actors on a cluster "
     "(pip install -e '.[ray]').",
 )
-@click.option(
-    "--ray-address", default=None, help="Ray cluster to join (default $RAY_ADDRESS, else a local one)."
-)
+@RAY_ADDRESS_OPTION
 @click.option(
     "--rpm", type=click.IntRange(min=1), default=None, help="Requests per minute, over the whole run."
 )

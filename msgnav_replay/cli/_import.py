@@ -20,6 +20,7 @@ from ..dataset.build import BuildError
 from ..dataset.sources.hm3d import GoatHM3DConfig
 from ..dataset.sources.scannet import ScanNetConfig
 from ._build_options import BuildBar, build_options, echo_summary, parse_size
+from ._options import RAY_ADDRESS_OPTION
 
 EXIT_BAD_INPUT = 2
 WORKERS_HELP = (
@@ -266,9 +267,7 @@ def scannet(
     help="local: processes of this machine; ray: Ray tasks on a cluster whose nodes all see the inputs and "
     "OUT at the same paths (pip install -e '.[ray]').",
 )
-@click.option(
-    "--ray-address", default=None, help="Ray cluster to join (default $RAY_ADDRESS, else a local one)."
-)
+@RAY_ADDRESS_OPTION
 def goat_hm3d(
     scenes_root: Path,
     goat_dir: Path,

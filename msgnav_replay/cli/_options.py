@@ -1,4 +1,5 @@
-"""Options shared by the commands that build a configuration (``eval``, ``graph``, ``prompts``)."""
+"""Options shared by the commands that build a configuration (``eval``, ``graph``, ``prompts``), and the Ray
+cluster's address that ``eval`` and ``datasets import goat-hm3d`` take alike."""
 
 from __future__ import annotations
 
@@ -14,6 +15,11 @@ PROMPTS_OPTION = click.option(
     help="A folder of templates overriding the bundled ones by file name.",
 )
 """``--prompts DIR`` (``prompts_dir``): ``eval``'s and the ``prompts`` commands' template folder."""
+
+RAY_ADDRESS_OPTION = click.option(
+    "--ray-address", default=None, help="Ray cluster to join (default $RAY_ADDRESS, else a local one)."
+)
+"""``--ray-address ADDR`` (``ray_address``) of ``--executor ray``."""
 
 
 def config_options(example: str) -> Callable:
