@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from _tiny_dataset import write_tiny_dataset
 from click.testing import CliRunner
+from eval_fakes import make_result
 from test_replay_cache import SMALL, decisions_bytes, results_bytes
 
 from msgnav_replay.cli import main
@@ -97,21 +98,9 @@ def test_the_key_leaves_out_only_how_replies_are_fetched():
 
 def test_as_read_from_cache_marks_every_call_a_cache_hit():
     def result(index: int, calls: int) -> SubtaskResult:
-        return SubtaskResult(
-            episode_id="e",
-            subtask_index=index,
-            goal_type="object",
-            goal_category="chair",
-            success=False,
-            spl=0.0,
-            distance_to_goal=1.0,
-            path_length=1.0,
-            shortest_path_length=1.0,
-            vlm_calls=calls,
-            vlm_requests=calls + 1,  # one retry
-            cache_hits=0,
-            wall_time_s=9.0,
-        )
+        # one retry: a request more than the calls
+        fields = {"vlm_calls": calls, "vlm_requests": calls + 1, "cache_hits": 0, "wall_time_s": 9.0}
+        return make_result("e", index, "object", 1.0, 1.0, 1.0, **fields)
 
     call = DecisionRecord(
         episode_id="e", subtask_index=0, step=0, station_id=0, template="verify", text="t", requests=2
