@@ -24,7 +24,6 @@ verification candidate (``--candidate``; default: the first target object in the
 
 from __future__ import annotations
 
-import gzip
 import json
 import logging
 import sys
@@ -32,6 +31,7 @@ from pathlib import Path
 
 import click
 
+from ..contexts import context_path, read_context
 from ..names import DEFAULT_PROTOCOL, QUESTION_TEMPLATES
 from ._options import PROMPTS_OPTION, config_options
 
@@ -117,9 +117,9 @@ def _call_variables(run_dir: Path, call: dict) -> object:
     ``contexts/SHA256.json.gz`` that its ``context_sha256`` names (None when neither holds them)."""
     if "variables" in call or not call.get("context_sha256"):
         return call.get("variables")
-    path = run_dir / "contexts" / f"{call['context_sha256']}.json.gz"
+    path = context_path(run_dir, call["context_sha256"])
     try:
-        return json.loads(gzip.decompress(path.read_bytes()))["variables"]
+        return read_context(path)["variables"]
     except (OSError, EOFError, ValueError, KeyError) as error:
         raise click.ClickException(
             f"{path}: the context of a recorded call cannot be read ({error})"

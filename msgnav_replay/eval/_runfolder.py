@@ -48,6 +48,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ..config import SUCCESS_RULES, SuccessRule
+from ..contexts import CONTEXTS_DIR, context_path, read_context
 from ..dataset import Dataset, DatasetError
 from ._metrics import SR_THRESHOLDS, check_recorded_scores, rescore, summarize
 from ._records import (
@@ -63,7 +64,6 @@ from ._records import (
 MANIFEST_JSON = "manifest.json"
 EPISODES_DIR = "episodes"
 IMAGES_DIR = "images"
-CONTEXTS_DIR = "contexts"
 RESULTS_PARQUET = "results.parquet"
 DECISIONS_JSONL = "decisions.jsonl"
 SUMMARY_JSON = "summary.json"
@@ -355,7 +355,7 @@ class RunFolder:
         variables, provider_context = call.pop("variables"), call.pop("provider_context")
         text = dumps_json({"variables": variables, "provider_context": provider_context}, indent=None)
         sha256 = hashlib.sha256(text.encode()).hexdigest()
-        path = self.contexts_dir / f"{sha256}.json.gz"
+        path = context_path(self.path, sha256)
         if not path.exists():
             write_atomic(path, gzip.compress(text.encode(), compresslevel=6, mtime=0))
         call["context_sha256"] = sha256
@@ -369,9 +369,9 @@ class RunFolder:
         """
         if call.context_sha256 is None or call.variables is not None:
             return call
-        path = self.contexts_dir / f"{call.context_sha256}.json.gz"
+        path = context_path(self.path, call.context_sha256)
         try:
-            stored = json.loads(gzip.decompress(path.read_bytes()))
+            stored = read_context(path)
         except FileNotFoundError:
             raise RecordError(path, "missing (the context of a recorded call)") from None
         except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -386,7 +386,7 @@ class RunFolder:
     def read_episodes(self) -> list[EpisodeRecord]:
         """Every finished episode, in run order: the manifest's ``episode_ids`` first, then the rest by id."""
         records = {}
-        for path in self._episode_files():
+        for path in self.episode_files():
             record = self.read_episode_file(path)
             if record.episode_id in records:
                 raise RecordError(path, f"episode '{record.episode_id}' is stored twice", field="episode_id")
@@ -434,7 +434,7 @@ class RunFolder:
         """The folder holds a run: a manifest, episode files or a results table."""
         return (
             self.manifest_path.is_file()
-            or bool(self._episode_files())
+            or bool(self.episode_files())
             or (self.path / RESULTS_PARQUET).is_file()
         )
 
@@ -480,7 +480,7 @@ class RunFolder:
         """Every subtask result in run order, from ``episodes/`` (else from ``results.parquet``; none for a
         run that has not finished an episode)."""
         self.require_run()
-        if self._episode_files():
+        if self.episode_files():
             return [r for e in self.read_episodes() for r in e.results]
         if (self.path / RESULTS_PARQUET).is_file():
             return read_results_parquet(self.path / RESULTS_PARQUET)
@@ -488,7 +488,7 @@ class RunFolder:
 
     def decisions(self) -> list[DecisionRecord]:
         """Every VLM call in run order, from ``episodes/`` (else from ``decisions.jsonl``, else none)."""
-        if self._episode_files():
+        if self.episode_files():
             return [d for e in self.read_episodes() for d in e.decisions]
         path = self.path / DECISIONS_JSONL
         if not path.is_file():
@@ -506,7 +506,7 @@ class RunFolder:
     def records(self) -> tuple[list[SubtaskResult], list[DecisionRecord], list[SubtaskTrace]]:
         """Results, decisions and traces in run order, reading ``episodes/`` once (traces need it)."""
         self.require_run()
-        if not self._episode_files():
+        if not self.episode_files():
             return self.results(), self.decisions(), []
         episodes = self.read_episodes()
         return (
@@ -554,7 +554,7 @@ class RunFolder:
         own_rule = self.success_rule()
         rule = own_rule if success_rule is None else success_rule
         distance = self.success_distance() if success_distance is None else float(success_distance)
-        if self._episode_files():
+        if self.episode_files():
             episodes = self.read_episodes()
             results = [r for e in episodes for r in e.results]
             decisions = [d for e in episodes for d in e.decisions]
@@ -605,7 +605,8 @@ class RunFolder:
 
     # -------------------------------------------------------------- helpers
 
-    def _episode_files(self) -> list[Path]:
+    def episode_files(self) -> list[Path]:
+        """The finished episodes' files (``episodes/*.json``, temporary files left out), by name."""
         if not self.episodes_dir.is_dir():
             return []
         return sorted(p for p in self.episodes_dir.glob("*.json") if not p.name.startswith("."))
