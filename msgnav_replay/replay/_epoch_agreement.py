@@ -27,7 +27,7 @@ from pathlib import Path
 from ..eval import DecisionRecord, EpisodeRecord, RunFolder, to_json
 from ..reasoning import declared_parser, question_context_from_json
 from ..vlm import VLMAnswer, VLMClient
-from ._recording import ImageStore, recorded_prompt
+from ._recording import ImageStore, recorded_prompt, reply_text
 
 COUNTED_FIELDS = {
     "requests": "vlm_requests",
@@ -55,7 +55,7 @@ def answered_as(call: DecisionRecord, answer: VLMAnswer) -> DecisionRecord:
     and images unchanged: the answer agreed)."""
     return call.model_copy(
         update={
-            "raw_reply": "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None,
+            "raw_reply": reply_text(answer),
             "cache_hit": bool(answer.cache_hit),
             "requests": int(answer.requests_made),
             "tokens_in": int(answer.tokens_in),
@@ -207,9 +207,7 @@ def call_signatures(folder: RunFolder) -> dict[str, list[tuple]]:
     """Per episode of a run, its calls as (template, subtask, step, station, prompt text, decision), read
     from the episode files as plain JSON (a run's records are large; only these fields are needed)."""
     signatures = {}
-    for path in sorted(folder.episodes_dir.glob("*.json")):
-        if path.name.startswith("."):
-            continue
+    for path in folder.episode_files():
         document = json.loads(path.read_bytes())
         signatures[document["episode_id"]] = [
             (d["template"], d["subtask_index"], d["step"], d["station_id"], d["text"], d.get("decision"))

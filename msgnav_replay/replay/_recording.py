@@ -27,11 +27,17 @@ from ..eval import (
 from ..graph import SceneGraph, match_to_ground_truth
 from ..navigation import Frontier, polyline_length
 from ..reasoning import CallRecord, StepOutcome, question_context_to_json
-from ..vlm import PromptImage, RenderedPrompt, render_recorded_prompt
+from ..vlm import PromptImage, RenderedPrompt, VLMAnswer, render_recorded_prompt
 from ._state import SubtaskState
 
 ImageStore = Callable[[str, bytes], object]
 """Where prompt images go: ``(sha256, jpeg bytes) -> anything`` (the run folder's store)."""
+
+
+def reply_text(answer: VLMAnswer) -> str | None:
+    """A call's replies as a decision records them (``raw_reply``): the answer, then each repair's after a
+    ``[repair]`` line; None when no reply came."""
+    return "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None
 
 
 def recorded_prompt(call: DecisionRecord, folder: RunFolder, config: PromptConfig) -> RenderedPrompt:
@@ -74,7 +80,7 @@ def record_calls(
                 store_image(image.sha256, image.jpeg)
         image_hashes.extend(h for h in hashes if h not in image_hashes)
         answer = call.answer
-        raw = "\n[repair]\n".join(answer.raw_replies) if answer.raw_replies else None
+        raw = reply_text(answer)
         answers.append(raw or "")
         state.key_images += call.key_images or 0
         state.capped_queries += int(call.capped)

@@ -183,6 +183,10 @@ class EpisodeWorker:
             self.config.replay_cache, resolve_cache_dir(self.config.vlm.cache_dir)
         )
         """Per-frame work shared by this worker's episodes and kept for later runs (None: switched off)."""
+        self.epoch_reference = (
+            EpochReference(Path(setup.epoch_reference)) if setup.epoch_reference is not None else None
+        )
+        """Epoch 0's run folder for an epoch k >= 1 (:mod:`._epoch_agreement`); None otherwise."""
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -233,9 +237,9 @@ class EpisodeWorker:
         disagrees (:mod:`._epoch_agreement`); None where that does not apply (epoch 0, no usable record,
         a cache that is not read as it is) or a call failed (the replay records the failure)."""
         read_as_it_is = cache is not None and cache.policy in ("read-write", "read-only")
-        if self.setup.epoch_reference is None or not read_as_it_is or self.setup.reask_keys:
+        reference = self.epoch_reference
+        if reference is None or not read_as_it_is or self.setup.reask_keys:
             return None
-        reference = EpochReference(Path(self.setup.epoch_reference))
         record = reference.record(episode_id)
         if record is None:
             return None
@@ -262,9 +266,7 @@ class EpisodeWorker:
             agreement = self.ask_as_epoch_0(episode_id, cache)
             if agreement is not None and agreement[1].agrees:
                 record = agreed_record(*agreement)
-                EpochReference(Path(self.setup.epoch_reference)).copy_images(
-                    record, collecting(self.store_image, images)
-                )
+                self.epoch_reference.copy_images(record, collecting(self.store_image, images))
                 for result in record.results:
                     if on_subtask is not None:
                         on_subtask(result)
