@@ -97,12 +97,12 @@ def test_compare_page_draws_both_runs_maps_and_the_first_differing_calls_images(
     # the first differing call (#1) with each run's two images, from each run's own images folder
     (first_a, second_a), (first_b, second_b) = a.decisions()[1].image_hashes, b.decisions()[1].image_hashes
     images_row = re.search(r'<td class="t">images</td>(.*?)</tr>', gained, re.S).group(1)
-    shown = re.findall(r'<img src="([^"]+)"[^>]*><figcaption>(Image \d)<', images_row)
+    shown = re.findall(r'<a href="([^"]+)"><img src="([^"]+)"[^>]*></a><figcaption>(Image \d)<', images_row)
     assert shown == [
-        (f"../a/images/{first_a}.jpg", "Image 1"),
-        (f"../a/images/{second_a}.jpg", "Image 2"),
-        (f"../b/images/{first_b}.jpg", "Image 1"),
-        (f"../b/images/{second_b}.jpg", "Image 2"),
+        (f"../a/images/{first_a}.jpg", f"cmp/images/{first_a}.webp", "Image 1"),
+        (f"../a/images/{second_a}.jpg", f"cmp/images/{second_a}.webp", "Image 2"),
+        (f"../b/images/{first_b}.jpg", f"cmp/images/{first_b}.webp", "Image 1"),
+        (f"../b/images/{second_b}.jpg", f"cmp/images/{second_b}.webp", "Image 2"),
     ]
     # the maps' rasters are files beside the page, named by content; every reference resolves
     targets = re.findall(r'(?:src|href)="([^"#][^"]*)"', html)

@@ -6,19 +6,24 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
+import subprocess
 import urllib.parse
 from html.parser import HTMLParser
 from pathlib import Path
 
+import cv2
 import numpy as np
+import pytest
 from _tiny_dataset import write_tiny_dataset
 from eval_fakes import make_decision, make_result, make_run, make_trace
 
 from msgnav_replay.eval import EpisodeRecord, RunFolder, TraceStep, subtask_anchor, write_report
-from msgnav_replay.eval._drawing import score_color
+from msgnav_replay.eval._drawing import score_color, svg_coordinate
 from msgnav_replay.eval._report import (
     call_answer,
     format_number,
+    frontier_marks,
     frontier_summary,
     frontier_title,
     threshold_curve_svg,
@@ -68,9 +73,40 @@ def episode_html(run, episode_id: str = "s0-e0") -> str:
 
 
 def local_references(page: Path) -> list[Path]:
-    """The files a page's src and href attributes name (links within a page left out)."""
+    """The files a page's src and href attributes name (links within a page left out), and those its
+    script draws the calls' images from (:func:`strip_files`)."""
     targets = re.findall(r'(?:src|href)="([^"#][^"]*)"', page.read_text())
-    return [page.parent / urllib.parse.unquote(t.split("#")[0]) for t in targets]
+    return [page.parent / urllib.parse.unquote(t.split("#")[0]) for t in targets] + strip_files(page)
+
+
+def strip_items(page: Path) -> list[tuple[str, str | None, bool]]:
+    """What an episode page's script draws, read as it reads it: for each item of each call's strip
+    (``data-images`` drawn as thumbnails, ``data-more`` as links), (Image number, run image hash or None
+    for "not stored", drawn)."""
+    html = page.read_text()
+    table = re.search(r'<script type="application/json" id="page-images">(.*?)</script>', html)
+    hashes = json.loads(table.group(1))["hashes"] if table else []
+    items = []
+    for attribute, data in re.findall(r'data-(images|more)="([^"]*)"', html):
+        for item in data.split():
+            number, entry = item.split(":")
+            items.append((number, None if entry == "-" else hashes[int(entry)], attribute == "images"))
+    return items
+
+
+def strip_files(page: Path) -> list[Path]:
+    """The files behind an episode page's strips: each item's full image, and a drawn one's thumbnail,
+    at the addresses the page's table gives (``{}`` standing for the hash)."""
+    table = re.search(r'<script type="application/json" id="page-images">(.*?)</script>', page.read_text())
+    if not table:
+        return []
+    addresses = json.loads(table.group(1))
+    files = []
+    for _, sha, drawn in strip_items(page):
+        if sha is not None:
+            kinds = ("full", "thumbnail") if drawn else ("full",)
+            files += [page.parent / urllib.parse.unquote(addresses[k].replace("{}", sha)) for k in kinds]
+    return files
 
 
 def test_report_is_offline_escapes_everything_and_references_only_files_that_exist(tmp_path):
@@ -83,16 +119,20 @@ def test_report_is_offline_escapes_everything_and_references_only_files_that_exi
     assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in episode
     assert all('<script>alert("x")' not in text for text in html.values())
     assert "&lt;b&gt;sofa&lt;/b&gt;" in html["report.html"] and "<b>sofa</b>" not in html["report.html"]
-    # the only script is the index's own table script, inline; no external resource, no inlined image
+    # the scripts are the pages' own, inline (the index's table, an episode's image strips and their
+    # table); no external resource, no inlined image
     assert html["report.html"].count("<script") == 1 and "<script>" in html["report.html"]
-    assert all("<script" not in text for name, text in html.items() if name != "report.html")
+    assert episode.count("<script") == 2 and '<script type="application/json" id="page-images">' in episode
     for text in html.values():
-        assert not re.search(r"https?://|<link|@import|data:image", text)
-    # every image and link is a file that exists: the run's two stored images, the maps' PNGs
+        assert not re.search(r"https?://|<link|@import|data:image|<script src", text)
+    # every image and link is a file that exists: the run's two stored images (and their thumbnails in
+    # the report's folder), the maps' PNGs
     references = [target for page in pages for target in local_references(page)]
     assert references and all(target.is_file() for target in references)
     shown = {t.resolve() for t in references if t.suffix == ".jpg"}
     assert shown == {p.resolve() for p in (run.path / "images").glob("*.jpg")} and len(shown) == 2
+    thumbnails = {t.resolve() for t in references if t.suffix == ".webp" and len(t.stem) == 64}
+    assert thumbnails == {(run.path / "report" / "images" / f"{t.stem}.webp").resolve() for t in shown}
     # the per-subtask maps, the threshold curve and the note about the missing nav map
     assert episode.count('class="map"') >= 2 and 'class="curve"' in html["report.html"]
     assert "manifest names no dataset_path" in episode
@@ -184,14 +224,103 @@ def test_frontiers_not_shown_and_runs_without_image_numbers_are_said_so():
     assert frontier_summary(step.model_copy(update={"chosen_frontier": None})) == "3 offered"
 
 
+def test_a_frontier_offered_at_several_steps_is_one_mark_named_as_each_step_named_it():
+    first = TraceStep(
+        step=0,
+        station_id=1,
+        position=[0.0, 0.0, 0.0],
+        frontiers=[[1.0, 0.0, 2.0], [3.0, 0.0, 0.0]],
+        chosen_frontier=1,
+        frontier_images=[2, 3],
+    )
+    # the next step offers the first frontier again (4 mm off: the same centimetre) and one new, choosing it
+    second = first.model_copy(
+        update={"step": 1, "frontiers": [[5.0, 0.0, 5.0], [1.004, 0.0, 2.0]], "chosen_frontier": 1}
+    )
+    marks = frontier_marks([first, second])
+    assert [(m.x, m.z, m.chosen, m.title) for m in marks] == [
+        (1.0, 2.0, True, "step 0: Frontier 2; step 1: Frontier 3 (chosen)"),
+        (3.0, 0.0, True, "step 0: Frontier 3 (chosen)"),
+        (5.0, 5.0, False, "step 1: Frontier 2"),
+    ]
+
+
+def test_floor_coordinates_are_written_to_the_centimetre():
+    written = [svg_coordinate(v) for v in (4.617, 2.0, -0.001, -1.25, 0.5914)]
+    assert written == ["4.62", "2", "0", "-1.25", "0.59"]
+
+
 def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
     run = small_run(tmp_path)
     write_report(run.path)
     html = episode_html(run)
     first, second = run.decisions()[0].image_hashes  # every fake call attaches the two images in this order
     call = re.search(r'<div class="call"><span class="small">find_target</span>(.*?)</div></div>', html)
-    shown = re.findall(r'<img src="../../images/(\w+).jpg"[^>]*><figcaption>(Image \d+)<', call.group(1))
-    assert shown == [(first, "Image 1"), (second, "Image 2")]
+    assert '<span class="strip" data-images="1:0 2:1">' in call.group(1)
+    # the page's table names the images by hash, the first drawn first (then the second call's "as above")
+    assert strip_items(run.path / "report" / "episodes" / "s0-e0.html")[:2] == [
+        ("1", first, True),
+        ("2", second, True),
+    ]
+    assert "Images 1, 2 as above" in html
+
+
+NODE = shutil.which("node")
+
+PAGE_SCRIPT_RUNNER = r"""
+// Runs an episode page's own script against a minimal DOM and prints the strips it filled, as JSON.
+const html = require("fs").readFileSync(process.argv[1], "utf8");
+class Element {
+  constructor(tag) {
+    Object.assign(this, { tag, className: "", textContent: "", dataset: {}, children: [] });
+  }
+  append(...children) { this.children.push(...children); }
+}
+const strips = [...html.matchAll(/<span class="strip"([^>]*)>/g)].map((match) => {
+  const strip = new Element("span");
+  for (const [, name, value] of match[1].matchAll(/data-(\w+)="([^"]*)"/g)) strip.dataset[name] = value;
+  return strip;
+});
+const table = html.match(/<script type="application\/json" id="page-images">(.*?)<\/script>/s)[1];
+globalThis.document = {
+  getElementById: () => ({ textContent: table }),
+  querySelectorAll: () => strips,
+  createElement: (tag) => new Element(tag),
+};
+eval(html.match(/<script>(.*?)<\/script>/s)[1]);
+const plain = (e) => ({ ...e, children: e.children.map(plain) });
+console.log(JSON.stringify(strips.map(plain)));
+"""
+
+
+def figures_drawn(element: dict) -> list[tuple[str, str, str | None]]:
+    """(caption, link, thumbnail or None) of each figure under a drawn element, in order."""
+    if element["tag"] == "figure":
+        link = element["children"][0]
+        image = link["children"][0]["src"] if link["children"] else None
+        return [(element["children"][1]["textContent"], link["href"], image)]
+    return [figure for child in element["children"] for figure in figures_drawn(child)]
+
+
+@pytest.mark.skipif(NODE is None, reason="runs the page's script with node")
+def test_the_episode_pages_script_draws_each_strip_as_its_data_says(tmp_path):
+    run = sample_sized_run(tmp_path / "run")
+    write_report(run.path)
+    page = run.path / "report" / "episodes" / "e0.html"
+    drawn = subprocess.run(
+        [NODE, "-e", PAGE_SCRIPT_RUNNER, str(page)], capture_output=True, text=True, check=True
+    )
+    strips = json.loads(drawn.stdout)
+    figures = [figure for strip in strips for figure in figures_drawn(strip)]
+    # the first 8 of a call's 10 new images as linked thumbnails, the other 2 behind "2 more" as links
+    assert [strip["children"][-1]["children"][0]["textContent"] for strip in strips] == ["2 more"] * 6
+    expected = [
+        (f"Image {number}", f"../../images/{sha}.jpg", f"../images/{sha}.webp" if shown else None)
+        for number, sha, shown in strip_items(page)
+    ]
+    assert figures == expected and len(figures) == 3 * 2 * 10
+    assert all((page.parent / link).is_file() for _, link, _ in figures)
+    assert all((page.parent / image).is_file() for _, _, image in figures if image)
 
 
 def test_answers_wrap_between_words(tmp_path):
@@ -300,7 +429,9 @@ def test_each_subtask_opens_with_its_goal_outcome_failure_and_choice_by_name(tmp
     assert 'object goal, as the agent got it:</p>\n<p class="goal-text"><b>chair</b>' in e0
     e1 = (run.path / "report" / "episodes" / "tiny0-e1.html").read_text()
     goal_image = run.decisions()[-1].image_hashes[0]
-    assert re.search(rf'<figure class="goal-image"><img src="[./]*images/{goal_image}.jpg"', e1)
+    goal_figure = rf'<figure class="goal-image"><a href="[./]*images/{goal_image}.jpg">'
+    goal_figure += r'<img src="../images/\w+.webp"'
+    assert re.search(goal_figure, e1)
 
 
 def test_the_index_lists_every_subtask_and_links_each_to_its_episode_page(tmp_path):
@@ -401,23 +532,32 @@ def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=1
 
 
 def report_bytes(index: Path) -> int:
-    """The report's size: its index, episode pages and image files (the run's own images/ not counted: the
-    run stores them, once each, whether or not a report is built)."""
+    """The report's size: its index, episode pages and image files, thumbnails included (the run's own
+    images/, which its thumbnails link to, not counted: the run stores them, once each, whether or not a
+    report is built)."""
     folder = index.with_suffix("")
     return index.stat().st_size + sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
 
 
-def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask(tmp_path):
+def test_the_report_weighs_a_tenth_of_the_inlined_one_per_subtask_besides_its_thumbnails(tmp_path):
     # The report as it was before (one page; thumbnails 160 px wide inlined as data URIs, prompts up to
     # 4000 characters, the maps' rasters inlined) weighed 757906 bytes for this run: 126318 a subtask.
     run = sample_sized_run(tmp_path / "run")
     index = write_report(run.path)
-    assert report_bytes(index) / 6 <= 126318 / 10
+    thumbnails = list((run.path / "report" / "images").glob("*.webp"))
+    assert report_bytes(index) - sum(t.stat().st_size for t in thumbnails) <= 6 * 126318 / 10
+    # the thumbnails: one per image drawn (each call's first 8 of its 10), 64 px wide, under 1 KB each
+    # (with them the report is 17 KB a subtask, 0.14 of the inlined one)
+    assert len(thumbnails) == 6 * 2 * 8
+    for thumbnail in thumbnails:
+        image = cv2.imdecode(np.frombuffer(thumbnail.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+        assert image.shape[1] == 64 and thumbnail.stat().st_size < 1024
     # and every image it shows is a file that exists
     pages = [index, *(run.path / "report" / "episodes").glob("*.html")]
     references = [target for page in pages for target in local_references(page)]
-    # each call's first 8 images drawn, its other 2 linked: 6 subtasks x 2 calls x 10 images
+    # each call's first 8 images drawn (a thumbnail and its link), its other 2 linked: 6 subtasks x 2 calls
     assert sum(t.suffix == ".jpg" for t in references) == 6 * 2 * 10 and all(t.is_file() for t in references)
+    assert sum(t.suffix == ".webp" for t in references) == 6 * 2 * 8
 
 
 def test_a_long_subtask_keeps_its_steps_collapsed(tmp_path):

@@ -30,6 +30,7 @@ from ._report import (
     CallView,
     ImageFiles,
     PagePictures,
+    Picture,
     SubtaskView,
     _dataset_goals,
     _load_navmaps,
@@ -501,7 +502,9 @@ class ChangeSide:
     view: SubtaskView | None
     """The subtask as its run's report tells it (None when the run lacks it)."""
     first_call: CallView | None
-    """The first differing call in this run, with its images (None when this run has no such call)."""
+    """The first differing call in this run (None when this run has no such call)."""
+    first_call_images: list[Picture | None]
+    """Its images, "Image N" first to last (None where not stored)."""
     link: str | None
     """The subtask in this run's report (its episode page, else the index), relative to the page; None
     without a report."""
@@ -590,7 +593,7 @@ class _RunPages:
     ) -> ChangeSide:
         """The run's side of a changed subtask (``result`` scored as compared; None when it lacks it)."""
         if result is None:
-            return ChangeSide(None, None, None)
+            return ChangeSide(None, None, [], None)
         trace = self.traces.get(result.key)
         scene = trace.scene if trace else None
         view = subtask_view(
@@ -604,7 +607,8 @@ class _RunPages:
             dataset_problem,
         )
         first_call = next((c for c in view.calls if call is not None and c.record == call), None)
-        return ChangeSide(view, first_call, self._link(*result.key))
+        images = [self.pictures.run_image(h) for h in first_call.record.image_hashes] if first_call else []
+        return ChangeSide(view, first_call, images, self._link(*result.key))
 
     def _link(self, episode_id: str, subtask_index: int) -> str | None:
         """The subtask's section on its episode page, else its row in the index; None without a report."""

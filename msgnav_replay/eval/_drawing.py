@@ -43,14 +43,21 @@ def score_color(score: float) -> str:
 
 
 def svg_number(value: float | int) -> str:
-    """A number for an SVG attribute: an integer as it is, a float to 4 significant digits (1 cm on a
-    map of up to 100 m; a map's markers are sized in its 1% unit)."""
-    return f"{value:.4g}" if isinstance(value, float) else str(value)
+    """A size for an SVG attribute: an integer as it is, a float to 3 significant digits (a map's markers
+    are sized in its 1% unit, so 0.1% of the map)."""
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def svg_coordinate(value: float) -> str:
+    """A floor coordinate (m) for an SVG attribute, to the centimetre without trailing zeros:
+    4.617 -> ``4.62``, 2.0 -> ``2``, -0.001 -> ``0``."""
+    text = f"{value:.2f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
 
 
 def floor_point(position: Sequence[float]) -> str:
-    """A world position [x, y, z] as the map point ``x,z`` (mm precision)."""
-    return f"{position[0]:.3f},{position[2]:.3f}"
+    """A world position [x, y, z] as the map point ``x,z`` (:func:`svg_coordinate` each)."""
+    return f"{svg_coordinate(position[0])},{svg_coordinate(position[2])}"
 
 
 def star_points(x: float, z: float, radius: float) -> str:
@@ -59,7 +66,7 @@ def star_points(x: float, z: float, radius: float) -> str:
     angles = np.pi / 2 + np.arange(10) * np.pi / 5
     radii = np.where(np.arange(10) % 2 == 0, radius, radius * 0.45)
     return " ".join(
-        f"{x + r * np.cos(a):.3f},{z - r * np.sin(a):.3f}" for a, r in zip(angles, radii, strict=True)
+        f"{x + r * np.cos(a):.2f},{z - r * np.sin(a):.2f}" for a, r in zip(angles, radii, strict=True)
     )
 
 
@@ -127,8 +134,9 @@ def snapshot_raster(snapshot: ExploredSnapshot, href_of: PngHref) -> Raster:
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """An image (grey, BGR or BGRA) encoded as PNG."""
-    ok, encoded = cv2.imencode(".png", image)
+    """An image (grey, BGR or BGRA) encoded as PNG at zlib's highest compression (the rasters are small
+    and few: a third smaller than at the default level, for a millisecond each)."""
+    ok, encoded = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise RecordError(None, "PNG encoding failed", field="image")
     return encoded.tobytes()

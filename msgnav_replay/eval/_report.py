@@ -9,10 +9,10 @@ the object chosen and the target instances by name, a top-down map in the style 
 viewpoints, VVD candidates coloured by visibility score), and each decision step's VLM calls with their
 images and answers, objects named (``Object 12: sofa``).
 
-Images are files, each written once under its content hash: a call's images are the run's own
-(``images/``, stored once by the run) shown scaled down and loaded as they scroll into view; what the run
-does not store (the nav maps and explored-area grids as PNG, a goal image from the dataset as a thumbnail)
-goes into ``report/images/``. So a page weighs its text and a run of thousands of subtasks opens at once.
+Images are files in ``report/images/``, each written once under its content hash: a call's images as
+small WebP thumbnails (each linked to the run's full image in ``images/``) loaded as they scroll into view,
+the nav maps and explored-area grids as PNG, a goal image as a larger thumbnail. So the report's folder
+holds everything it shows, a page weighs its text, and a run of thousands of subtasks opens at once.
 Nothing is fetched from elsewhere. Every string from the run
 (prompts, replies, categories, ids) is HTML-escaped by the template engine's autoescaping.
 """
@@ -45,6 +45,7 @@ from ._drawing import (
     score_color,
     snapshot_raster,
     star_points,
+    svg_coordinate,
     svg_number,
     threshold_curve,
 )
@@ -57,11 +58,16 @@ MAX_SNAPSHOTS_SHOWN = 4
 """Explored-area snapshots drawn per subtask (evenly picked, always including the last)."""
 
 IMAGES_SHOWN_PER_CALL = 8
-"""A call's first images are shown (64 px wide, a click opens one); the others behind a click."""
+"""A call's first new images are shown (a click opens one full size); the others behind a click."""
+
+THUMBNAIL_WIDTH = 64
+"""Width (px) of a call's image thumbnails, as the page draws them."""
 
 GOAL_IMAGE_WIDTH = 160
-"""Width (px) of an image goal's picture at the head of its subtask (a thumbnail of the dataset's file
-when the run's prompts did not store it)."""
+"""Width (px) of an image goal's picture at the head of its subtask."""
+
+THUMBNAIL_QUALITY = 50
+"""WebP quality of the thumbnails (about 0.4 KB a 64 px thumbnail of a 512 x 512 frame)."""
 
 STEPS_SHOWN_OPEN = 4
 """A subtask's table of decision steps is shown open up to this many steps, collapsed beyond."""
@@ -166,6 +172,32 @@ def frontier_title(step: TraceStep, index: int) -> str:
     return f"step {step.step}: {name}{' (chosen)' if index == step.chosen_frontier else ''}"
 
 
+@dataclass(frozen=True)
+class FrontierMark:
+    """One place on a subtask's map where frontiers were offered."""
+
+    x: float
+    z: float
+    chosen: bool
+    """Some step chose the frontier here."""
+    title: str
+    """Each step's name for it, ``step 0: Frontier 2; step 1: Frontier 4 (chosen)``."""
+
+
+def frontier_marks(steps: Sequence[TraceStep]) -> list[FrontierMark]:
+    """The frontiers of a subtask's steps, one mark per place (to the centimetre, in the order first
+    offered): a frontier offered again at later steps is drawn once, its title naming it as each step did
+    (:func:`frontier_title`), filled when any step chose it."""
+    marks: dict[tuple[int, int], list] = {}
+    for step in steps:
+        for index, frontier in enumerate(step.frontiers):
+            place = (round(frontier[0] * 100), round(frontier[2] * 100))
+            mark = marks.setdefault(place, [frontier[0], frontier[2], False, []])
+            mark[2] = mark[2] or index == step.chosen_frontier
+            mark[3].append(frontier_title(step, index))
+    return [FrontierMark(x, z, chosen, "; ".join(titles)) for x, z, chosen, titles in marks.values()]
+
+
 def frontier_summary(step: TraceStep) -> str:
     """The frontiers of a step for the report's table: ``7 offered, chose Frontier 3`` in the numbering
     of the prompt, which the VLM's answer uses too."""
@@ -183,16 +215,16 @@ def frontier_summary(step: TraceStep) -> str:
 # ---------------------------------------------------------------- image files
 
 
-def thumbnail_jpeg(data: bytes, width: int) -> bytes | None:
-    """An encoded image scaled down to ``width`` pixels (kept as it is when narrower), as JPEG at quality
-    70; None when it cannot be decoded."""
+def thumbnail_webp(data: bytes, width: int) -> bytes | None:
+    """An encoded image scaled down to ``width`` pixels (kept as it is when narrower), as WebP at
+    THUMBNAIL_QUALITY; None when it cannot be decoded."""
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         return None
     if image.shape[1] > width:
         height = max(1, round(image.shape[0] * width / image.shape[1]))
         image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    ok, encoded = cv2.imencode(".webp", image, [cv2.IMWRITE_WEBP_QUALITY, THUMBNAIL_QUALITY])
     return encoded.tobytes() if ok else None
 
 
@@ -225,13 +257,21 @@ class ImageFiles:
         """Store a PNG (the drawings' rasters) and return its address."""
         return self.add(data, "png")
 
-    def thumbnail(self, source: Path, width: int) -> str | None:
-        """The address of ``source`` scaled to ``width`` (once per source and width); None when it is
-        missing or unreadable."""
+    def thumbnail(self, source: Path, width: int, name: str | None = None) -> str | None:
+        """The address of ``source`` scaled to ``width`` (once per source and width), its file named
+        ``NAME.webp`` (default: by its content); None when it is missing or unreadable."""
         key = (source, width)
         if key not in self._thumbnails:
-            small = thumbnail_jpeg(source.read_bytes(), width) if source.is_file() else None
-            self._thumbnails[key] = None if small is None else self.add(small, "jpg")
+            small = thumbnail_webp(source.read_bytes(), width) if source.is_file() else None
+            if small is None:
+                self._thumbnails[key] = None
+            elif name is None:
+                self._thumbnails[key] = self.add(small, "webp")
+            else:
+                path = self.folder / f"{name}.webp"
+                if not path.is_file():
+                    write_atomic(path, small)
+                self._thumbnails[key] = self.href_prefix + path.name
         return self._thumbnails[key]
 
 
@@ -260,30 +300,29 @@ class GoalView:
 
 @dataclass(frozen=True)
 class CallView:
-    """One VLM call: the record, its images as "Image N" (None where not stored), its answer in words and
-    its line in ``decisions.jsonl`` (which holds its prompt)."""
+    """One VLM call: the record (its images, "Image N" being ``record.image_hashes[N - 1]``), its answer in
+    words and its line in ``decisions.jsonl`` (which holds its prompt)."""
 
     record: DecisionRecord
-    images: list[Picture | None]
     answer: str
     line: int
     new: list[int] = field(default_factory=list)
     """Numbers N of the images not shown by an earlier call of the subtask (all, for a call on its own)."""
 
     @property
-    def shown(self) -> list[tuple[int, Picture | None]]:
-        """The first IMAGES_SHOWN_PER_CALL new images, (N, picture), drawn as thumbnails."""
-        return [(n, self.images[n - 1]) for n in self.new[:IMAGES_SHOWN_PER_CALL]]
+    def shown(self) -> list[tuple[int, str]]:
+        """The first IMAGES_SHOWN_PER_CALL new images, (N, hash), drawn as thumbnails."""
+        return [(n, self.record.image_hashes[n - 1]) for n in self.new[:IMAGES_SHOWN_PER_CALL]]
 
     @property
-    def linked(self) -> list[tuple[int, Picture | None]]:
-        """The other new images, (N, picture), given as links."""
-        return [(n, self.images[n - 1]) for n in self.new[IMAGES_SHOWN_PER_CALL:]]
+    def linked(self) -> list[tuple[int, str]]:
+        """The other new images, (N, hash), given as links."""
+        return [(n, self.record.image_hashes[n - 1]) for n in self.new[IMAGES_SHOWN_PER_CALL:]]
 
     @property
     def seen(self) -> list[int]:
         """Numbers N of the images an earlier call of the subtask showed already."""
-        return [n for n in range(1, len(self.images) + 1) if n not in self.new]
+        return [n for n in range(1, len(self.record.image_hashes) + 1) if n not in self.new]
 
 
 @dataclass(frozen=True)
@@ -329,8 +368,7 @@ def subtask_view(
     for line, d in decisions:
         new = [n for n, h in enumerate(d.image_hashes, start=1) if h not in shown]
         shown.update(d.image_hashes)
-        images = [pictures.run_image(h) for h in d.image_hashes]
-        calls.append(CallView(d, images, call_answer(d, names), line, new))
+        calls.append(CallView(d, call_answer(d, names), line, new))
     href_of = pictures.files.png
     return SubtaskView(
         anchor=subtask_anchor(*result.key),
@@ -357,8 +395,8 @@ def _goal_view(
     else a thumbnail of the dataset's file."""
     image = None
     if result.goal_type == "image":
-        if calls and calls[0].images:
-            image = calls[0].images[0]
+        if calls and calls[0].record.image_hashes:
+            image = pictures.run_image(calls[0].record.image_hashes[0], GOAL_IMAGE_WIDTH)
         if image is None and goal is not None and goal.image and pictures.dataset is not None:
             path = pictures.dataset.goal_image_path(goal)
             src = pictures.files.thumbnail(path, GOAL_IMAGE_WIDTH)
@@ -385,14 +423,23 @@ class PagePictures:
     page_dir: Path
     dataset: Dataset | None
 
-    def run_image(self, sha256: str) -> Picture | None:
-        """A stored image of the run (the run writes each once, named by its hash), shown from where it is;
-        None when it is not stored."""
+    def run_image(self, sha256: str, width: int = THUMBNAIL_WIDTH) -> Picture | None:
+        """A stored image of the run (the run writes each once, named by its hash): its thumbnail ``width``
+        px wide (at THUMBNAIL_WIDTH named by the hash too), linked to the image itself; None when it is not
+        stored (or cannot be decoded)."""
         path = self.run.image_path(sha256)
         if path is None:
             return None
-        href = _relative_href(path, self.page_dir)
-        return Picture(href, href)
+        src = self.files.thumbnail(path, width, sha256 if width == THUMBNAIL_WIDTH else None)
+        return Picture(src, _relative_href(path, self.page_dir)) if src else None
+
+    def image_addresses(self) -> dict[str, str]:
+        """How a page's script finds a run image of hash H: ``thumbnail`` and ``full`` with ``{}`` for H (the
+        thumbnails :meth:`run_image` writes, the run's own files)."""
+        return {
+            "thumbnail": self.files.href_prefix + "{}.webp",
+            "full": _relative_href(self.run.images_dir, self.page_dir) + "/{}.jpg",
+        }
 
 
 # ---------------------------------------------------------------- the pages
@@ -466,6 +513,8 @@ def write_report(
             navmap_note=navmap_note,
             views=views,
             steps_open=STEPS_SHOWN_OPEN,
+            image_index=(table := page_image_table(views, pictures)),
+            page_images={**pictures.image_addresses(), "hashes": list(table)},
         )
         write_atomic(page, html)
 
@@ -567,6 +616,25 @@ def _maps():
     return html_environment().get_template("maps.svg.j2").module
 
 
+def page_image_table(views: Sequence[SubtaskView], pictures: PagePictures) -> dict[str, int]:
+    """The run images a page's calls show (each call's new images), each once by hash, numbered in order
+    of first use: the page lists the hashes once and each call's strip names its images by number (the
+    page's script draws them), so an image costs a page its hash once, not its addresses at every call.
+    The images drawn get their thumbnails; one that is not stored, or drawn and undecodable, is left out
+    (the strip shows "not stored")."""
+    table: dict[str, int] = {}
+    for view in views:
+        for call in view.calls:
+            drawn = {sha for _, sha in call.shown}
+            for _, sha in call.shown + call.linked:
+                if sha in table or pictures.run.image_path(sha) is None:
+                    continue
+                if sha in drawn and pictures.run_image(sha) is None:
+                    continue
+                table[sha] = len(table)
+    return table
+
+
 def navmap_defs(navmaps: dict[str, NavMap], scene_ids: dict[str, str], files: ImageFiles) -> Markup:
     """One hidden SVG holding each scene's nav map image once; maps reference it with ``<use>``."""
     return _maps().navmap_defs([navmap_raster(navmaps[s], scene_ids[s], files.png) for s in sorted(navmaps)])
@@ -624,13 +692,14 @@ def html_environment() -> jinja2.Environment:
         value, indent=2, sort_keys=True, ensure_ascii=False
     )
     environment.filters["num"] = svg_number
+    environment.filters["cm"] = svg_coordinate
     environment.filters["fmt"] = format_number
     environment.filters["xz"] = floor_point
     environment.globals.update(
         score_color=score_color,
         star_points=star_points,
         lowest_score_first=lowest_score_first,
-        frontier_title=frontier_title,
+        frontier_marks=frontier_marks,
         frontier_summary=frontier_summary,
         images_shown=IMAGES_SHOWN_PER_CALL,
         failure_meaning=FAILURE_KINDS,
