@@ -116,6 +116,15 @@ def _default_run_dir(dataset: str, model: str) -> Path:
     help="A run folder whose calls, tokens and latency the estimate scales (default: the routes' stations).",
 )
 @click.option(
+    "--reference",
+    "reference_dir",
+    type=click.Path(file_okay=False, exists=True),
+    default=None,
+    help="A run of the same code, dataset and configuration under other templates (the prompts being "
+    "iterated on): an episode whose calls, rendered with this run's templates from the run's recorded "
+    "variables, all answer as they did there is read from it, not replayed.",
+)
+@click.option(
     "--resume",
     "resume_dir",
     type=click.Path(file_okay=False, exists=True),
@@ -209,6 +218,7 @@ def eval_command(
     price_out: float | None,
     dry_run: bool,
     estimate_from: str | None,
+    reference_dir: str | None,
     resume_dir: str | None,
     epochs: int,
     retry: str | None,
@@ -318,6 +328,7 @@ def eval_command(
         **({} if stop_after_errors is None else {"stop_after_errors": stop_after_errors}),
         episode_ids=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes else None,
         estimate_from=estimate_from,
+        reference=reference_dir,
         dry_run=dry_run,
         retry=retry,
     )

@@ -16,6 +16,7 @@ import hashlib
 import importlib.metadata
 import importlib.util
 import json
+import logging
 import re
 import shutil
 import subprocess
@@ -52,7 +53,8 @@ from ..vlm import (
     provider_info,
     resolve_cache_dir,
 )
-from ._epoch_agreement import agreeing_episodes, call_signatures
+from ._agreement import agreeing_episodes, call_signatures, changed_templates, reference_problem
+from ._episode_memo import code_digest
 from ._estimate import RunEstimate, estimate_run
 from ._executors import (
     Executor,
@@ -63,6 +65,8 @@ from ._executors import (
 )
 from ._workers import RunSetup, SubtaskDone, long_lived_objects_frozen
 from ._world import resolve_admission, resolve_rooms
+
+logger = logging.getLogger(__name__)
 
 ExecutorKind = Literal["local", "ray"]
 RetryKind = Literal["errors", "invalid"]
@@ -159,9 +163,10 @@ class EvalOptions:
     """With ``resume``: replay only the episodes with calls that failed (``errors``: HTTP errors after
     retries) or whose replies failed to parse (``invalid``, those replies asked again, not read from the
     cache); every other call replays from the cache (:func:`retry_selection`)."""
-    epoch_reference: str | None = None
-    """Epoch 0's run folder, for epoch k >= 1 of :func:`run_epochs`: an episode whose answers agree with
-    epoch 0's is read from it instead of replayed (:mod:`._epoch_agreement`)."""
+    reference: str | None = None
+    """A run folder an episode is read from where this run's answers agree with that run's, instead of
+    replayed (:mod:`._agreement`): ``eval --reference RUN``, or epoch 0's folder for epoch k >= 1 of
+    :func:`run_epochs`."""
 
 
 @dataclass(frozen=True)
@@ -316,6 +321,7 @@ def build_manifest(
         "protocol": config.protocol,
         "episode_ids": [e.episode_id for e in episodes],
         "template_hashes": template_hashes(config),
+        "code_digest": code_digest(config.perception.plugin),
         "model": config.vlm.model,
         "api_base": config.vlm.api_base,
         "generation": {
@@ -410,6 +416,31 @@ def check_with_progress(
         )
 
 
+def usable_reference(reference: RunFolder | None, manifest: dict) -> RunFolder | None:
+    """The ``--reference`` run, unless it was made otherwise than this run will be (:func:`reference_problem`
+    against this run's manifest), which is said as a warning: then every episode is replayed."""
+    if reference is None:
+        return None
+    problem = reference_problem(reference.read_manifest(), manifest)
+    if problem is not None:
+        logger.warning("--reference %s: %s; every episode is replayed", reference.path, problem)
+        return None
+    return reference
+
+
+def reference_settings(reference: RunFolder | None, manifest: dict) -> dict:
+    """The workers' settings (:class:`RunSetup`) for reading episodes from ``reference``: its folder, the
+    templates this run changed and the epoch its replies were asked in."""
+    if reference is None:
+        return {}
+    theirs = reference.read_manifest()
+    return {
+        "reference_run": str(reference.path.resolve()),
+        "reference_changed_templates": tuple(sorted(changed_templates(theirs, manifest))),
+        "reference_epoch": int(theirs["config"]["vlm"].get("epoch") or 0),
+    }
+
+
 def run_evaluation(
     dataset_path: str | Path,
     run_dir: str | Path,
@@ -436,6 +467,13 @@ def run_evaluation(
     reask_keys: set[str] = set()
     if options.retry is not None and not resume:
         raise EvalInputError("--retry re-asks calls of a run: give the run with --resume RUN")
+    if options.reference is not None and resume:
+        raise EvalInputError("--reference starts a run: a resumed run replays what is left in full")
+    reference = RunFolder(options.reference) if options.reference is not None else None
+    if reference is not None and not reference.manifest_path.is_file():
+        raise EvalInputError(f"--reference: {reference.manifest_path} not found (not a run folder?)")
+    if reference is not None and reference.path.resolve() == folder.path.resolve():
+        raise EvalInputError(f"--reference {reference.path} is the run's own folder: give another run")
     if resume:
         manifest = folder.read_manifest()
         if not manifest:
@@ -493,13 +531,14 @@ def run_evaluation(
             announce(estimate)
         if options.dry_run:
             return RunOutcome(folder.path, {}, [], estimate=estimate, skipped_episodes=skipped)
+        manifest = build_manifest(
+            dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit
+        ) | {"skipped_episodes": skipped}
+        reference = usable_reference(reference, manifest)
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
-        folder.write_manifest(
-            build_manifest(dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit)
-            | {"skipped_episodes": skipped}
-        )
+        folder.write_manifest(manifest)
         paid_before = 0.0
         done = set()
 
@@ -520,7 +559,7 @@ def run_evaluation(
         reask_keys=tuple(sorted(reask_keys)),
         template_hashes=template_hashes(config),
         packages=package_versions(),
-        epoch_reference=options.epoch_reference,
+        **reference_settings(reference, folder.read_manifest()),
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
     guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
@@ -619,14 +658,14 @@ def run_epochs(
     ``run_dir``: per epoch its overall figures, and across epochs each of :data:`EPOCH_FIGURES`'s mean,
     standard deviation and interval (``eval.across_epochs``), and how many episodes agree with epoch 0's
     call for call (:func:`agreeing_episodes`). An episode of epoch k >= 1 whose answers all agree with
-    epoch 0's is read from epoch 0's record, not replayed (:mod:`._epoch_agreement`). A stopped or
+    epoch 0's is read from epoch 0's record, not replayed (:mod:`._agreement`). A stopped or
     interrupted epoch ends the loop."""
     outcomes = []
     first = epoch_folder(Path(run_dir), 0).resolve()
     for epoch in range(epochs):
         epoch_config = config_from_dict(config.to_dict())
         epoch_config.vlm.epoch = epoch
-        epoch_options = dataclasses.replace(options, epoch_reference=str(first) if epoch else None)
+        epoch_options = dataclasses.replace(options, reference=str(first) if epoch else options.reference)
         outcome = run_evaluation(
             dataset_path, epoch_folder(Path(run_dir), epoch), epoch_config, epoch_options, **run_arguments
         )

@@ -46,9 +46,9 @@ from ..vlm import (
     resolve_cache_dir,
     stop_after_unrecoverable,
 )
+from ._agreement import AgreementAnswers, ReferenceRun, agreed_record, with_paid_calls
 from ._episode import EpisodeReplay
 from ._episode_memo import EpisodeMemo, code_digest, collecting, episode_memo_key, memo_applies
-from ._epoch_agreement import EpochAnswers, EpochReference, agreed_record, with_paid_calls
 from ._recording import ImageStore
 from ._replay_cache import open_replay_cache
 
@@ -102,9 +102,13 @@ class RunSetup:
     """Each template's sha256 (the manifest's), part of the episode memo's key."""
     packages: dict[str, str | None] = field(default_factory=dict)
     """The installed libraries' versions (the manifest's), part of the episode memo's key."""
-    epoch_reference: str | None = None
-    """Epoch 0's run folder (``eval --epochs``, epoch k >= 1): an episode whose answers agree with epoch 0's
-    is read from it instead of replayed (:mod:`._epoch_agreement`)."""
+    reference_run: str | None = None
+    """A run folder an episode is read from where this run's answers agree with that run's, instead of
+    replayed (:mod:`._agreement`): ``eval --reference``, or epoch 0's for epoch k >= 1 of ``--epochs``."""
+    reference_changed_templates: tuple[str, ...] = ()
+    """The templates whose sha256 differs between the reference run and this one."""
+    reference_epoch: int = 0
+    """The epoch (``vlm.epoch``) the reference run's replies were asked in."""
 
 
 def freeze_long_lived_objects() -> None:
@@ -183,10 +187,14 @@ class EpisodeWorker:
             self.config.replay_cache, resolve_cache_dir(self.config.vlm.cache_dir)
         )
         """Per-frame work shared by this worker's episodes and kept for later runs (None: switched off)."""
-        self.epoch_reference = (
-            EpochReference(Path(setup.epoch_reference)) if setup.epoch_reference is not None else None
+        self.reference = (
+            ReferenceRun(
+                Path(setup.reference_run), frozenset(setup.reference_changed_templates), setup.reference_epoch
+            )
+            if setup.reference_run is not None
+            else None
         )
-        """Epoch 0's run folder for an epoch k >= 1 (:mod:`._epoch_agreement`); None otherwise."""
+        """The run an episode is read from where the answers agree (:mod:`._agreement`); None without."""
 
     def dataset(self) -> Dataset:
         """The dataset, opened on first use and shared by this worker's episodes."""
@@ -230,14 +238,15 @@ class EpisodeWorker:
         )
         return EpisodeMemo(self.replay_cache, key)
 
-    def ask_as_epoch_0(
+    def ask_as_reference(
         self, episode_id: str, cache: ReplyCache | None
-    ) -> tuple[EpisodeRecord, EpochAnswers] | None:
-        """Epoch 0's record of the episode and this epoch's answers to its calls, asked in order until one
-        disagrees (:mod:`._epoch_agreement`); None where that does not apply (epoch 0, no usable record,
-        a cache that is not read as it is) or a call failed (the replay records the failure)."""
+    ) -> tuple[EpisodeRecord, AgreementAnswers] | None:
+        """The reference's record of the episode and this run's answers to its calls, asked in order until
+        one disagrees (:mod:`._agreement`); None where that does not apply (no reference or no usable record
+        of the episode, a cache that is not read as it is) or a call failed (the replay records the
+        failure)."""
         read_as_it_is = cache is not None and cache.policy in ("read-write", "read-only")
-        reference = self.epoch_reference
+        reference = self.reference
         if reference is None or not read_as_it_is or self.setup.reask_keys:
             return None
         record = reference.record(episode_id)
@@ -263,16 +272,16 @@ class EpisodeWorker:
             if memo is not None and (kept := memo.read_back(cache, self.store_image, on_subtask)) is not None:
                 return kept
             images: dict[str, bytes] = {}
-            agreement = self.ask_as_epoch_0(episode_id, cache)
+            agreement = self.ask_as_reference(episode_id, cache)
             if agreement is not None and agreement[1].agrees:
                 record = agreed_record(*agreement)
-                self.epoch_reference.copy_images(record, collecting(self.store_image, images))
+                self.reference.copy_images(record, collecting(self.store_image, images))
                 for result in record.results:
                     if on_subtask is not None:
                         on_subtask(result)
                 if memo is not None:
                     memo.keep(record, cache, images)
-                logger.info("episode %s: every answer agrees with epoch 0's: read from it", episode_id)
+                logger.info("episode %s: every answer agrees with the reference's: read from it", episode_id)
                 return record
             replay = EpisodeReplay(
                 dataset,

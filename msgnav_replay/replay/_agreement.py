@@ -1,20 +1,28 @@
-"""An epoch of ``eval --epochs`` read from epoch 0 where its answers agree, instead of replayed.
+"""An episode read from a reference run where its answers agree, instead of replayed: epoch 0 for an epoch
+k >= 1 of ``eval --epochs``, or the run given by ``eval --reference RUN`` (the same run made under other
+templates, as a prompt engineer iterates on one).
 
 The replay is deterministic: from the same state, the same decisions lead to the same calls in the same
-order and to the same end. So epoch k's first call of an episode is epoch 0's first call; it is rendered
-again from epoch 0's recorded variables and images (as ``prompts bench`` does) and asked under epoch k's
-cache key. When its answer parses to epoch 0's decision, epoch k's next call is epoch 0's next one, and so
-on. When every call agrees, epoch k's episode is epoch 0's record with epoch k's replies in place (their
-text, keys, tokens, cost, requests, latency) and each subtask's totals moved by the per-call differences
-(:func:`with_answers`): no navigation is replayed.
+order and to the same end. So this run's first call of an episode is the reference's first call; it is
+rendered again from the reference's recorded variables and images (as ``prompts bench`` does), with this
+run's templates, and asked under this run's cache key. When its answer parses to the reference's decision,
+this run's next call is the reference's next one, and so on. When every call agrees, the episode is the
+reference's record with this run's prompts and replies in place (their text, keys, tokens, cost, requests,
+latency) and each subtask's totals moved by the per-call differences (:func:`with_answers`): no navigation
+is replayed.
 
-At the first call that answers otherwise (or is invalid, refused or not reproduced: its prompt's epoch-0
-key is not the one recorded), the episode is replayed in full. The calls already asked are in the reply
-cache, so the replay reads them back and nothing is paid twice; their requests, tokens and cost are put
-back on the replay's records, which would otherwise show them as cache hits.
+At the first call that answers otherwise (or is invalid, refused or not reproduced), the episode is
+replayed in full. The calls already asked are in the reply cache, so the replay reads them back and nothing
+is paid twice; their requests, tokens and cost are put back on the replay's records, which would otherwise
+show them as cache hits. A call of a template the two runs share is reproduced when its prompt has the
+reference's cache key (in the reference's epoch); a call of a changed template is rendered from the
+recorded variables, which are the whole of what the replay renders a template with
+(``RenderedPrompt.context``).
 
 Applies to a run with a reply cache read as it is (``read-write`` or ``read-only``, no ``--retry``
-re-asks) whose epoch 0 folder is readable by the worker; an episode epoch 0 recorded as failed is replayed.
+re-asks) whose reference folder is readable by the worker, made by the same code on the same dataset under
+the same configuration but for the templates folder and the epoch (:func:`reference_problem`); an episode
+the reference recorded as failed is replayed.
 """
 
 from __future__ import annotations
@@ -23,10 +31,12 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from ..eval import DecisionRecord, EpisodeRecord, RunFolder, to_json
 from ..reasoning import declared_parser, question_context_from_json
 from ..vlm import VLMAnswer, VLMClient
+from ._episode_memo import memo_config
 from ._recording import ImageStore, recorded_prompt, reply_text
 
 COUNTED_FIELDS = {
@@ -40,21 +50,69 @@ COUNTED_FIELDS = {
 """A call's count -> the subtask total it adds to (``SubtaskResult``); ``cost_usd`` is summed again."""
 
 
+def replay_config(config: dict[str, Any]) -> dict[str, Any]:
+    """What of a run's configuration (``MSGNavConfig.to_dict()``) its replay depends on besides its
+    templates and replies: :func:`memo_config` without ``prompts.templates_dir`` and ``vlm.epoch``."""
+    kept = memo_config(config)
+    kept["prompts"] = {k: v for k, v in kept["prompts"].items() if k != "templates_dir"}
+    kept["vlm"] = {k: v for k, v in kept["vlm"].items() if k != "epoch"}
+    return kept
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    """{dotted key: value} of nested dicts, as JSON holds them (a tuple a list)."""
+    value = json.loads(json.dumps(value)) if not prefix else value
+    if not isinstance(value, dict):
+        return {prefix: value}
+    return {k: v for key, item in value.items() for k, v in _flat(item, f"{prefix}{key}.").items()}
+
+
+def reference_problem(reference: dict[str, Any], run: dict[str, Any]) -> str | None:
+    """Why a run (its manifest) cannot read episodes from a reference run (its manifest): made on another
+    dataset, in another mode, by other code or libraries, or under another :func:`replay_config` (the
+    differing keys named); None when it can."""
+    if not reference.get("code_digest"):
+        return "it records no code digest (made by an older msgnav-replay)"
+    if reference.get("dataset_hash") != run.get("dataset_hash"):
+        return "it was made on another dataset (its content hash differs)"
+    if reference.get("mode", "route") != run.get("mode", "route"):
+        return f"it was made in {reference.get('mode')} mode"
+    if reference["code_digest"] != run.get("code_digest"):
+        return "it was made by other code"
+    ours, theirs = reference.get("packages") or {}, run.get("packages") or {}
+    libraries = sorted(name for name in ours.keys() | theirs.keys() if ours.get(name) != theirs.get(name))
+    if libraries:
+        return f"it was made with other versions of {', '.join(libraries)}"
+    ours, theirs = _flat(replay_config(reference["config"])), _flat(replay_config(run["config"]))
+    keys = sorted(key.rstrip(".") for key in ours.keys() | theirs.keys() if ours.get(key) != theirs.get(key))
+    if keys:
+        return f"it was made under another configuration ({', '.join(keys)})"
+    return None
+
+
+def changed_templates(reference: dict[str, Any], run: dict[str, Any]) -> frozenset[str]:
+    """The templates whose sha256 differs between a reference run's manifest and this run's."""
+    ours, theirs = reference.get("template_hashes") or {}, run.get("template_hashes") or {}
+    return frozenset(name for name in ours.keys() | theirs.keys() if ours.get(name) != theirs.get(name))
+
+
 @dataclasses.dataclass
-class EpochAnswers:
-    """What epoch k answered to epoch 0's calls of one episode, in call order, up to the first that does
-    not agree (``agrees`` False); ``asked_s`` the time each call took."""
+class AgreementAnswers:
+    """What this run answered to the reference's calls of one episode, in call order, up to the first that
+    does not agree (``agrees`` False): each answer, the text of its prompt and the time it took."""
 
     answers: list[VLMAnswer]
+    texts: list[str]
     asked_s: list[float]
     agrees: bool
 
 
-def answered_as(call: DecisionRecord, answer: VLMAnswer) -> DecisionRecord:
-    """``call`` with ``answer``'s reply and accounting in place of its own (its decision, truth, variables
-    and images unchanged: the answer agreed)."""
+def answered_as(call: DecisionRecord, answer: VLMAnswer, text: str | None = None) -> DecisionRecord:
+    """``call`` with ``answer``'s reply and accounting in place of its own, and ``text`` its prompt's when
+    given (its decision, truth, variables and images unchanged: the answer agreed)."""
     return call.model_copy(
         update={
+            "text": call.text if text is None else text,
             "raw_reply": reply_text(answer),
             "cache_hit": bool(answer.cache_hit),
             "requests": int(answer.requests_made),
@@ -70,7 +128,7 @@ def answered_as(call: DecisionRecord, answer: VLMAnswer) -> DecisionRecord:
 
 
 def agrees(call: DecisionRecord, answer: VLMAnswer) -> bool:
-    """The answer parsed, validly, to the decision epoch 0 recorded for the call."""
+    """The answer parsed, validly, to the decision the reference recorded for the call."""
     return (
         call.valid
         and answer.valid
@@ -124,13 +182,16 @@ def traces_follow_calls(record: EpisodeRecord) -> bool:
 
 
 @dataclasses.dataclass
-class EpochReference:
-    """Epoch 0's run folder, read by the workers of epoch k >= 1."""
+class ReferenceRun:
+    """The reference's run folder, read by the workers: which of its templates this run changed, and the
+    epoch its replies were asked in."""
 
     run_dir: Path
+    changed_templates: frozenset[str] = frozenset()
+    epoch: int = 0
 
     def record(self, episode_id: str) -> EpisodeRecord | None:
-        """Epoch 0's record of the episode; None when it has none, or one that failed or cannot be
+        """The reference's record of the episode; None when it has none, or one that failed or cannot be
         answered again (a call without its variables, traces that do not follow the calls)."""
         folder = RunFolder(self.run_dir)
         path = folder.episode_path(episode_id)
@@ -143,33 +204,41 @@ class EpochReference:
             return None
         return record
 
-    def ask_again(self, record: EpisodeRecord, client: VLMClient, prompts) -> EpochAnswers:
-        """Ask ``record``'s calls in order with ``client`` (epoch k's), each rendered again with
+    def ask_again(self, record: EpisodeRecord, client: VLMClient, prompts) -> AgreementAnswers:
+        """Ask ``record``'s calls in order with ``client`` (this run's), each rendered again with
         ``prompts`` from its recorded variables and images, until one does not agree (:func:`agrees`) or
-        its prompt is not the one recorded (its epoch-0 key differs from the call's first cache key)."""
+        is not reproduced (a template the runs share whose prompt has not the call's first cache key in the
+        reference's epoch)."""
         folder = RunFolder(self.run_dir)
-        answers: list[VLMAnswer] = []
-        asked_s: list[float] = []
+        asked = AgreementAnswers([], [], [], agrees=False)
         for call in record.decisions:
             started = time.perf_counter()
             try:
                 prompt = recorded_prompt(call, folder, prompts)
             except FileNotFoundError:
-                return EpochAnswers(answers, asked_s, agrees=False)
+                return asked
             context = question_context_from_json(call.provider_context) if call.provider_context else None
-            if client.cache_key(prompt, provider_context=context, epoch=0) != call.cache_keys[0]:
-                return EpochAnswers(answers, asked_s, agrees=False)
+            key = client.cache_key(prompt, provider_context=context, epoch=self.epoch)
+            if not self._reproduced(call, key):
+                return asked
             answer = client.ask(
                 prompt, declared_parser(call.template, prompt.output), provider_context=context
             )
-            answers.append(answer)
-            asked_s.append(time.perf_counter() - started)
+            asked.answers.append(answer)
+            asked.texts.append(prompt.text)
+            asked.asked_s.append(time.perf_counter() - started)
             if not agrees(call, answer):
-                return EpochAnswers(answers, asked_s, agrees=False)
-        return EpochAnswers(answers, asked_s, agrees=True)
+                return asked
+        asked.agrees = True
+        return asked
+
+    def _reproduced(self, call: DecisionRecord, key: str) -> bool:
+        """The call's prompt made again is the one the reference asked: its template changed (nothing to
+        compare), or the key is the call's first."""
+        return call.template in self.changed_templates or key == call.cache_keys[0]
 
     def copy_images(self, record: EpisodeRecord, store_image: ImageStore) -> None:
-        """Store the images of ``record``'s calls, read from epoch 0's ``images/``."""
+        """Store the images of ``record``'s calls, read from the reference's ``images/``."""
         folder = RunFolder(self.run_dir)
         for sha256 in dict.fromkeys(h for d in record.decisions for h in d.image_hashes):
             path = folder.image_path(sha256)
@@ -177,12 +246,11 @@ class EpochReference:
                 store_image(sha256, path.read_bytes())
 
 
-def agreed_record(reference: EpisodeRecord, asked: EpochAnswers) -> EpisodeRecord:
-    """Epoch k's record of an episode whose every answer agreed: epoch 0's with epoch k's replies, each
-    subtask's wall time the time its calls took."""
-    answered = {
-        p: answered_as(c, a) for p, (c, a) in enumerate(zip(reference.decisions, asked.answers, strict=True))
-    }
+def agreed_record(reference: EpisodeRecord, asked: AgreementAnswers) -> EpisodeRecord:
+    """This run's record of an episode whose every answer agreed: the reference's with this run's prompts
+    and replies, each subtask's wall time the time its calls took."""
+    calls = zip(reference.decisions, asked.answers, asked.texts, strict=True)
+    answered = {p: answered_as(c, a, text) for p, (c, a, text) in enumerate(calls)}
     record = with_answers(reference, answered)
     spent: dict[int, float] = {}
     for call, seconds in zip(reference.decisions, asked.asked_s, strict=True):
@@ -191,7 +259,7 @@ def agreed_record(reference: EpisodeRecord, asked: EpochAnswers) -> EpisodeRecor
     return record.model_copy(update={"results": results})
 
 
-def with_paid_calls(replayed: EpisodeRecord, asked: EpochAnswers) -> EpisodeRecord:
+def with_paid_calls(replayed: EpisodeRecord, asked: AgreementAnswers) -> EpisodeRecord:
     """The replay of an episode that did not agree, the calls the agreement pass asked (read back by the
     replay from the cache) given back the requests, tokens and cost that pass paid for them."""
     paid = {tuple(a.cache_keys): a for a in asked.answers if not a.cache_hit}

@@ -1,10 +1,12 @@
-"""``eval --epochs``: an episode of epoch k whose answers all agree with epoch 0's is read from epoch 0's
-record, not replayed, with the records a full replay of epoch k writes; one that answers otherwise is
-replayed, and each of its calls is asked (and counted) once."""
+"""An episode whose answers all agree with a reference run's is read from that run's record, not replayed,
+with the records a full replay writes: epoch k of ``eval --epochs`` against epoch 0, and ``eval --reference
+RUN`` under a changed template. One that answers otherwise is replayed, and each of its calls is asked (and
+counted) once; a reference made otherwise is said so and every episode replayed."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +23,8 @@ from test_eval_e2e import (
 )
 
 from msgnav_replay.eval import RunFolder
+
+PROMPTS = Path(__file__).parent.parent / "prompts"
 
 MODEL = "openai/scripted-vlm"
 
@@ -106,3 +110,75 @@ def test_an_epoch_that_answers_otherwise_is_replayed_each_call_asked_and_counted
     assert all(not d.cache_hit and d.requests == 1 for r in second for d in r.decisions)
     report = json.loads((tmp_path / "run" / "epochs.json").read_text())
     assert report["epochs"][1]["episodes_agreeing"] == len(first) - 1
+
+
+def variant_prompts(folder: Path) -> Path:
+    """The bundled templates with one more sentence in find_target's (the oracle answers as before)."""
+    shutil.copytree(PROMPTS, folder, ignore=shutil.ignore_patterns("variants", "__*"))
+    template = folder / "find_target.j2"
+    template.write_text(template.read_text() + "\nLook twice before you answer.\n")
+    return folder
+
+
+def test_a_changed_template_reads_each_episode_that_agrees_from_its_reference_as_a_replay_writes_it(
+    tmp_path, replays
+):
+    dataset = build_dataset(tmp_path / "ds", copies=2)
+    common = ("--model", "local/oracle", "--set", "replay_cache=false")
+    reference = run_cli(*eval_args(dataset, tmp_path / "reference", tmp_path / "cache", *common))
+    assert_clean_exit(reference, 0)
+    episode_ids = sorted(replays)
+    replays.clear()
+    variant = ("--prompts", str(variant_prompts(tmp_path / "variant")))
+    for name in ("agreed", "replayed"):  # each with the reference's replies cached, as a user's next run
+        shutil.copytree(tmp_path / "cache", tmp_path / f"cache-{name}")
+    agreed = run_cli(
+        *eval_args(dataset, tmp_path / "agreed", tmp_path / "cache-agreed", *common, *variant),
+        *("--reference", str(tmp_path / "reference")),
+    )
+    assert_clean_exit(agreed, 0)
+    assert replays == []  # the oracle answered the new find_target prompts as before: nothing replayed
+    replayed = run_cli(
+        *eval_args(dataset, tmp_path / "replayed", tmp_path / "cache-replayed", *common, *variant)
+    )
+    assert_clean_exit(replayed, 0)
+    assert sorted(replays) == episode_ids
+    records = episodes_without_clocks(tmp_path / "agreed")
+    assert records == episodes_without_clocks(tmp_path / "replayed")
+    # the new template's prompts, asked (the others read from the reference's cached replies)
+    calls = [d for record in records.values() for d in record["decisions"]]
+    assert all(
+        d["text"].rstrip().endswith("Look twice before you answer.")
+        for d in calls
+        if d["template"] == "find_target"
+    )
+    assert {d["template"] for d in calls if not d["cache_hit"]} == {"find_target"}
+    assert summary(tmp_path / "agreed")["overall"] == summary(tmp_path / "replayed")["overall"]
+
+
+def test_a_reference_made_under_another_configuration_is_said_so_and_every_episode_replayed(
+    tmp_path, replays, caplog
+):
+    dataset = build_dataset(tmp_path / "ds")
+    common = ("--model", "local/oracle", "--set", "replay_cache=false")
+    reference = run_cli(*eval_args(dataset, tmp_path / "reference", tmp_path / "cache", *common))
+    assert_clean_exit(reference, 0)
+    replays.clear()
+    other = ("--set", "kss.max_images=3", "--reference", str(tmp_path / "reference"))
+    run = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache", *common, *other))
+    assert_clean_exit(run, 0)
+    assert sorted(replays) == sorted(RunFolder(tmp_path / "reference").read_manifest()["episode_ids"])
+    said = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert any(
+        "it was made under another configuration (kss.max_images); every episode is replayed" in m
+        for m in said
+    )
+    # the run's own folder is not a reference (--overwrite would empty it first)
+    own = run_cli(
+        *eval_args(dataset, tmp_path / "run", tmp_path / "cache", *common, *other[:2]),
+        "--overwrite",
+        "--reference",
+        str(tmp_path / "run"),
+    )
+    assert_clean_exit(own, 2)
+    assert "is the run's own folder" in own.output
