@@ -8,9 +8,11 @@ nearest neighbour against every object (no bounding-box pre-check, no
 KD-tree), as a straightforward implementation would do. The reference is slow,
 so both are timed on the same first ``--reference-frames`` frames for the
 ratio. Memory: traced allocations of the graph at quarters of the replay,
-against frames and objects, show that it grows with objects, not frames.
+against frames and objects, show that it grows with objects, not frames. The process's allocator keeps
+freed memory as a replay worker's does (``processes.keep_freed_memory``); ``--default-allocator`` leaves
+glibc's defaults, for the difference.
 
-Usage: python benchmarks/graph_build.py [--dataset datasets/sample] [--dataset-640 DIR]
+Usage: python benchmarks/graph_build.py [--dataset datasets/sample] [--dataset-640 DIR] [--default-allocator]
 Without ``--dataset-640`` a one-scene 640x480 dataset is synthesised into a temporary folder first.
 The last line is ``RESULT fps_640=<f> ref_fps_640=<f> ratio=<f>``.
 """
@@ -29,6 +31,7 @@ from msgnav_replay.config import MSGNavConfig
 from msgnav_replay.dataset import Dataset
 from msgnav_replay.graph import GraphBuilder
 from msgnav_replay.perception import initial_vocabulary, load_perception
+from msgnav_replay.processes import keep_freed_memory
 
 
 def load_frames(dataset_dir: str | Path):
@@ -93,7 +96,10 @@ def main() -> None:
     parser.add_argument("--dataset", default=str(Path(__file__).resolve().parents[1] / "datasets" / "sample"))
     parser.add_argument("--dataset-640", default=None, help="a 640x480 dataset (default: synthesise one)")
     parser.add_argument("--reference-frames", type=int, default=40)
+    parser.add_argument("--default-allocator", action="store_true", help="leave glibc's malloc settings")
     args = parser.parse_args()
+    kept = False if args.default_allocator else keep_freed_memory()
+    print(f"allocator keeps freed memory (as a replay worker's): {kept}")
 
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     measure("sample", args.dataset, args.reference_frames)

@@ -11,6 +11,7 @@ This module imports nothing of the replay, so that starting the server costs ``e
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 from multiprocessing import forkserver
@@ -18,6 +19,8 @@ from multiprocessing.context import BaseContext
 
 WORKER_MODULE = "msgnav_replay.replay._workers"
 """What a worker process runs (``process_main``), preloaded by the forkserver with all it imports."""
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc's ``mallopt`` parameters (``malloc.h``)."""
 REMOTE_MODEL_MODULES = ("litellm",)
 """What a worker process of a run with a remote model also needs (imported only for a remote model's first
 request otherwise: seconds on every worker's critical path)."""
@@ -88,3 +91,21 @@ def build_worker_context() -> BaseContext:
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(list(BUILD_WORKER_MODULES))
     return context
+
+
+def keep_freed_memory(mmap_threshold: int = 32 << 20, trim_threshold: int = 128 << 20) -> bool:
+    """Ask glibc's allocator to serve blocks under ``mmap_threshold`` bytes from its heap and to give freed
+    heap back to the system only past ``trim_threshold`` bytes, for this process.
+
+    A replay makes and drops frame-sized arrays many times a frame (a 640x480 mask is 300 KB, one per
+    detection). By default such a block is a fresh mapping, or heap that was just given back, and each of
+    its pages faults in on first touch: a fifth of graph building's time at 640x480 (79 -> 97 frames/s in
+    ``benchmarks/graph_build.py``). Kept, the memory is reused as it is. Returns whether the allocator took
+    the settings (False where the C library is not glibc)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(
+            libc.mallopt(M_MMAP_THRESHOLD, mmap_threshold) and libc.mallopt(M_TRIM_THRESHOLD, trim_threshold)
+        )
+    except (OSError, AttributeError):
+        return False

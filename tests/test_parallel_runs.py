@@ -9,6 +9,7 @@ import json
 import logging
 import multiprocessing
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -138,6 +139,40 @@ def subtask(route: tuple[int, ...] | None) -> Subtask:
     return Subtask(
         goal=Goal(type="object", category="chair"), target_ids=(1,), viewpoints=np.zeros((1, 3)), route=route
     )
+
+
+FRAME_MASKS = """
+import resource, sys
+import numpy as np
+from msgnav_replay.processes import keep_freed_memory
+
+kept = keep_freed_memory() if sys.argv[1] == "kept" else False
+
+
+def frame():
+    masks = [np.ones((480, 640), dtype=bool) for _ in range(12)]  # a frame's detection masks, alive at once
+    return sum(int(m[0, 0]) for m in masks)
+
+
+frame()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(50):
+    frame()
+print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's allocator settings")
+def test_a_worker_reuses_frame_sized_memory_instead_of_faulting_it_in_again():
+    def page_faults(allocator: str) -> tuple[str, int]:
+        done = subprocess.run([sys.executable, "-c", FRAME_MASKS, allocator], capture_output=True, text=True)
+        kept, faults = done.stdout.split()
+        return kept, int(faults)
+
+    # glibc's defaults give the masks' pages back and fault them in again at every frame (about 43,000
+    # faults for 50 frames of twelve 300 KB masks); kept, the memory is reused
+    assert page_faults("default")[1] > 50 * 12 * 10
+    assert page_faults("kept") == ("True", 0)
 
 
 def test_the_longest_episodes_start_first_ties_in_run_order():

@@ -31,6 +31,7 @@ from typing import Any
 from ..config import ReplayMode, config_from_dict
 from ..dataset import Dataset, Episode
 from ..eval import EpisodeRecord, RunFolder, SubtaskResult
+from ..processes import keep_freed_memory
 from ..vlm import (
     CacheMissError,
     Cassette,
@@ -176,6 +177,7 @@ class EpisodeWorker:
         self.setup = setup
         self.config = config_from_dict(setup.config)
         stop_after_unrecoverable(setup.stop_after_errors)
+        keep_freed_memory()  # frame-sized arrays reused, not faulted in again (a process-wide setting)
         self.ledger = ledger
         self.reply_store = reply_store
         self.store_image = store_image or RunFolder(setup.run_dir).store_image
