@@ -154,6 +154,8 @@ def test_a_changed_template_reads_each_episode_that_agrees_from_its_reference_as
     )
     assert {d["template"] for d in calls if not d["cache_hit"]} == {"find_target"}
     assert summary(tmp_path / "agreed")["overall"] == summary(tmp_path / "replayed")["overall"]
+    read_from = RunFolder(tmp_path / "agreed").read_manifest()["reference_run"]
+    assert read_from == str((tmp_path / "reference").resolve())
 
 
 def test_a_reference_made_under_another_configuration_is_said_so_and_every_episode_replayed(
@@ -168,6 +170,7 @@ def test_a_reference_made_under_another_configuration_is_said_so_and_every_episo
     run = run_cli(*eval_args(dataset, tmp_path / "run", tmp_path / "cache", *common, *other))
     assert_clean_exit(run, 0)
     assert sorted(replays) == sorted(RunFolder(tmp_path / "reference").read_manifest()["episode_ids"])
+    assert RunFolder(tmp_path / "run").read_manifest()["reference_run"] is None
     said = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert any(
         "it was made under another configuration (kss.max_images); every episode is replayed" in m

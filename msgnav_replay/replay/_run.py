@@ -535,6 +535,7 @@ def run_evaluation(
             dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit
         ) | {"skipped_episodes": skipped}
         reference = usable_reference(reference, manifest)
+        manifest["reference_run"] = str(reference.path.resolve()) if reference is not None else None
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
