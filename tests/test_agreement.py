@@ -23,6 +23,7 @@ from test_eval_e2e import (
 )
 
 from msgnav_replay.eval import RunFolder
+from msgnav_replay.replay._agreement import changed_templates, reference_problem
 
 PROMPTS = Path(__file__).parent.parent / "prompts"
 
@@ -185,3 +186,30 @@ def test_a_reference_made_under_another_configuration_is_said_so_and_every_episo
     )
     assert_clean_exit(own, 2)
     assert "is the run's own folder" in own.output
+
+
+def test_a_reference_is_comparable_when_only_its_templates_folder_and_epoch_differ():
+    config = {"vlm": {"model": "m", "epoch": 0, "cache_dir": "/a"}, "prompts": {"templates_dir": None}}
+    reference = {
+        "code_digest": "c1",
+        "dataset_hash": "d1",
+        "mode": "route",
+        "packages": {"numpy": "2.4"},
+        "config": config,
+        "template_hashes": {"find_target": "f1", "verify": "v1"},
+    }
+    other = {"vlm": {"model": "m", "epoch": 2, "cache_dir": "/b"}, "prompts": {"templates_dir": "mine/"}}
+    run = {**reference, "config": other, "template_hashes": {"find_target": "f2", "verify": "v1"}}
+    assert reference_problem(reference, run) is None
+    assert changed_templates(reference, run) == {"find_target"}
+    model = {**other, "vlm": {**other["vlm"], "model": "n", "seed": 3}}
+    assert reference_problem(reference, {**run, "config": model}) == (
+        "it was made under another configuration (vlm.model, vlm.seed)"
+    )
+    assert reference_problem(reference, {**run, "code_digest": "c2"}) == "it was made by other code"
+    assert reference_problem(reference, {**run, "packages": {"numpy": "2.5", "torch": "2"}}) == (
+        "it was made with other versions of numpy, torch"
+    )
+    assert reference_problem({**reference, "code_digest": None}, run) == (
+        "it records no code digest (made by an older msgnav-replay)"
+    )

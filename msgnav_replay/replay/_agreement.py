@@ -60,17 +60,25 @@ def replay_config(config: dict[str, Any]) -> dict[str, Any]:
 
 
 def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
-    """{dotted key: value} of nested dicts, as JSON holds them (a tuple a list)."""
-    value = json.loads(json.dumps(value)) if not prefix else value
+    """{dotted key: value} of nested dicts (``{"vlm": {"seed": 1}}`` -> ``{"vlm.seed": 1}``)."""
     if not isinstance(value, dict):
         return {prefix: value}
-    return {k: v for key, item in value.items() for k, v in _flat(item, f"{prefix}{key}.").items()}
+    return {
+        k: v
+        for key, item in value.items()
+        for k, v in _flat(item, f"{prefix}.{key}" if prefix else key).items()
+    }
+
+
+def _differing(first: dict[str, Any], second: dict[str, Any]) -> list[str]:
+    """The keys, sorted, whose values differ between two dicts (a key one lacks included)."""
+    return sorted(key for key in first.keys() | second.keys() if first.get(key) != second.get(key))
 
 
 def reference_problem(reference: dict[str, Any], run: dict[str, Any]) -> str | None:
     """Why a run (its manifest) cannot read episodes from a reference run (its manifest): made on another
     dataset, in another mode, by other code or libraries, or under another :func:`replay_config` (the
-    differing keys named); None when it can."""
+    differing keys named; compared as JSON holds them, a tuple a list); None when it can."""
     if not reference.get("code_digest"):
         return "it records no code digest (made by an older msgnav-replay)"
     if reference.get("dataset_hash") != run.get("dataset_hash"):
@@ -79,12 +87,11 @@ def reference_problem(reference: dict[str, Any], run: dict[str, Any]) -> str | N
         return f"it was made in {reference.get('mode')} mode"
     if reference["code_digest"] != run.get("code_digest"):
         return "it was made by other code"
-    ours, theirs = reference.get("packages") or {}, run.get("packages") or {}
-    libraries = sorted(name for name in ours.keys() | theirs.keys() if ours.get(name) != theirs.get(name))
+    libraries = _differing(reference.get("packages") or {}, run.get("packages") or {})
     if libraries:
         return f"it was made with other versions of {', '.join(libraries)}"
-    ours, theirs = _flat(replay_config(reference["config"])), _flat(replay_config(run["config"]))
-    keys = sorted(key.rstrip(".") for key in ours.keys() | theirs.keys() if ours.get(key) != theirs.get(key))
+    configs = [_flat(json.loads(json.dumps(replay_config(m["config"])))) for m in (reference, run)]
+    keys = _differing(*configs)
     if keys:
         return f"it was made under another configuration ({', '.join(keys)})"
     return None
@@ -92,8 +99,7 @@ def reference_problem(reference: dict[str, Any], run: dict[str, Any]) -> str | N
 
 def changed_templates(reference: dict[str, Any], run: dict[str, Any]) -> frozenset[str]:
     """The templates whose sha256 differs between a reference run's manifest and this run's."""
-    ours, theirs = reference.get("template_hashes") or {}, run.get("template_hashes") or {}
-    return frozenset(name for name in ours.keys() | theirs.keys() if ours.get(name) != theirs.get(name))
+    return frozenset(_differing(reference.get("template_hashes") or {}, run.get("template_hashes") or {}))
 
 
 @dataclasses.dataclass
