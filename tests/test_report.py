@@ -499,13 +499,14 @@ def test_the_pages_print_no_exponents(tmp_path):
 SAMPLE_FRAMES = sorted((Path(__file__).parent.parent / "datasets/sample/scenes/s0/rgb").glob("*.jpg"))
 
 
-def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=10):
+def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=10, frames=None):
     """Two episodes of three subtasks whose two calls (one per step of the fake trace) each attach ten of
-    the sample's 256 x 256 frames (20 distinct images a subtask) and carry a 3000-character prompt."""
+    the sample's 256 x 256 frames (20 distinct images a subtask; ``frames``, when given, in that order)
+    and carry a 3000-character prompt."""
     run = RunFolder(path)
     episode_ids = [f"e{e}" for e in range(episodes)]
     run.write_manifest({"success_distance": 0.25, "episode_ids": episode_ids, "status": "done"})
-    frames = iter(SAMPLE_FRAMES * 10)
+    frames = iter(SAMPLE_FRAMES * 10 if frames is None else frames)
     for episode_id in episode_ids:
         results, decisions, traces = [], [], []
         for index in range(subtasks):
@@ -529,6 +530,20 @@ def sample_sized_run(path, *, episodes=2, subtasks=3, calls=2, images_per_call=1
             )
         )
     return run
+
+
+def test_an_image_linked_in_one_subtask_and_drawn_in_a_later_one_has_its_thumbnail(tmp_path):
+    # subtask 0's call links its 9th and 10th images; subtask 1's call draws the 10th again as its Image 1
+    order = [*SAMPLE_FRAMES[:10], SAMPLE_FRAMES[9], *SAMPLE_FRAMES[10:19]]
+    run = sample_sized_run(tmp_path / "run", episodes=1, subtasks=2, calls=1, frames=order)
+    write_report(run.path)
+    page = run.path / "report" / "episodes" / "e0.html"
+    again = hashlib.sha256(SAMPLE_FRAMES[9].read_bytes()).hexdigest()
+    items = strip_items(page)
+    assert ("10", again, False) in items and ("1", again, True) in items
+    files = strip_files(page)
+    assert run.path / "report" / "images" / f"{again}.webp" in [f.resolve() for f in files]
+    assert all(f.is_file() for f in files)
 
 
 def report_bytes(index: Path) -> int:

@@ -238,16 +238,18 @@ class Picture:
 
 class ImageFiles:
     """A page set's images, each written once into ``folder`` as ``HASH.EXT`` (HASH: the first 24 hex
-    digits of the file's SHA-256), and referred to from the pages as ``href_prefix + HASH.EXT``."""
+    digits of the file's SHA-256, unless a name is given), and referred to from the pages as
+    ``href_prefix + HASH.EXT``."""
 
     def __init__(self, folder: Path, href_prefix: str):
         self.folder = folder
         self.href_prefix = href_prefix
         self._thumbnails: dict[tuple[Path, int], str | None] = {}
 
-    def add(self, data: bytes, extension: str) -> str:
-        """Store ``data`` (unless a file of that content is there) and return its address."""
-        name = f"{hashlib.sha256(data).hexdigest()[:24]}.{extension}"
+    def add(self, data: bytes, extension: str, name: str | None = None) -> str:
+        """Store ``data`` as ``NAME.EXT`` (default: named by its content) unless that file is there, and
+        return its address."""
+        name = f"{name or hashlib.sha256(data).hexdigest()[:24]}.{extension}"
         path = self.folder / name
         if not path.is_file():
             write_atomic(path, data)
@@ -263,15 +265,7 @@ class ImageFiles:
         key = (source, width)
         if key not in self._thumbnails:
             small = thumbnail_webp(source.read_bytes(), width) if source.is_file() else None
-            if small is None:
-                self._thumbnails[key] = None
-            elif name is None:
-                self._thumbnails[key] = self.add(small, "webp")
-            else:
-                path = self.folder / f"{name}.webp"
-                if not path.is_file():
-                    write_atomic(path, small)
-                self._thumbnails[key] = self.href_prefix + path.name
+            self._thumbnails[key] = None if small is None else self.add(small, "webp", name)
         return self._thumbnails[key]
 
 
@@ -620,19 +614,18 @@ def page_image_table(views: Sequence[SubtaskView], pictures: PagePictures) -> di
     """The run images a page's calls show (each call's new images), each once by hash, numbered in order
     of first use: the page lists the hashes once and each call's strip names its images by number (the
     page's script draws them), so an image costs a page its hash once, not its addresses at every call.
-    The images drawn get their thumbnails; one that is not stored, or drawn and undecodable, is left out
-    (the strip shows "not stored")."""
-    table: dict[str, int] = {}
-    for view in views:
-        for call in view.calls:
-            drawn = {sha for _, sha in call.shown}
-            for _, sha in call.shown + call.linked:
-                if sha in table or pictures.run.image_path(sha) is None:
-                    continue
-                if sha in drawn and pictures.run_image(sha) is None:
-                    continue
-                table[sha] = len(table)
-    return table
+    An image drawn by any call of the page gets its thumbnail (one only linked gets none); one that is not
+    stored, or drawn and undecodable, is left out (its strips show "not stored")."""
+    calls = [call for view in views for call in view.calls]
+    drawn = {sha for call in calls for _, sha in call.shown}
+    shown = dict.fromkeys(sha for call in calls for _, sha in call.shown + call.linked)
+    usable = [
+        sha
+        for sha in shown
+        if pictures.run.image_path(sha) is not None
+        and (sha not in drawn or pictures.run_image(sha) is not None)
+    ]
+    return {sha: number for number, sha in enumerate(usable)}
 
 
 def navmap_defs(navmaps: dict[str, NavMap], scene_ids: dict[str, str], files: ImageFiles) -> Markup:
