@@ -224,9 +224,10 @@ class ReferenceRun:
             except FileNotFoundError:
                 return asked
             context = question_context_from_json(call.provider_context) if call.provider_context else None
-            key = client.cache_key(prompt, provider_context=context, epoch=self.epoch)
-            if not self._reproduced(call, key):
-                return asked
+            if call.template not in self.changed_templates and call.cache_keys[0] != client.cache_key(
+                prompt, provider_context=context, epoch=self.epoch
+            ):
+                return asked  # a template the runs share that does not rebuild the reference's prompt
             answer = client.ask(
                 prompt, declared_parser(call.template, prompt.output), provider_context=context
             )
@@ -237,11 +238,6 @@ class ReferenceRun:
                 return asked
         asked.agrees = True
         return asked
-
-    def _reproduced(self, call: DecisionRecord, key: str) -> bool:
-        """The call's prompt made again is the one the reference asked: its template changed (nothing to
-        compare), or the key is the call's first."""
-        return call.template in self.changed_templates or key == call.cache_keys[0]
 
     def copy_images(self, record: EpisodeRecord, store_image: ImageStore) -> None:
         """Store the images of ``record``'s calls, read from the reference's ``images/``."""

@@ -416,24 +416,18 @@ def check_with_progress(
         )
 
 
-def usable_reference(reference: RunFolder | None, manifest: dict) -> RunFolder | None:
-    """The ``--reference`` run, unless it was made otherwise than this run will be (:func:`reference_problem`
-    against this run's manifest), which is said as a warning: then every episode is replayed."""
-    if reference is None:
-        return None
-    problem = reference_problem(reference.read_manifest(), manifest)
-    if problem is not None:
-        logger.warning("--reference %s: %s; every episode is replayed", reference.path, problem)
-        return None
-    return reference
-
-
 def reference_settings(reference: RunFolder | None, manifest: dict) -> dict:
-    """The workers' settings (:class:`RunSetup`) for reading episodes from ``reference``: its folder, the
-    templates this run changed and the epoch its replies were asked in."""
+    """The workers' settings (:class:`RunSetup`) for reading episodes from the ``--reference`` run: its
+    folder, the templates this run (its ``manifest``) changed and the epoch its replies were asked in.
+    Empty without a reference, or when it was made otherwise than this run will be
+    (:func:`reference_problem`), which is said as a warning: then every episode is replayed."""
     if reference is None:
         return {}
     theirs = reference.read_manifest()
+    problem = reference_problem(theirs, manifest)
+    if problem is not None:
+        logger.warning("--reference %s: %s; every episode is replayed", reference.path, problem)
+        return {}
     return {
         "reference_run": str(reference.path.resolve()),
         "reference_changed_templates": tuple(sorted(changed_templates(theirs, manifest))),
@@ -465,6 +459,7 @@ def run_evaluation(
     dataset = Dataset(dataset_path)
     folder = RunFolder(run_dir)
     reask_keys: set[str] = set()
+    reference_setup: dict = {}  # --reference is refused with --resume
     if options.retry is not None and not resume:
         raise EvalInputError("--retry re-asks calls of a run: give the run with --resume RUN")
     if options.reference is not None and resume:
@@ -534,8 +529,8 @@ def run_evaluation(
         manifest = build_manifest(
             dataset, config, options, episodes, command_line, rooms_explicit=rooms_explicit
         ) | {"skipped_episodes": skipped}
-        reference = usable_reference(reference, manifest)
-        manifest["reference_run"] = str(reference.path.resolve()) if reference is not None else None
+        reference_setup = reference_settings(reference, manifest)
+        manifest["reference_run"] = reference_setup.get("reference_run")
         if folder.manifest_path.exists():
             shutil.rmtree(folder.path)
         folder.path.mkdir(parents=True, exist_ok=True)
@@ -560,7 +555,7 @@ def run_evaluation(
         reask_keys=tuple(sorted(reask_keys)),
         template_hashes=template_hashes(config),
         packages=package_versions(),
-        **reference_settings(reference, folder.read_manifest()),
+        **reference_setup,
     )
     status = LedgerStatus(paid_usd=paid_before, in_flight=0, requests=0, stopped=None)
     guard = InvalidAnswerGuard(config.vlm.max_invalid_rate, config.vlm.invalid_rate_min_calls)
