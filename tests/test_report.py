@@ -18,14 +18,23 @@ import pytest
 from _tiny_dataset import write_tiny_dataset
 from eval_fakes import make_decision, make_result, make_run, make_trace
 
-from msgnav_replay.eval import EpisodeRecord, RunFolder, TraceStep, subtask_anchor, write_report
-from msgnav_replay.eval._drawing import score_color, svg_coordinate
+from msgnav_replay.eval import (
+    EpisodeRecord,
+    RunFolder,
+    TraceObject,
+    TraceStep,
+    VVDTrace,
+    subtask_anchor,
+    write_report,
+)
+from msgnav_replay.eval._drawing import object_marks, score_color, svg_coordinate, vvd_marks
 from msgnav_replay.eval._report import (
     call_answer,
     format_number,
     frontier_marks,
+    frontier_name,
     frontier_summary,
-    frontier_title,
+    number_ranges,
     threshold_curve_svg,
 )
 
@@ -119,12 +128,15 @@ def test_report_is_offline_escapes_everything_and_references_only_files_that_exi
     assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt; Object 1" in episode
     assert all('<script>alert("x")' not in text for text in html.values())
     assert "&lt;b&gt;sofa&lt;/b&gt;" in html["report.html"] and "<b>sofa</b>" not in html["report.html"]
-    # the scripts are the pages' own, inline (the index's table, an episode's image strips and their
-    # table); no external resource, no inlined image
+    # the scripts are the report's own: the index's table inline, an episode's image table inline and the
+    # script that draws from it a file of the report's folder, as is the style sheet every page links; no
+    # resource from elsewhere, no inlined image
     assert html["report.html"].count("<script") == 1 and "<script>" in html["report.html"]
+    assert '<link rel="stylesheet" href="report/style.css">' in html["report.html"]
     assert episode.count("<script") == 2 and '<script type="application/json" id="page-images">' in episode
+    assert '<script src="../page.js"></script>' in episode and 'href="../style.css"' in episode
     for text in html.values():
-        assert not re.search(r"https?://|<link|@import|data:image|<script src", text)
+        assert not re.search(r"https?://|@import|data:image", text)
     # every image and link is a file that exists: the run's two stored images (and their thumbnails in
     # the report's folder), the maps' PNGs
     references = [target for page in pages for target in local_references(page)]
@@ -189,8 +201,38 @@ def test_only_objects_matched_to_a_target_are_drawn_as_targets(tmp_path):
     run = small_run(tmp_path)
     write_report(run.path)
     html = episode_html(run)
-    assert "object 1: chair (matches target instance 5)" in html
-    assert "object 3: sofa" in html and "matches target instance 9" not in html
+    assert "<title>object 1: chair (matches target instance 5)</title>" in html  # a star
+    dots = marks_data(html, "objects")
+    assert [3, 0.5, 2.5, "sofa"] in dots and not [d for d in dots if d[0] == 1]  # the sofa a dot
+    assert "matches target instance 9" not in html
+
+
+def marks_data(html: str, kind: str) -> list[list]:
+    """Every marker of a kind an episode page's maps hold as data for its script, in order."""
+    groups = re.findall(rf"<g data-kind=\"{kind}\" data-unit=\"[^\"]*\" data-marks='([^']*)'", html)
+    return [mark for group in groups for mark in json.loads(group)]
+
+
+def test_a_maps_markers_are_its_objects_candidates_and_frontiers_as_data():
+    objects = [
+        TraceObject(object_id=4, category="lamp", position=[1.234, 0.5, -0.001]),
+        TraceObject(object_id=7, category="sofa", position=[2.0, 0.0, 3.0], matched_instance_id=47),
+        TraceObject(object_id=9, category="bed", position=[5.0, 0.0, 1.0], matched_instance_id=3),
+    ]
+    # 47 is a target (drawn as a star by the template), 3 is not
+    assert object_marks(objects, [47]) == [[4, 1.23, 0.0, "lamp"], [9, 5.0, 1.0, "bed"]]
+    vvd = VVDTrace(
+        candidates=[[0.0, 0.0, 1.0], [1.0, 0.0, 2.0], [2.0, 0.0, 3.006]],
+        scores=[0.5, 0.125, 0.75],
+        chosen=2,
+        snapped=1,
+    )
+    # lowest score first, the best drawn last; the last candidate was moved to the nav map and is chosen
+    assert vvd_marks(vvd) == [
+        [1.0, 2.0, 0.12, score_color(0.125), 0, 0],
+        [0.0, 1.0, 0.5, score_color(0.5), 0, 0],
+        [2.0, 3.01, 0.75, score_color(0.75), 1, 1],
+    ]
 
 
 def test_report_numbers_frontiers_as_their_prompt_did(tmp_path):
@@ -199,8 +241,8 @@ def test_report_numbers_frontiers_as_their_prompt_did(tmp_path):
     write_report(run.path)
     html = episode_html(run)
     assert "2 offered, chose Frontier 3" in html and "chose 0" not in html
-    assert "<title>step 0: Frontier 3 (chosen)</title>" in html
-    assert "<title>step 0: Frontier 2</title>" in html
+    titles = [title for _, _, _, title in marks_data(html, "frontiers")]
+    assert "Frontier 3 at step 0; chosen at step 0" in titles and "Frontier 2 at step 0" in titles
 
 
 def test_frontiers_not_shown_and_runs_without_image_numbers_are_said_so():
@@ -213,14 +255,14 @@ def test_frontiers_not_shown_and_runs_without_image_numbers_are_said_so():
         frontier_images=[2, None, 3],
     )
     assert frontier_summary(step) == "3 offered, took one not shown to the VLM"
-    assert [frontier_title(step, i) for i in range(3)] == [
-        "step 4: Frontier 2",
-        "step 4: frontier not shown to the VLM (chosen)",
-        "step 4: Frontier 3",
+    assert [frontier_name(step, i) for i in range(3)] == [
+        "Frontier 2",
+        "frontier not shown to the VLM",
+        "Frontier 3",
     ]
     recorded_before = step.model_copy(update={"frontier_images": []})
     assert frontier_summary(recorded_before) == "3 offered, took one"
-    assert frontier_title(recorded_before, 1) == "step 4: frontier (chosen)"
+    assert frontier_name(recorded_before, 1) == "frontier"
     assert frontier_summary(step.model_copy(update={"chosen_frontier": None})) == "3 offered"
 
 
@@ -239,10 +281,24 @@ def test_a_frontier_offered_at_several_steps_is_one_mark_named_as_each_step_name
     )
     marks = frontier_marks([first, second])
     assert [(m.x, m.z, m.chosen, m.title) for m in marks] == [
-        (1.0, 2.0, True, "step 0: Frontier 2; step 1: Frontier 3 (chosen)"),
-        (3.0, 0.0, True, "step 0: Frontier 3 (chosen)"),
-        (5.0, 5.0, False, "step 1: Frontier 2"),
+        (1.0, 2.0, True, "Frontier 2 at step 0; Frontier 3 at step 1; chosen at step 1"),
+        (3.0, 0.0, True, "Frontier 3 at step 0; chosen at step 0"),
+        (5.0, 5.0, False, "Frontier 2 at step 1"),
     ]
+    # offered under one number at steps 2 to 5 but 4, chosen at the last
+    later = [
+        first.model_copy(update={"step": s, "frontiers": [[9.0, 0.0, 9.0]], "frontier_images": [1]})
+        for s in (2, 3, 5)
+    ]
+    later[-1] = later[-1].model_copy(update={"chosen_frontier": 0})
+    assert frontier_marks(later)[0].title == "Frontier 1 at steps 2, 3, 5; chosen at step 5"
+    assert frontier_marks(later)[0].data == [9.0, 9.0, 1, "Frontier 1 at steps 2, 3, 5; chosen at step 5"]
+
+
+def test_number_runs_of_three_or_more_are_written_as_their_ends():
+    assert number_ranges([1, 2, 3, 5, 7, 8]) == "1-3, 5, 7, 8"
+    assert number_ranges([4]) == "4" and number_ranges([]) == ""
+    assert number_ranges([0, 1, 2, 3, 9, 10, 11]) == "0-3, 9-11"
 
 
 def test_floor_coordinates_are_written_to_the_centimetre():
@@ -255,7 +311,7 @@ def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
     write_report(run.path)
     html = episode_html(run)
     first, second = run.decisions()[0].image_hashes  # every fake call attaches the two images in this order
-    call = re.search(r'<div class="call"><span class="small">find_target</span>(.*?)</div></div>', html)
+    call = re.search(r'<div class="call"><small>find_target</small>(.*?)</div></div>', html)
     assert '<span class="strip" data-images="1:0 2:1">' in call.group(1)
     # the page's table names the images by hash, the first drawn first (then the second call's "as above")
     assert strip_items(run.path / "report" / "episodes" / "s0-e0.html")[:2] == [
@@ -268,29 +324,49 @@ def test_key_images_carry_the_image_numbers_of_their_prompt(tmp_path):
 NODE = shutil.which("node")
 
 PAGE_SCRIPT_RUNNER = r"""
-// Runs an episode page's own script against a minimal DOM and prints the strips it filled, as JSON.
-const html = require("fs").readFileSync(process.argv[1], "utf8");
+// Runs the report's page script (argv[2]) against a minimal DOM of an episode page (argv[1]) and prints, as
+// JSON, the strips and the map marker groups it filled.
+const fs = require("fs");
+const html = fs.readFileSync(process.argv[1], "utf8");
 class Element {
   constructor(tag) {
-    Object.assign(this, { tag, className: "", textContent: "", dataset: {}, children: [] });
+    Object.assign(this, { tag, className: "", textContent: "", dataset: {}, attributes: {}, children: [] });
   }
   append(...children) { this.children.push(...children); }
+  prepend(...children) { this.children.unshift(...children); }
+  setAttribute(name, value) { this.attributes[name] = value; }
 }
-const strips = [...html.matchAll(/<span class="strip"([^>]*)>/g)].map((match) => {
-  const strip = new Element("span");
-  for (const [, name, value] of match[1].matchAll(/data-(\w+)="([^"]*)"/g)) strip.dataset[name] = value;
-  return strip;
-});
-const table = html.match(/<script type="application\/json" id="page-images">(.*?)<\/script>/s)[1];
+function elements(pattern) {
+  return [...html.matchAll(pattern)].map((match) => {
+    const element = new Element("span");
+    for (const [, name, double, single] of match[1].matchAll(/data-(\w+)=(?:"([^"]*)"|'([^']*)')/g)) {
+      element.dataset[name] = double ?? single;
+    }
+    return element;
+  });
+}
+const strips = elements(/<span class="strip"([^>]*)>/g);
+const groups = elements(/<g( data-kind[^>]*)>/g);
+const table = html.match(/<script type="application\/json" id="page-images">(.*?)<\/script>/s);
 globalThis.document = {
-  getElementById: () => ({ textContent: table }),
-  querySelectorAll: () => strips,
+  getElementById: () => (table ? { textContent: table[1] } : null),
+  querySelectorAll: (selector) => ({ ".strip": strips, "[data-marks]": groups })[selector],
   createElement: (tag) => new Element(tag),
+  createElementNS: (namespace, tag) => new Element(tag),
 };
-eval(html.match(/<script>(.*?)<\/script>/s)[1]);
+eval(fs.readFileSync(process.argv[2], "utf8"));
 const plain = (e) => ({ ...e, children: e.children.map(plain) });
-console.log(JSON.stringify(strips.map(plain)));
+console.log(JSON.stringify({ strips: strips.map(plain), groups: groups.map(plain) }));
 """
+
+
+def run_page_script(page: Path) -> dict:
+    """What the report's page script draws on an episode page (:data:`PAGE_SCRIPT_RUNNER`)."""
+    script = page.parent.parent / "page.js"
+    drawn = subprocess.run(
+        [NODE, "-e", PAGE_SCRIPT_RUNNER, str(page), str(script)], capture_output=True, text=True, check=True
+    )
+    return json.loads(drawn.stdout)
 
 
 def figures_drawn(element: dict) -> list[tuple[str, str, str | None]]:
@@ -307,10 +383,7 @@ def test_the_episode_pages_script_draws_each_strip_as_its_data_says(tmp_path):
     run = sample_sized_run(tmp_path / "run")
     write_report(run.path)
     page = run.path / "report" / "episodes" / "e0.html"
-    drawn = subprocess.run(
-        [NODE, "-e", PAGE_SCRIPT_RUNNER, str(page)], capture_output=True, text=True, check=True
-    )
-    strips = json.loads(drawn.stdout)
+    strips = run_page_script(page)["strips"]
     figures = [figure for strip in strips for figure in figures_drawn(strip)]
     # the first 8 of a call's 10 new images as linked thumbnails, the other 2 behind "2 more" as links
     assert [strip["children"][-1]["children"][0]["textContent"] for strip in strips] == ["2 more"] * 6
@@ -323,13 +396,54 @@ def test_the_episode_pages_script_draws_each_strip_as_its_data_says(tmp_path):
     assert all((page.parent / image).is_file() for _, _, image in figures if image)
 
 
+@pytest.mark.skipif(NODE is None, reason="runs the page's script with node")
+def test_the_page_script_draws_each_maps_markers_from_their_data(tmp_path):
+    run = small_run(tmp_path)
+    write_report(run.path)
+    groups = run_page_script(run.path / "report" / "episodes" / "s0-e0.html")["groups"]
+    drawn = {}
+    for group in groups:
+        unit = float(group["dataset"]["unit"])
+        marks = json.loads(group["dataset"]["marks"])
+        assert len(group["children"]) == len(marks)  # the template's own elements are not in the fake DOM
+        for mark, child in zip(marks, group["children"], strict=True):
+            drawn.setdefault(group["dataset"]["kind"], []).append((mark, unit, child))
+    # the fake trace's object 3 (a sofa, matched to no target) as a dot sized 1.1 units, named
+    mark, unit, dot = next(d for d in drawn["objects"] if d[0][0] == 3)
+    assert dot["tag"] == "circle" and dot["children"][0]["textContent"] == "object 3: sofa"
+    assert float(dot["attributes"]["cx"]) == mark[1] and float(dot["attributes"]["cy"]) == mark[2]
+    assert float(dot["attributes"]["r"]) == pytest.approx(1.1 * unit)
+    # a frontier as a diamond of half-diagonal 1.414 units around its place, filled when chosen
+    assert drawn["frontiers"]
+    for (x, z, chosen, title), unit, diamond in drawn["frontiers"]:
+        r = 1.414 * unit
+        top, *sides = diamond["attributes"]["d"][1:-1].split("l")
+        assert [float(v) for v in top.split(",")] == pytest.approx([x, z - r])
+        moves = [float(v) for move in sides[0].split() for v in move.split(",")]
+        assert moves == pytest.approx([r, r, -r, r, -r, -r])
+        assert diamond["attributes"]["fill"] == ("#8e44ad" if chosen else "none")
+        assert diamond["children"][0]["textContent"] == title
+    # VVD's candidates, lowest score first: the chosen one (0.97) last, larger, outlined and said chosen
+    candidates = [(mark, child) for mark, _, child in drawn["vvd"][:3]]
+    assert [child["children"][0]["textContent"] for _, child in candidates] == [
+        "visibility 0.05",
+        "visibility 0.83",
+        "visibility 0.97 (chosen)",
+    ]
+    (best, circle), unit = candidates[-1], drawn["vvd"][2][1]
+    assert circle["attributes"]["fill"] == best[3] == score_color(0.97)
+    assert circle["attributes"]["stroke"] == "#000" and "stroke" not in candidates[0][1]["attributes"]
+    assert float(circle["attributes"]["r"]) == pytest.approx(1.5 * unit)
+
+
 def test_answers_wrap_between_words(tmp_path):
     run = small_run(tmp_path)
     write_report(run.path)
     html = episode_html(run)
-    assert "word-break:break-word" not in html  # it lets a table squeeze a column down to single letters
-    assert "pre{white-space:pre-wrap;overflow-wrap:break-word;" in html
-    assert "td.calls{min-width:20em" in html and '<td class="t calls"><div class="call">' in html
+    style = (run.path / "report" / "style.css").read_text()
+    assert "word-break:break-word" not in style  # it lets a table squeeze a column down to single letters
+    assert "pre{white-space:pre-wrap;overflow-wrap:break-word;" in style
+    assert "td.calls{min-width:20em" in style and '<td class="t calls"><div class="call">' in html
 
 
 def test_report_places_have_stable_anchors(tmp_path):
@@ -423,8 +537,8 @@ def test_each_subtask_opens_with_its_goal_outcome_failure_and_choice_by_name(tmp
     assert '<span class="fail">failure</span> <span class="kind"' in head and ">wrong_choice</span>" in head
     assert "chose <b>Object 1: chair</b>" in head and "target instances: #47 (table)" in head
     # the answers name objects, KSS's list and find_target's one (the trace's 1 is a chair, 2 a table)
-    answers = re.findall(r'<span class="answer">([^<]*)</span>', description)
-    assert answers == ["Object 1: chair, Object 2: table", "Object 1: chair"]
+    answers = re.findall(r'<div class="call"><small>\w+</small> → <b>([^<]*)</b>', description)
+    assert answers == ["Objects 1: chair, 2: table", "Object 1: chair"]
     # an object goal shows its category; an image goal its picture, Image 1 of its prompts
     assert 'object goal, as the agent got it:</p>\n<p class="goal-text"><b>chair</b>' in e0
     e1 = (run.path / "report" / "episodes" / "tiny0-e1.html").read_text()
@@ -463,7 +577,8 @@ def test_answers_are_said_in_words():
         call = make_decision("e", 0, 0, "reply", decision, template).model_copy(update={"valid": valid})
         return call_answer(call, names)
 
-    assert said("kss_select", [12, 3]) == "Object 12: sofa, Object 3"  # 3 is not in the graph any more
+    assert said("kss_select", [12, 3]) == "Objects 12: sofa, 3"  # 3 is not in the graph any more
+    assert said("kss_select", [3]) == "Object 3" and said("kss_select", []) == "no objects"
     assert said("find_target", {"kind": "object", "object_id": 12}) == "Object 12: sofa"
     assert said("find_target", {"kind": "continue"}) == "continue exploring"
     image = {"kind": "image", "image_index": 2, "category": "lamp"}

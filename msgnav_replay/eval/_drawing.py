@@ -18,7 +18,15 @@ import numpy as np
 
 from ..dataset import NavMap
 from ._metrics import SR_THRESHOLDS, threshold_key
-from ._records import EXPLORED_FREE, EXPLORED_OBSTACLE, ExploredSnapshot, RecordError, SubtaskTrace
+from ._records import (
+    EXPLORED_FREE,
+    EXPLORED_OBSTACLE,
+    ExploredSnapshot,
+    RecordError,
+    SubtaskTrace,
+    TraceObject,
+    VVDTrace,
+)
 
 NAVMAP_MAX_SIDE = 480
 """Nav maps are drawn downsampled so neither side exceeds this many pixels."""
@@ -73,6 +81,43 @@ def star_points(x: float, z: float, radius: float) -> str:
 def lowest_score_first(scores: Sequence[float]) -> list[int]:
     """Indices of the scores from lowest to highest, ties in order: the best is drawn last, on top."""
     return np.argsort(scores, kind="stable").tolist()
+
+
+# A map's many markers are written as data (a list per kind, JSON in the marker group's ``data-marks``) that
+# the page's script draws (``templates/page.js``): each costs its page its numbers and name, not its markup.
+
+
+def centimetre(value: float) -> float:
+    """A floor coordinate (m) rounded to the centimetre for a marker's data: 4.617 -> 4.62, -0.001 -> 0.0."""
+    return round(float(value), 2) + 0.0
+
+
+def object_marks(objects: Sequence[TraceObject], target_ids: Sequence[int]) -> list[list]:
+    """The graph objects that match no target instance as ``[id, x, z, category]`` (the targets are drawn
+    as stars by the template)."""
+    return [
+        [o.object_id, centimetre(o.position[0]), centimetre(o.position[2]), o.category]
+        for o in objects
+        if o.matched_instance_id is None or o.matched_instance_id not in target_ids
+    ]
+
+
+def vvd_marks(vvd: VVDTrace) -> list[list]:
+    """VVD's candidates, lowest score first (:func:`lowest_score_first`), as ``[x, z, score, colour, snapped,
+    chosen]``: the score to 2 decimals, its :func:`score_color`, 1 for a candidate moved to the nav map (the
+    last ``vvd.snapped``) and for the chosen one, else 0."""
+    first_snapped = len(vvd.candidates) - vvd.snapped
+    return [
+        [
+            centimetre(vvd.candidates[i][0]),
+            centimetre(vvd.candidates[i][2]),
+            round(float(vvd.scores[i]), 2) + 0.0,
+            score_color(vvd.scores[i]),
+            int(i >= first_snapped),
+            int(i == vvd.chosen),
+        ]
+        for i in lowest_score_first(vvd.scores)
+    ]
 
 
 @dataclass(frozen=True)

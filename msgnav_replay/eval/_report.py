@@ -7,12 +7,15 @@ got it (the object's category, the description's text, the goal image), the outc
 the object chosen and the target instances by name, a top-down map in the style of the paper's VVD figure
 (nav map, explored area, path, graph objects, frontiers offered and chosen, the chosen target, ground-truth
 viewpoints, VVD candidates coloured by visibility score), and each decision step's VLM calls with their
-images and answers, objects named (``Object 12: sofa``).
+images and answers, objects named (``Object 12: sofa``, ``Objects 12: sofa, 3: chair``).
 
 Images are files in ``report/images/``, each written once under its content hash: a call's images as
 small WebP thumbnails (each linked to the run's full image in ``images/``) loaded as they scroll into view,
-the nav maps and explored-area grids as PNG, a goal image as a larger thumbnail. So the report's folder
-holds everything it shows, a page weighs its text, and a run of thousands of subtasks opens at once.
+the nav maps and explored-area grids as PNG, a goal image as a larger thumbnail. What a page repeats many
+times is data that the report's one script (``report/page.js``, beside its one style sheet
+``report/style.css``) draws: each call's strip of images by number into the page's table of hashes, and a
+map's markers (frontiers, graph objects, VVD candidates) from lists of numbers and names. So the report's
+folder holds everything it shows, a page weighs its text, and a run of thousands of subtasks opens at once.
 Nothing is fetched from elsewhere. Every string from the run
 (prompts, replies, categories, ids) is HTML-escaped by the template engine's autoescaping.
 """
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.resources
 import json
 import math
 import os
@@ -38,16 +42,17 @@ from markupsafe import Markup
 from ..dataset import GOAL_TYPES, Dataset, DatasetError, Goal, NavMap
 from ._drawing import (
     PngHref,
+    centimetre,
     floor_point,
-    lowest_score_first,
     map_frame,
     navmap_raster,
-    score_color,
+    object_marks,
     snapshot_raster,
     star_points,
     svg_coordinate,
     svg_number,
     threshold_curve,
+    vvd_marks,
 )
 from ._failures import FAILURE_KINDS, failure_kind
 from ._metrics import SUMMARY_FORMAT
@@ -66,8 +71,9 @@ THUMBNAIL_WIDTH = 64
 GOAL_IMAGE_WIDTH = 160
 """Width (px) of an image goal's picture at the head of its subtask."""
 
-THUMBNAIL_QUALITY = 50
-"""WebP quality of the thumbnails (about 0.4 KB a 64 px thumbnail of a 512 x 512 frame)."""
+THUMBNAIL_QUALITY = 40
+"""WebP quality of the thumbnails (about 0.34 KB a 64 px thumbnail of the sample's frames; at 64 px it
+looks as at 50, which costs 0.39 KB)."""
 
 STEPS_SHOWN_OPEN = 4
 """A subtask's table of decision steps is shown open up to this many steps, collapsed beyond."""
@@ -133,17 +139,38 @@ def object_name(object_id: int | None, names: dict[int, str]) -> str:
     return f"Object {object_id}: {category}" if category else f"Object {object_id}"
 
 
+def objects_named(object_ids: Sequence[int], names: dict[int, str]) -> str:
+    """A list of objects named as the prompts name them, the word said once: ``Objects 12: sofa, 3`` (3 has
+    no known category), ``Object 12: sofa`` for one, ``no objects`` for none."""
+    if not object_ids:
+        return "no objects"
+    named = [f"{i}: {names[i]}" if names.get(i) else str(i) for i in object_ids]
+    return ("Object " if len(named) == 1 else "Objects ") + ", ".join(named)
+
+
+def number_ranges(numbers: Sequence[int]) -> str:
+    """Increasing whole numbers with each run of three or more written as its ends:
+    [1, 2, 3, 5, 7, 8] -> ``1-3, 5, 7, 8``."""
+    runs: list[list[int]] = []
+    for number in numbers:
+        if runs and number == runs[-1][-1] + 1:
+            runs[-1].append(number)
+        else:
+            runs.append([number])
+    return ", ".join(f"{run[0]}-{run[-1]}" if len(run) >= 3 else ", ".join(map(str, run)) for run in runs)
+
+
 def call_answer(call: DecisionRecord, names: dict[int, str]) -> str:
-    """What a VLM call decided, in words: objects by name (``Object 12: sofa``), ``Frontier 3``, ``yes`` or
-    ``no``, ``continue exploring``, a new category seen in ``Image 2``; ``invalid answer`` before what the
-    fallback decided when the reply could not be parsed."""
+    """What a VLM call decided, in words: objects by name (``Object 12: sofa``, a list as ``Objects 12:
+    sofa, 3: chair``), ``Frontier 3``, ``yes`` or ``no``, ``continue exploring``, a new category seen in
+    ``Image 2``; ``invalid answer`` before what the fallback decided when the reply could not be parsed."""
     decision = call.decision
     if isinstance(decision, bool):
         said = "yes" if decision else "no"
     elif isinstance(decision, int):
         said = f"Frontier {decision}" if "frontier" in call.template else str(decision)
     elif isinstance(decision, list) and all(isinstance(d, int) for d in decision):
-        said = ", ".join(object_name(d, names) for d in decision) or "no objects"
+        said = objects_named(decision, names)
     elif isinstance(decision, dict) and "kind" in decision:
         kind = decision["kind"]
         if kind == "object":
@@ -159,17 +186,19 @@ def call_answer(call: DecisionRecord, names: dict[int, str]) -> str:
     return said if call.valid else f"invalid answer; fallback: {said}"
 
 
-def frontier_title(step: TraceStep, index: int) -> str:
-    """A frontier of a step as the VLM saw it: ``step 3: Frontier 4 (chosen)``, the number its prompt gave
-    it ("Image 4: Frontier 4"), or ``step 3: frontier not shown to the VLM`` (without a number in runs
-    recorded before the numbers were kept)."""
+def frontier_name(step: TraceStep, index: int) -> str:
+    """A frontier of a step as the VLM saw it: ``Frontier 4``, the number its prompt gave it ("Image 4:
+    Frontier 4"), or ``frontier not shown to the VLM`` (``frontier`` in runs recorded before the numbers were
+    kept)."""
     if not step.frontier_images:
-        name = "frontier"
-    elif step.frontier_images[index] is None:
-        name = "frontier not shown to the VLM"
-    else:
-        name = f"Frontier {step.frontier_images[index]}"
-    return f"step {step.step}: {name}{' (chosen)' if index == step.chosen_frontier else ''}"
+        return "frontier"
+    number = step.frontier_images[index]
+    return "frontier not shown to the VLM" if number is None else f"Frontier {number}"
+
+
+def steps_phrase(steps: Sequence[int]) -> str:
+    """``step 3``, or ``steps 0, 4-6`` (:func:`number_ranges`)."""
+    return f"step {steps[0]}" if len(steps) == 1 else f"steps {number_ranges(steps)}"
 
 
 @dataclass(frozen=True)
@@ -181,21 +210,33 @@ class FrontierMark:
     chosen: bool
     """Some step chose the frontier here."""
     title: str
-    """Each step's name for it, ``step 0: Frontier 2; step 1: Frontier 4 (chosen)``."""
+    """Each name it had with the steps that gave it, then the steps that chose it: ``Frontier 2 at steps 0,
+    4-6; Frontier 3 at step 1; chosen at step 1``."""
+
+    @property
+    def data(self) -> list:
+        """The mark as the page's script draws it: ``[x, z, chosen (1 or 0), title]``."""
+        return [centimetre(self.x), centimetre(self.z), int(self.chosen), self.title]
 
 
 def frontier_marks(steps: Sequence[TraceStep]) -> list[FrontierMark]:
     """The frontiers of a subtask's steps, one mark per place (to the centimetre, in the order first
     offered): a frontier offered again at later steps is drawn once, its title naming it as each step did
-    (:func:`frontier_title`), filled when any step chose it."""
-    marks: dict[tuple[int, int], list] = {}
+    (:func:`frontier_name`), filled when any step chose it."""
+    places: dict[tuple[int, int], tuple[float, float, dict[str, list[int]], list[int]]] = {}
     for step in steps:
         for index, frontier in enumerate(step.frontiers):
             place = (round(frontier[0] * 100), round(frontier[2] * 100))
-            mark = marks.setdefault(place, [frontier[0], frontier[2], False, []])
-            mark[2] = mark[2] or index == step.chosen_frontier
-            mark[3].append(frontier_title(step, index))
-    return [FrontierMark(x, z, chosen, "; ".join(titles)) for x, z, chosen, titles in marks.values()]
+            _, _, names, chosen_at = places.setdefault(place, (frontier[0], frontier[2], {}, []))
+            names.setdefault(frontier_name(step, index), []).append(step.step)
+            if index == step.chosen_frontier:
+                chosen_at.append(step.step)
+    marks = []
+    for x, z, names, chosen_at in places.values():
+        said = [f"{name} at {steps_phrase(offered)}" for name, offered in names.items()]
+        said += [f"chosen at {steps_phrase(chosen_at)}"] if chosen_at else []
+        marks.append(FrontierMark(x, z, bool(chosen_at), "; ".join(said)))
+    return marks
 
 
 def frontier_summary(step: TraceStep) -> str:
@@ -509,8 +550,10 @@ def write_report(
             steps_open=STEPS_SHOWN_OPEN,
             image_index=(table := page_image_table(views, pictures)),
             page_images={**pictures.image_addresses(), "hashes": list(table)},
+            assets_href="../",
         )
         write_atomic(page, html)
+    write_page_assets(report_files_dir(index))
 
     html = environment.get_template("report.html.j2").render(
         title=f"msgnav-replay run {run.path.name}",
@@ -533,9 +576,21 @@ def write_report(
         anchor=subtask_anchor,
         hidden=len(results) - len(drawn),
         navmap_note=navmap_note,
+        assets_href=urllib.parse.quote(report_files_dir(index).name) + "/",
     )
     write_atomic(index, html)
     return index
+
+
+PAGE_ASSETS = ("style.css", "page.js")
+"""The files every page of a report links (``eval/templates``), written once into the report's folder."""
+
+
+def write_page_assets(folder: Path) -> None:
+    """Write :data:`PAGE_ASSETS` into a report's folder, as the package holds them."""
+    templates = importlib.resources.files("msgnav_replay.eval") / "templates"
+    for name in PAGE_ASSETS:
+        write_atomic(folder / name, (templates / name).read_bytes())
 
 
 # ---------------------------------------------------------------- inputs
@@ -681,6 +736,7 @@ def html_environment() -> jinja2.Environment:
         trim_blocks=True,
         lstrip_blocks=True,
     )
+    environment.policies["json.dumps_kwargs"] = {"sort_keys": True, "separators": (",", ":")}
     environment.filters["tojson_pretty"] = lambda value: json.dumps(
         value, indent=2, sort_keys=True, ensure_ascii=False
     )
@@ -689,11 +745,12 @@ def html_environment() -> jinja2.Environment:
     environment.filters["fmt"] = format_number
     environment.filters["xz"] = floor_point
     environment.globals.update(
-        score_color=score_color,
         star_points=star_points,
-        lowest_score_first=lowest_score_first,
+        object_marks=object_marks,
+        vvd_marks=vvd_marks,
         frontier_marks=frontier_marks,
         frontier_summary=frontier_summary,
+        number_ranges=number_ranges,
         images_shown=IMAGES_SHOWN_PER_CALL,
         failure_meaning=FAILURE_KINDS,
     )
