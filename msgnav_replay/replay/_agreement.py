@@ -12,12 +12,14 @@ latency) and each subtask's totals moved by the per-call differences (:func:`wit
 is replayed.
 
 At the first call that answers otherwise (or is invalid, refused or not reproduced), the episode is
-replayed in full. The calls already asked are in the reply cache, so the replay reads them back and nothing
-is paid twice; their requests, tokens and cost are put back on the replay's records, which would otherwise
-show them as cache hits. A call of a template the two runs share is reproduced when its prompt has the
-reference's cache key (in the reference's epoch); a call of a changed template is rendered from the
-recorded variables, which are the whole of what the replay renders a template with
-(``RenderedPrompt.context``).
+replayed from the start of that call's subtask where the reference kept its replay there (a subtask
+boundary, :mod:`._boundaries`; the subtasks before it are the reference's records with this run's answers,
+:func:`agreed_prefix`), else from its start. The calls already asked are in the reply cache, so the replay
+reads them back and nothing is paid twice; their requests, tokens and cost are put back on the replay's
+records, which would otherwise show them as cache hits. A call of a template the two runs share is
+reproduced when its prompt has the reference's cache key (in the reference's epoch); a call of a changed
+template is rendered from the recorded variables, which are the whole of what the replay renders a template
+with (``RenderedPrompt.context``).
 
 Applies to a run with a reply cache read as it is (``read-write`` or ``read-only``, no ``--retry``
 re-asks) whose reference folder is readable by the worker, made by the same code on the same dataset under
@@ -259,6 +261,50 @@ def agreed_record(reference: EpisodeRecord, asked: AgreementAnswers) -> EpisodeR
         spent[call.subtask_index] = spent.get(call.subtask_index, 0.0) + seconds
     results = [r.model_copy(update={"wall_time_s": spent.get(r.subtask_index, 0.0)}) for r in record.results]
     return record.model_copy(update={"results": results})
+
+
+def agreed_subtasks(reference: EpisodeRecord, asked: AgreementAnswers) -> int:
+    """How many of the episode's first subtasks had every call answered as the reference's was: the
+    subtask of the first call that did not agree (or was not asked); all of them when every call agreed."""
+    agreed = 0
+    for call, answer in zip(reference.decisions, asked.answers, strict=False):
+        if not agrees(call, answer):
+            break
+        agreed += 1
+    if agreed == len(reference.decisions):
+        return len(reference.results)
+    return reference.decisions[agreed].subtask_index
+
+
+def agreed_prefix(reference: EpisodeRecord, asked: AgreementAnswers, subtasks: int) -> EpisodeRecord:
+    """This run's record of the episode's first ``subtasks`` subtasks, whose every answer agreed: the
+    reference's (:func:`agreed_record`) cut there."""
+    calls = [d for d in reference.decisions if d.subtask_index < subtasks]
+    cut = reference.model_copy(
+        update={
+            "results": [r for r in reference.results if r.subtask_index < subtasks],
+            "decisions": calls,
+            "traces": [t for t in reference.traces if t.subtask_index < subtasks],
+        }
+    )
+    n = len(calls)
+    return agreed_record(cut, AgreementAnswers(asked.answers[:n], asked.texts[:n], asked.asked_s[:n], True))
+
+
+def joined(prefix: EpisodeRecord, rest: EpisodeRecord) -> EpisodeRecord:
+    """One episode's record from the records of its first subtasks and of the others."""
+    return rest.model_copy(
+        update={
+            "results": [*prefix.results, *rest.results],
+            "decisions": [*prefix.decisions, *rest.decisions],
+            "traces": [*prefix.traces, *rest.traces],
+        }
+    )
+
+
+def asked_after(asked: AgreementAnswers, calls: int) -> AgreementAnswers:
+    """The answers of the agreement pass past its first ``calls``."""
+    return AgreementAnswers(asked.answers[calls:], asked.texts[calls:], asked.asked_s[calls:], asked.agrees)
 
 
 def with_paid_calls(replayed: EpisodeRecord, asked: AgreementAnswers) -> EpisodeRecord:

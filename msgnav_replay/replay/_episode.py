@@ -28,12 +28,13 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..config import MSGNavConfig, ReplayMode
 from ..dataset import Dataset, Episode, Subtask
-from ..eval import EpisodeRecord, ExploredSnapshot, SubtaskResult, SubtaskTrace
+from ..eval import DecisionRecord, EpisodeRecord, ExploredSnapshot, SubtaskResult, SubtaskTrace
 from ..graph import GroundTruthMatcher
 from ..navigation import (
     DistanceField,
@@ -68,6 +69,20 @@ logger = logging.getLogger(__name__)
 
 class NavGraphError(AssertionError):
     """A move that is not a nav-graph edge: a bug in the loop, never tolerated (as R2R's evaluator)."""
+
+
+@dataclass(frozen=True)
+class Boundary:
+    """Between two subtasks of an episode: the index of the next and where the agent stands, its station
+    and position (in explore mode off the nav graph, where the previous subtask stopped)."""
+
+    index: int
+    station: int
+    stop: np.ndarray
+
+
+OnBoundary = Callable[["EpisodeReplay", Boundary, list[DecisionRecord]], object]
+"""Called between two subtasks with the replay, the boundary and the calls made so far."""
 
 
 class EpisodeReplay:
@@ -371,17 +386,27 @@ class EpisodeReplay:
         )
 
     def run(
-        self, *, fail_fast: bool = False, on_subtask: Callable[[SubtaskResult], object] | None = None
+        self,
+        *,
+        fail_fast: bool = False,
+        on_subtask: Callable[[SubtaskResult], object] | None = None,
+        start: Boundary | None = None,
+        on_boundary: OnBoundary | None = None,
     ) -> EpisodeRecord:
-        """All subtasks in order, each result passed to ``on_subtask`` as it is known (a progress bar); a
+        """The subtasks in order, from ``start`` (default the first, at the episode's start station; the
+        record holds those run), each result passed to ``on_subtask`` as it is known (a progress bar); a
         failing subtask is recorded with its reason and the episode goes on from where the agent stands
-        (``fail_fast`` re-raises instead). Log records made during a subtask name it (``replaying``). A
-        read-only cache's miss is not a failure of the episode: its ``CacheMissError`` stops the run, naming
-        the episode and station."""
+        (``fail_fast`` re-raises instead). ``on_boundary`` is called after each subtask but the last and
+        one that failed. Log records made during a subtask name it (``replaying``). A read-only cache's miss
+        is not a failure of the episode: its ``CacheMissError`` stops the run, naming the episode and
+        station."""
         results, decisions, traces = [], [], []
-        station = self.episode.start_station
-        stop = self.scene.stations[station].position
-        for index, subtask in enumerate(self.episode.subtasks):
+        if start is None:
+            first = self.episode.start_station
+            start = Boundary(0, first, self.scene.stations[first].position)
+        station, stop = start.station, start.stop
+        for index in range(start.index, len(self.episode.subtasks)):
+            subtask = self.episode.subtasks[index]
             started = time.perf_counter()
             state = self.new_state(index, subtask, *self.subtask_start(subtask, station, stop))
             try:
@@ -406,6 +431,9 @@ class EpisodeReplay:
             traces.append(trace)
             station = state.station
             stop = state.final_leg[-1] if len(state.final_leg) else self.scene.stations[station].position
+            last = index + 1 == len(self.episode.subtasks)
+            if on_boundary is not None and not last and state.end_reason != "error":
+                on_boundary(self, Boundary(index + 1, station, stop), decisions)
         return EpisodeRecord(
             episode_id=self.episode.episode_id,
             scene=self.episode.scene,

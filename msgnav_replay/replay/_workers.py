@@ -47,8 +47,18 @@ from ..vlm import (
     resolve_cache_dir,
     stop_after_unrecoverable,
 )
-from ._agreement import AgreementAnswers, ReferenceRun, agreed_record, with_paid_calls
-from ._episode import EpisodeReplay
+from ._agreement import (
+    AgreementAnswers,
+    ReferenceRun,
+    agreed_prefix,
+    agreed_record,
+    asked_after,
+    joined,
+    replay_config,
+    with_paid_calls,
+)
+from ._boundaries import BoundaryStore, latest_boundary
+from ._episode import Boundary, EpisodeReplay
 from ._episode_memo import EpisodeMemo, code_digest, collecting, episode_memo_key, memo_applies
 from ._recording import ImageStore
 from ._replay_cache import open_replay_cache
@@ -240,6 +250,51 @@ class EpisodeWorker:
         )
         return EpisodeMemo(self.replay_cache, key)
 
+    def boundaries(self, episode_id: str) -> BoundaryStore | None:
+        """Where the episode's subtask boundaries are kept (:mod:`._boundaries`); None without a replay
+        cache."""
+        if self.replay_cache is None:
+            return None
+        material = {
+            "config": replay_config(self.setup.config),
+            "mode": self.setup.mode,
+            "dataset_hash": self.setup.dataset_hash,
+            "episode_id": episode_id,
+            "code": code_digest(self.config.perception.plugin),
+            "packages": self.setup.packages,
+        }
+        return BoundaryStore(self.replay_cache, material)
+
+    def resumed(
+        self,
+        replay: EpisodeReplay,
+        agreement: tuple[EpisodeRecord, AgreementAnswers] | None,
+        boundaries: BoundaryStore | None,
+        images: dict[str, bytes],
+        on_subtask: Callable[[SubtaskResult], object] | None,
+    ) -> tuple[EpisodeReplay, Boundary | None, EpisodeRecord | None]:
+        """Where the replay of an episode whose answers agree with the reference's up to a subtask starts:
+        the replay kept at the latest such boundary, the boundary and this run's record of the subtasks
+        before it (their images stored, their results passed to ``on_subtask``); ``replay`` itself, None
+        and None where there is none (:mod:`._boundaries`)."""
+        found = None
+        if agreement is not None and boundaries is not None:
+            found = latest_boundary(boundaries, *agreement, replay)
+        if found is None:
+            return replay, None, None
+        resumed, start = found
+        prefix = agreed_prefix(*agreement, start.index)
+        self.reference.copy_images(prefix, collecting(self.store_image, images))
+        for result in prefix.results:
+            if on_subtask is not None:
+                on_subtask(result)
+        logger.info(
+            "episode %s: answers before subtask %d agree with the reference's: replayed from it",
+            replay.episode.episode_id,
+            start.index,
+        )
+        return resumed, start, prefix
+
     def ask_as_reference(
         self, episode_id: str, cache: ReplyCache | None
     ) -> tuple[EpisodeRecord, AgreementAnswers] | None:
@@ -296,9 +351,21 @@ class EpisodeWorker:
                 replay_cache=self.replay_cache,
                 dataset_hash=self.setup.dataset_hash,
             )
-            record = replay.run(fail_fast=self.setup.fail_fast, on_subtask=on_subtask)
+            boundaries = self.boundaries(episode_id)
+            replay, start, prefix = self.resumed(replay, agreement, boundaries, images, on_subtask)
+            before = prefix.decisions if prefix is not None else []
+            record = replay.run(
+                fail_fast=self.setup.fail_fast,
+                on_subtask=on_subtask,
+                start=start,
+                on_boundary=None
+                if boundaries is None
+                else lambda at, boundary, calls: boundaries.keep(at, boundary, [*before, *calls]),
+            )
+            if prefix is not None:
+                record = joined(prefix, record)
             if agreement is not None:
-                record = with_paid_calls(record, agreement[1])
+                record = with_paid_calls(record, asked_after(agreement[1], len(before)))
             if memo is not None:
                 memo.keep(record, cache, images)
             return record
