@@ -8,6 +8,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _openai_server import OpenAIServer, reply
 from _tiny_dataset import write_tiny_dataset
@@ -17,8 +18,9 @@ from test_eval_e2e import assert_clean_exit, build_dataset, eval_args, prompt_te
 from msgnav_replay.config import MSGNavConfig, config_from_dict
 from msgnav_replay.dataset import Dataset
 from msgnav_replay.eval import EpisodeRecord
-from msgnav_replay.replay._boundaries import boundary_key, restore, snapshot
+from msgnav_replay.replay._boundaries import BoundaryStore, boundary_key, restore, snapshot
 from msgnav_replay.replay._episode import Boundary, EpisodeReplay
+from msgnav_replay.replay._replay_cache import ReplayCache
 
 SAMPLE = Path(__file__).parent.parent / "datasets" / "sample"
 
@@ -121,6 +123,22 @@ def test_a_boundary_is_found_only_after_the_same_decisions():
     assert key != boundary_key(**material, decisions=[Call("kss_select", [2, 1]), calls[1]])
     assert key != boundary_key(**material, decisions=calls[:1])
     assert key != boundary_key(**{**material, "mode": "explore"}, decisions=calls)
+
+
+def test_a_kept_boundary_that_cannot_be_read_back_is_said_and_not_used(tmp_path, caplog):
+    dataset = Dataset(write_tiny_dataset(tmp_path / "tiny"))
+    episode = dataset.episodes[0]
+    replay = EpisodeReplay(dataset, episode, oracle_config(), mode="route", cache=None)
+    record = replay.run()
+    material = {"config": {}, "mode": "route", "dataset_hash": "d", "episode_id": episode.episode_id}
+    store = BoundaryStore(ReplayCache(tmp_path / "replay"), {**material, "code": "c", "packages": {}})
+    before = [d for d in record.decisions if d.subtask_index < 1]
+    store.keep(replay, Boundary(1, 1, np.zeros(3)), before)
+    assert store.find(before, EpisodeReplay(dataset, episode, oracle_config(), mode="route", cache=None))
+    store.cache.write(boundary_key(**store.material, decisions=before), b"not a kept replay")
+    fresh = EpisodeReplay(dataset, episode, oracle_config(), mode="route", cache=None)
+    assert store.find(before, fresh) is None
+    assert "a kept subtask boundary of episode tiny0-e0 cannot be read" in caplog.text
 
 
 def description_variant(folder: Path) -> Path:

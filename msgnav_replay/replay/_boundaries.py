@@ -151,9 +151,25 @@ class BoundaryStore:
         self, decisions: Sequence[DecisionRecord], fresh: EpisodeReplay
     ) -> tuple[EpisodeReplay, Boundary] | None:
         """The replay kept after ``decisions`` and its boundary, its run's objects those of ``fresh``; None
-        when none is kept."""
+        when none is kept, or one that cannot be read back (said in a warning: the episode is replayed from
+        its start)."""
         blob = self.cache.read(boundary_key(**self.material, decisions=decisions))
-        return None if blob is None else restore(blob, fresh)
+        if blob is None:
+            return None
+        try:
+            return restore(blob, fresh)
+        except (
+            pickle.UnpicklingError,
+            zlib.error,
+            EOFError,
+            AttributeError,
+            ImportError,
+            TypeError,
+        ) as error:
+            logger.warning(
+                "a kept subtask boundary of episode %s cannot be read: %s", fresh.episode.episode_id, error
+            )
+            return None
 
 
 def latest_boundary(
