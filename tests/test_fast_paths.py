@@ -45,8 +45,8 @@ from msgnav_replay.perception import (
 from msgnav_replay.perception._lifting import connected_components, dbscan_labels, unique_rows
 from msgnav_replay.perception._rows import (
     column_max,
-    column_mean,
     column_min,
+    column_summary,
     finite_rows,
     last_axis_all,
     last_axis_max,
@@ -164,7 +164,10 @@ def test_column_reductions_equal_numpys_expressions():
         if rng.random() < 0.3:
             array[rng.integers(0, rows, 3), rng.integers(0, columns)] = rng.choice([np.nan, np.inf, -np.inf])
         assert same(column_min(array), array.min(axis=0)) and same(column_max(array), array.max(axis=0))
-        assert same(column_mean(array), array.mean(axis=0, dtype=np.float64))
+        mean, low, high = column_summary(array)
+        assert same(mean, array.mean(axis=0, dtype=np.float64))
+        assert same(low, array.min(axis=0).astype(np.float64))
+        assert same(high, array.max(axis=0).astype(np.float64))
         assert same(finite_rows(array), np.isfinite(array).all(axis=-1))
         assert same(row_norms(array), np.linalg.norm(array, axis=-1))
         assert same(last_axis_max(array), array.max(axis=-1))

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..perception import voxel_downsample
-from ..perception._rows import column_max, column_mean, column_min
+from ..perception._rows import column_summary
 
 Box = tuple[int, int, int, int]
 """Pixel box (x0, y0, x1, y1) of a mask in one frame, x1/y1 exclusive."""
@@ -54,9 +54,7 @@ class GraphObject:
     def set_points(self, points: np.ndarray) -> None:
         """Replace the points and recompute centre and bounds (the KD-tree is rebuilt on next use)."""
         self.points = np.ascontiguousarray(points, dtype=np.float32)
-        self.center = column_mean(self.points)
-        self.bbox_min = column_min(self.points).astype(np.float64)
-        self.bbox_max = column_max(self.points).astype(np.float64)
+        self.center, self.bbox_min, self.bbox_max = column_summary(self.points)
         self._tree = None
 
     @property

@@ -21,12 +21,13 @@ def column_max(array: np.ndarray) -> np.ndarray:
     return np.array([array[:, column].max() for column in range(array.shape[1])], dtype=array.dtype)
 
 
-def column_mean(array: np.ndarray) -> np.ndarray:
-    """``array.mean(axis=0, dtype=np.float64)`` of a non-empty 2D array: each column summed in float64 in row
-    order (as that reduction adds the rows one after another, which a cumulative sum reproduces; a column's
-    own sum would add pairwise), divided by the rows."""
-    sums = [np.cumsum(array[:, column], dtype=np.float64)[-1] for column in range(array.shape[1])]
-    return np.array(sums) / len(array)
+def column_summary(array: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(``array.mean(axis=0, dtype=np.float64)``, ``array.min(axis=0)``, ``array.max(axis=0)``) of a non-empty
+    2D array, all three float64 (exact: a float32 is a float64), from one float64 copy of the columns, each
+    then reduced along its length: the sum in row order (as that mean adds the rows one after another, which
+    a cumulative sum reproduces; a column's own sum would add pairwise), divided by the rows."""
+    columns = np.ascontiguousarray(array.T, dtype=np.float64)
+    return np.cumsum(columns, axis=1)[:, -1] / len(array), columns.min(axis=1), columns.max(axis=1)
 
 
 def last_axis_all(array: np.ndarray) -> np.ndarray:
