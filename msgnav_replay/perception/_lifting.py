@@ -168,9 +168,10 @@ def voxel_downsample_clouds(clouds: Sequence[np.ndarray], voxel_size: float) -> 
     if cells >= 1 << 62:
         return [voxel_downsample_sorted(cloud, voxel_size) if len(cloud) else empty for cloud in clouds]
     offsets = np.cumsum(volumes) - np.array(volumes)
-    cloud = np.repeat(np.arange(len(filled)), sizes)
-    local = index - low[cloud]
-    number = (local[:, 0] * spans[cloud, 1] + local[:, 1]) * spans[cloud, 2] + local[:, 2] + offsets[cloud]
+    # each cloud's constants repeated over its points: a repeat copies runs (a third of the time of a gather)
+    local = index - np.repeat(low, sizes, axis=0)
+    span_y, span_z, offset = (np.repeat(column, sizes) for column in (spans[:, 1], spans[:, 2], offsets))
+    number = (local[:, 0] * span_y + local[:, 1]) * span_z + local[:, 2] + offset
     if cells <= DENSE_FACTOR * len(number) + DENSE_MIN:
         occupied = np.bincount(number, minlength=cells) > 0
         inverse = (np.cumsum(occupied) - 1)[number]
