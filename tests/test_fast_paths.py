@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _graph_frames import FOCAL, SIZE, ScriptedPerception, box_mask, detection, make_frame
+from _graph_frames import CENTER, FOCAL, SIZE, ScriptedPerception, box_mask, detection, make_frame
 from _tiny_dataset import write_tiny_dataset
 from msgnav_plugins.perception.gt import instance_pixel_counts
 from scipy.sparse import coo_array
@@ -26,7 +26,9 @@ from msgnav_replay.graph._association import absorb, detection_object, merge_det
 from msgnav_replay.graph._lifting import (
     LiftedDetection,
     admit,
+    crop_intrinsics,
     detection_points,
+    lift_box,
     lift_detections,
     median,
     pixel_box,
@@ -37,6 +39,7 @@ from msgnav_replay.navigation._any_angle import _ranks, _region
 from msgnav_replay.navigation._geodesic import _grid_graph, _snap_nodes
 from msgnav_replay.perception import (
     largest_clusters,
+    lift_mask,
     mask_box,
     voxel_downsample,
     voxel_downsample_clouds,
@@ -273,6 +276,23 @@ def test_lifting_a_frame_at_once_equals_lifting_each_detection():
         assert lifted.filtered == tuple(
             e.reason for e in expected if not isinstance(e, LiftedDetection) and not e.bad_input
         )
+
+
+def test_lift_box_keeps_the_finite_points_whether_or_not_any_is_infinite():
+    config = GraphConfig(lift_stride=2)
+    depth = np.linspace(1.0, 3.0, SIZE * SIZE, dtype=np.float32).reshape(SIZE, SIZE)
+    mask = box_mask((4, 40), (2, 60))
+    x0, y0, x1, y1 = box = pixel_box(mask)
+    wide = np.eye(4)
+    wide[0, 0] = 1e39  # x beyond float32's range (inf) where |x_cam| > 0.34 m, finite elsewhere
+    for pose in (np.eye(4), wide):
+        frame = make_frame(0, depth, pose=pose)
+        intrinsics = crop_intrinsics(FOCAL, FOCAL, CENTER, CENTER, x0, y0, 2)
+        crop = np.s_[y0:y1:2, x0:x1:2]
+        raw = lift_mask(mask[crop], depth[crop], intrinsics, pose, depth_min=0.1, depth_max=8.0)
+        points = lift_box(frame, mask, box, config)
+        assert same(points, raw[np.isfinite(raw).all(axis=1)])
+        assert (0 < len(points) < len(raw)) if pose is wide else len(points) == len(raw)
 
 
 def test_round_by_round_merges_equal_one_detection_at_a_time():

@@ -137,7 +137,8 @@ def median_distance(points: np.ndarray, camera: np.ndarray) -> float:
 
 def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> np.ndarray:
     """World points of the mask inside its box, every ``stride`` pixels (automatic: from the detection's
-    median depth), finite and in the depth range."""
+    median depth), finite and in the depth range (the finite rows picked only when the points' sum is not
+    finite: an inf or NaN makes it so, and a back-projection of valid depths rarely has one)."""
     record = frame.record
     x0, y0, x1, y1 = box
     mask_crop, depth_crop = mask[y0:y1, x0:x1], frame.depth[y0:y1, x0:x1]
@@ -155,7 +156,7 @@ def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> n
         depth_min=config.depth_min,
         depth_max=config.depth_max,
     )
-    return points[finite_rows(points)]
+    return points if np.isfinite(points.sum()) else points[finite_rows(points)]
 
 
 def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
