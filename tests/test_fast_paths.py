@@ -278,6 +278,8 @@ def test_lifting_a_frame_at_once_equals_lifting_each_detection():
         )
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")  # the wide pose's x
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # lift_box's own check warns of nothing
 def test_lift_box_keeps_the_finite_points_whether_or_not_any_is_infinite():
     config = GraphConfig(lift_stride=2)
     depth = np.linspace(1.0, 3.0, SIZE * SIZE, dtype=np.float32).reshape(SIZE, SIZE)

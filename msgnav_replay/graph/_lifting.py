@@ -156,7 +156,9 @@ def lift_box(frame: Frame, mask: np.ndarray, box: Box, config: GraphConfig) -> n
         depth_min=config.depth_min,
         depth_max=config.depth_max,
     )
-    return points if np.isfinite(points.sum()) else points[finite_rows(points)]
+    with np.errstate(over="ignore", invalid="ignore"):  # an inf or NaN among the points makes the sum so
+        finite = np.isfinite(points.sum())
+    return points if finite else points[finite_rows(points)]
 
 
 def lift_detections(frame: Frame, detections: Sequence[Detection], config: GraphConfig) -> LiftedFrame:
