@@ -66,15 +66,7 @@ def description_variant(folder: Path) -> Path:
 
 def records_without_clocks(run_dir: Path) -> dict[str, dict]:
     """Each episode record of a run as JSON, a call's latency and a subtask's wall time removed."""
-    records = {}
-    for record in RunFolder(run_dir).read_episodes():
-        document = json.loads(record.model_dump_json())
-        for call in document["decisions"]:
-            call.pop("latency_s")
-        for result in document["results"]:
-            result.pop("wall_time_s")
-        records[record.episode_id] = document
-    return records
+    return {record.episode_id: record.without_clocks() for record in RunFolder(run_dir).read_episodes()}
 
 
 def decisions(record: dict) -> list[tuple]:

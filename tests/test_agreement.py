@@ -33,15 +33,7 @@ MODEL = "openai/scripted-vlm"
 def episodes_without_clocks(run_dir: Path) -> dict[str, dict]:
     """Each episode file of a run as JSON, its wall-clock fields (a call's latency, a subtask's wall time)
     removed."""
-    records = {}
-    for record in RunFolder(run_dir).read_episodes():
-        document = json.loads(record.model_dump_json())
-        for call in document["decisions"]:
-            call.pop("latency_s")
-        for result in document["results"]:
-            result.pop("wall_time_s")
-        records[record.episode_id] = document
-    return records
+    return {record.episode_id: record.without_clocks() for record in RunFolder(run_dir).read_episodes()}
 
 
 def test_an_epoch_whose_answers_agree_is_read_from_epoch_0_with_a_full_replays_records(tmp_path, replays):

@@ -4,7 +4,6 @@ whose answers agree up to a later subtask replays the episode from there, with a
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -17,22 +16,11 @@ from test_eval_e2e import assert_clean_exit, build_dataset, eval_args, prompt_te
 
 from msgnav_replay.config import MSGNavConfig, config_from_dict
 from msgnav_replay.dataset import Dataset
-from msgnav_replay.eval import EpisodeRecord
 from msgnav_replay.replay._boundaries import BoundaryStore, boundary_key, restore, snapshot
 from msgnav_replay.replay._episode import Boundary, EpisodeReplay
 from msgnav_replay.replay._replay_cache import ReplayCache
 
 SAMPLE = Path(__file__).parent.parent / "datasets" / "sample"
-
-
-def without_clocks(record: EpisodeRecord) -> dict:
-    """A record as JSON, a call's latency and a subtask's wall time removed."""
-    document = json.loads(record.model_dump_json())
-    for call in document["decisions"]:
-        call.pop("latency_s")
-    for result in document["results"]:
-        result.pop("wall_time_s")
-    return document
 
 
 def from_subtask(document: dict, index: int) -> dict:
@@ -64,16 +52,15 @@ def test_a_replay_resumed_at_each_boundary_ends_as_the_whole_replay(
     def keep(replay, boundary, calls):
         kept.append((boundary, snapshot(replay, boundary), [(c.template, c.decision) for c in calls]))
 
-    whole = without_clocks(
-        EpisodeReplay(dataset, episode, config, mode=mode, cache=None).run(on_boundary=keep)
-    )
+    replay = EpisodeReplay(dataset, episode, config, mode=mode, cache=None)
+    whole = replay.run(on_boundary=keep).without_clocks()
     assert [b.index for b, _, _ in kept] == list(range(1, len(episode.subtasks)))
     for boundary, blob, calls in kept:
         assert calls == [(c["template"], c["decision"]) for c in whole["decisions"]][: len(calls)]
         fresh = EpisodeReplay(dataset, episode, config, mode=mode, cache=None)
         resumed, at = restore(blob, fresh)
         assert at.index == boundary.index and at.station == boundary.station
-        rest = without_clocks(resumed.run(start=at))
+        rest = resumed.run(start=at).without_clocks()
         assert rest == from_subtask(whole, boundary.index)
 
 

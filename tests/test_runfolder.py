@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from eval_fakes import fake_jpeg, make_result, make_run
+from eval_fakes import fake_jpeg, make_decision, make_result, make_run
 from pydantic import ValidationError
 
 from msgnav_replay.eval import (
@@ -321,3 +321,27 @@ def test_a_result_field_without_an_arrow_type_is_refused():
 
     with pytest.raises(TypeError, match="tuple"):
         results_schema(Odd)
+
+
+def test_a_record_without_clocks_drops_only_the_wall_clock_fields():
+    call = make_decision("e0", 0, 0, "Object 1", {"kind": "object", "object_id": 1}, latency_s=1.5)
+    record = EpisodeRecord(
+        episode_id="e0",
+        scene="s0",
+        results=[make_result("e0", 0, "object", 0.1, 1.0, 1.0, wall_time_s=12.0)],
+        decisions=[call],
+    )
+    document = record.without_clocks()
+    whole = json.loads(record.model_dump_json())
+    assert "latency_s" in whole["decisions"][0] and "wall_time_s" in whole["results"][0]
+    whole["decisions"][0].pop("latency_s")
+    whole["results"][0].pop("wall_time_s")
+    assert document == whole
+    # two records that differ only in their clocks read alike
+    later = record.model_copy(
+        update={
+            "decisions": [call.model_copy(update={"latency_s": 9.0})],
+            "results": [record.results[0].model_copy(update={"wall_time_s": 1.0})],
+        }
+    )
+    assert later.without_clocks() == document != record.model_copy(update={"scene": "s1"}).without_clocks()

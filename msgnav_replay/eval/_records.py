@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -483,6 +484,16 @@ class EpisodeRecord(Record):
     def failed(self) -> bool:
         """The episode failed as a whole or one of its subtasks ended by an error."""
         return self.error is not None or any(r.error is not None for r in self.results)
+
+    def without_clocks(self) -> dict[str, Any]:
+        """The record as JSON less its wall-clock fields (each call's ``latency_s``, each subtask's
+        ``wall_time_s``): what two replays of the episode from the same inputs and replies write alike."""
+        document = json.loads(self.model_dump_json())
+        for call in document["decisions"]:
+            call.pop("latency_s")
+        for result in document["results"]:
+            result.pop("wall_time_s")
+        return document
 
 
 # ---------------------------------------------------------------- JSON conversion
