@@ -131,14 +131,6 @@ def _no_negative_zero(value: float) -> float:
     return value + 0.0 if value == 0 else value
 
 
-def object_name(object_id: int | None, names: dict[int, str]) -> str:
-    """An object as the prompts name it, with its category when known: ``Object 12: sofa``."""
-    if object_id is None:
-        return "none"
-    category = names.get(object_id)
-    return f"Object {object_id}: {category}" if category else f"Object {object_id}"
-
-
 def objects_named(object_ids: Sequence[int], names: dict[int, str]) -> str:
     """A list of objects named as the prompts name them, the word said once: ``Objects 12: sofa, 3`` (3 has
     no known category), ``Object 12: sofa`` for one, ``no objects`` for none."""
@@ -146,6 +138,12 @@ def objects_named(object_ids: Sequence[int], names: dict[int, str]) -> str:
         return "no objects"
     named = [f"{i}: {names[i]}" if names.get(i) else str(i) for i in object_ids]
     return ("Object " if len(named) == 1 else "Objects ") + ", ".join(named)
+
+
+def object_name(object_id: int | None, names: dict[int, str]) -> str:
+    """An object as the prompts name it, with its category when known (:func:`objects_named` of one):
+    ``Object 12: sofa``; ``none`` for no object."""
+    return "none" if object_id is None else objects_named([object_id], names)
 
 
 def number_ranges(numbers: Sequence[int]) -> str:
