@@ -87,8 +87,9 @@ def lowest_score_first(scores: Sequence[float]) -> list[int]:
 # the page's script draws (``templates/page.js``): each costs its page its numbers and name, not its markup.
 
 
-def centimetre(value: float) -> float:
-    """A floor coordinate (m) rounded to the centimetre for a marker's data: 4.617 -> 4.62, -0.001 -> 0.0."""
+def hundredths(value: float) -> float:
+    """A number for a marker's data, rounded to 2 decimals (a floor coordinate in metres to the centimetre, a
+    visibility score), never -0.0: 4.617 -> 4.62, -0.001 -> 0.0."""
     return round(float(value), 2) + 0.0
 
 
@@ -96,7 +97,7 @@ def object_marks(objects: Sequence[TraceObject], target_ids: Sequence[int]) -> l
     """The graph objects that match no target instance as ``[id, x, z, category]`` (the targets are drawn
     as stars by the template)."""
     return [
-        [o.object_id, centimetre(o.position[0]), centimetre(o.position[2]), o.category]
+        [o.object_id, hundredths(o.position[0]), hundredths(o.position[2]), o.category]
         for o in objects
         if o.matched_instance_id is None or o.matched_instance_id not in target_ids
     ]
@@ -109,9 +110,9 @@ def vvd_marks(vvd: VVDTrace) -> list[list]:
     first_snapped = len(vvd.candidates) - vvd.snapped
     return [
         [
-            centimetre(vvd.candidates[i][0]),
-            centimetre(vvd.candidates[i][2]),
-            round(float(vvd.scores[i]), 2) + 0.0,
+            hundredths(vvd.candidates[i][0]),
+            hundredths(vvd.candidates[i][2]),
+            hundredths(vvd.scores[i]),
             score_color(vvd.scores[i]),
             int(i >= first_snapped),
             int(i == vvd.chosen),

@@ -42,8 +42,8 @@ from markupsafe import Markup
 from ..dataset import GOAL_TYPES, Dataset, DatasetError, Goal, NavMap
 from ._drawing import (
     PngHref,
-    centimetre,
     floor_point,
+    hundredths,
     map_frame,
     navmap_raster,
     object_marks,
@@ -214,7 +214,7 @@ class FrontierMark:
     @property
     def data(self) -> list:
         """The mark as the page's script draws it: ``[x, z, chosen (1 or 0), title]``."""
-        return [centimetre(self.x), centimetre(self.z), int(self.chosen), self.title]
+        return [hundredths(self.x), hundredths(self.z), int(self.chosen), self.title]
 
 
 def frontier_marks(steps: Sequence[TraceStep]) -> list[FrontierMark]:
