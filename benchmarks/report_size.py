@@ -34,8 +34,8 @@ def report_files(run: Path) -> dict[str, int]:
     parts = {"index": (run / "report.html").stat().st_size, "episodes": 0, "images": 0, "assets": 0}
     for path in folder.rglob("*"):
         if path.is_file():
-            part = path.relative_to(folder).parts[0] if len(path.relative_to(folder).parts) > 1 else "assets"
-            parts[part] += path.stat().st_size
+            where = path.relative_to(folder).parts
+            parts[where[0] if len(where) > 1 else "assets"] += path.stat().st_size
     return parts
 
 
